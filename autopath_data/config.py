@@ -1,0 +1,156 @@
+"""Typed, validated dataclass configs built from plain mappings (TOML recipes).
+
+``build(cls, mapping, field="world")`` turns a nested dict into the dataclass ``cls``:
+unknown keys, wrong types and (through each class's ``__post_init__``) out-of-range values
+raise :class:`ConfigError` naming the dotted field. ``apply_overrides`` applies CLI
+``key=value`` strings (values parsed as TOML literals) to a nested dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from typing import Any, TypeVar
+
+from autopath_data.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(value: Any, tp: Any, field: str) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, field)
+            except ConfigError as e:
+                errors.append(str(e))
+        raise ConfigError(field, f"expected {' or '.join(_type_name(a) for a in args)}, got {value!r}")
+    if origin is typing.Literal:
+        if value not in args:
+            raise ConfigError(field, f"must be one of {list(args)}, got {value!r}")
+        return value
+    if dataclasses.is_dataclass(tp):
+        if isinstance(value, tp):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(field, f"expected a table, got {value!r}")
+        return build(tp, value, field)
+    if origin in (tuple, list):
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(field, f"expected a list, got {value!r}")
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise ConfigError(field, f"expected {len(args)} items, got {len(value)}")
+            items = [_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))]
+        else:
+            inner = args[0] if args else Any
+            items = [_coerce(v, inner, f"{field}[{i}]") for i, v in enumerate(value)]
+        return tuple(items) if origin is tuple else items
+    if origin is dict or tp is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(field, f"expected a table, got {value!r}")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(field, f"expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(field, f"expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(field, f"expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(field, f"expected a string, got {value!r}")
+        return value
+    return value
+
+
+def build(cls: type[T], mapping: Mapping[str, Any] | None, field: str = "") -> T:
+    """Build dataclass ``cls`` from ``mapping``, rejecting unknown keys and wrong types."""
+    mapping = dict(mapping or {})
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        key = f"{field}.{unknown[0]}" if field else unknown[0]
+        raise ConfigError(key, f"unknown key (known: {', '.join(sorted(fields))})")
+    kwargs = {}
+    for name, value in mapping.items():
+        sub = f"{field}.{name}" if field else name
+        kwargs[name] = _coerce(value, hints[name], sub)
+    try:
+        return cls(**kwargs)
+    except ConfigError as e:
+        if field and not e.field.startswith(field):
+            raise ConfigError(f"{field}.{e.field}", str(e).split(": ", 1)[-1]) from None
+        raise
+    except TypeError as e:  # a missing required field
+        raise ConfigError(field or cls.__name__, str(e)) from None
+
+
+def to_dict(obj: Any) -> Any:
+    """A dataclass config back to plain TOML/JSON-able data."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def parse_value(text: str) -> Any:
+    """Parse a CLI override value as a TOML literal; bare words stay strings."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(data: dict[str, Any], overrides: Iterable[str]) -> dict[str, Any]:
+    """Return a copy of nested ``data`` with ``a.b.c=value`` overrides applied."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(item, "override must look like key=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        parts = key.split(".")
+        node = out
+        for p in parts[:-1]:
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(key, f"'{p}' is not a table")
+            node = nxt
+        node[parts[-1]] = parse_value(text.strip())
+    return out
+
+
+def check(cond: bool, field: str, message: str) -> None:
+    """Raise ConfigError(field, message) unless ``cond``; for ``__post_init__`` validation."""
+    if not cond:
+        raise ConfigError(field, message)

@@ -1,0 +1,1 @@
+"""Inspection: the ``autopath-data`` CLI, its pictures and reports."""

@@ -1,0 +1,95 @@
+"""Obstacle primitives and their exact signed distance (metres, world frame).
+
+Pure vectorised functions: ``*_sdf(points[N, 2], params) -> [N]``, negative inside.
+Boxes are centred at (x, y) with full side ``length`` along their own x axis, ``width``
+along their y axis, rotated by ``yaw`` (rad). Polygons are simple (non-self-intersecting),
+vertices in either winding order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Circle:
+    x: float
+    y: float
+    r: float
+
+
+@dataclass(frozen=True)
+class Box:
+    x: float
+    y: float
+    length: float
+    width: float
+    yaw: float = 0.0
+
+    def corners(self) -> np.ndarray:
+        """The 4 corners [4, 2], counter-clockwise."""
+        return box_corners(np.array([[self.x, self.y, self.length, self.width, self.yaw]]))[0]
+
+
+@dataclass(frozen=True)
+class Polygon:
+    vertices: tuple[tuple[float, float], ...]
+
+    def as_array(self) -> np.ndarray:
+        return np.asarray(self.vertices, dtype=np.float64)
+
+
+def circle_sdf(p: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Signed distance of points ``p[N, 2]`` to circles ``c[N, 3]`` (row-wise) or ``c[3]``."""
+    c = np.asarray(c, dtype=np.float64)
+    return np.hypot(p[:, 0] - c[..., 0], p[:, 1] - c[..., 1]) - c[..., 2]
+
+
+def box_sdf(p: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Signed distance of points ``p[N, 2]`` to boxes ``b[N, 5]`` or ``b[5]`` (x, y, l, w, yaw)."""
+    b = np.asarray(b, dtype=np.float64)
+    dx = p[:, 0] - b[..., 0]
+    dy = p[:, 1] - b[..., 1]
+    c, s = np.cos(b[..., 4]), np.sin(b[..., 4])
+    lx = np.abs(c * dx + s * dy) - 0.5 * b[..., 2]
+    ly = np.abs(-s * dx + c * dy) - 0.5 * b[..., 3]
+    outside = np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0))
+    inside = np.minimum(np.maximum(lx, ly), 0.0)
+    return outside + inside
+
+
+def box_corners(b: np.ndarray) -> np.ndarray:
+    """Corners [K, 4, 2] of boxes ``b[K, 5]``, counter-clockwise."""
+    b = np.atleast_2d(np.asarray(b, dtype=np.float64))
+    hl, hw = 0.5 * b[:, 2], 0.5 * b[:, 3]
+    local = np.stack(
+        [np.stack([hl, -hw], -1), np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1)],
+        axis=1,
+    )
+    c, s = np.cos(b[:, 4])[:, None], np.sin(b[:, 4])[:, None]
+    x = c * local[..., 0] - s * local[..., 1] + b[:, 0:1]
+    y = s * local[..., 0] + c * local[..., 1] + b[:, 1:2]
+    return np.stack([x, y], axis=-1)
+
+
+def polygon_sdf(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Signed distance of points ``p[N, 2]`` to one simple polygon with vertices ``v[M, 2]``."""
+    v = np.asarray(v, dtype=np.float64)
+    a = v
+    b = np.roll(v, -1, axis=0)
+    e = b - a  # [M, 2]
+    w = p[:, None, :] - a[None, :, :]  # [N, M, 2]
+    ee = np.maximum((e * e).sum(-1), 1e-300)
+    t = np.clip((w * e[None]).sum(-1) / ee[None], 0.0, 1.0)
+    d = w - t[..., None] * e[None]
+    dist = np.sqrt((d * d).sum(-1).min(axis=1))
+    # crossing-number point-in-polygon test
+    y = p[:, 1:2]
+    cond = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xint = a[None, :, 0] + (y - a[None, :, 1]) * e[None, :, 0] / e[None, :, 1]
+    crossings = (cond & (p[:, 0:1] < xint)).sum(axis=1)
+    inside = (crossings % 2) == 1
+    return np.where(inside, -dist, dist)

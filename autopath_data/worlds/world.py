@@ -1,0 +1,266 @@
+"""The 2D world: obstacle primitives, their occupancy grid and signed distance field.
+
+Frames and units: the world frame, metres. Grids are sampled at *nodes*
+``x_i = xmin + i * resolution`` (i = 0 .. nx-1), ``y_j = ymin + j * resolution``, and stored
+row-major as ``grid[j, i]`` (row = y). The SDF is positive in free space and negative inside
+obstacles. Outside the obstacles it is the distance to the nearest primitive. Inside, it is minus the depth into the deepest
+single primitive (exact for non-overlapping primitives, a lower bound on depth otherwise).
+Within ``exact_band`` (1 m) of a primitive every node holds the exact minimum over the
+primitives; farther out, the best of the candidates of the 3 x 3 nearest occupied nodes
+(exact unless two primitives are equidistant within a cell).
+The bounds are not obstacles: families that want walls add them as boxes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from autopath_data.errors import WorldError
+from autopath_data.worlds.primitives import box_corners, box_sdf, circle_sdf, polygon_sdf
+
+DEFAULT_RESOLUTION = 0.04
+
+
+def _as2d(a: Any, cols: int) -> np.ndarray:
+    arr = np.asarray(a if a is not None else np.zeros((0, cols)), dtype=np.float64)
+    if arr.size == 0:
+        return np.zeros((0, cols), dtype=np.float64)
+    arr = arr.reshape(-1, cols)
+    if not np.all(np.isfinite(arr)):
+        raise WorldError(f"primitive parameters must be finite (got {arr.shape[0]} rows with NaN/Inf)")
+    return arr
+
+
+@dataclass(eq=False)
+class World:
+    """A rectangular 2D world of obstacle primitives with its occupancy and SDF grids.
+
+    ``circles[K, 3]``: (x, y, r); ``boxes[K, 5]``: (x, y, length, width, yaw);
+    ``polygons``: list of ``[M, 2]`` vertex arrays. ``bounds``: (xmin, ymin, xmax, ymax) m.
+    """
+
+    bounds: tuple[float, float, float, float]
+    circles: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    boxes: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    polygons: list[np.ndarray] = field(default_factory=list)
+    resolution: float = DEFAULT_RESOLUTION
+    family: str = "custom"
+    seed: int = 0
+    params: dict[str, Any] = field(default_factory=dict)
+    exact_band: float = 1.0
+
+    def __post_init__(self) -> None:
+        xmin, ymin, xmax, ymax = (float(v) for v in self.bounds)
+        if not (np.isfinite([xmin, ymin, xmax, ymax]).all() and xmax > xmin and ymax > ymin):
+            raise WorldError(f"bounds must be finite with xmax > xmin and ymax > ymin, got {self.bounds}")
+        if not (self.resolution > 0):
+            raise WorldError(f"resolution must be > 0 m, got {self.resolution}")
+        self.bounds = (xmin, ymin, xmax, ymax)
+        self.resolution = float(self.resolution)
+        self.circles = _as2d(self.circles, 3)
+        self.boxes = _as2d(self.boxes, 5)
+        self.polygons = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in self.polygons]
+        if np.any(self.circles[:, 2] <= 0) or np.any(self.boxes[:, 2:4] <= 0):
+            raise WorldError("circle radii and box sides must be > 0")
+        if any(len(p) < 3 for p in self.polygons):
+            raise WorldError("a polygon needs at least 3 vertices")
+        self.nx = int(round((xmax - xmin) / self.resolution)) + 1
+        self.ny = int(round((ymax - ymin) / self.resolution)) + 1
+        self.xs = xmin + self.resolution * np.arange(self.nx)
+        self.ys = ymin + self.resolution * np.arange(self.ny)
+        self._build_grids()
+
+    # ------------------------------------------------------------------ grids
+    @property
+    def origin(self) -> tuple[float, float]:
+        """World coordinates (x, y) of grid node [0, 0]."""
+        return self.bounds[0], self.bounds[1]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Grid shape (ny, nx)."""
+        return self.ny, self.nx
+
+    @property
+    def n_primitives(self) -> int:
+        return len(self.circles) + len(self.boxes) + len(self.polygons)
+
+    def _primitive_bboxes(self) -> np.ndarray:
+        """Axis-aligned bounding boxes [K, 4] (xmin, ymin, xmax, ymax), primitive order."""
+        out = []
+        c = self.circles
+        if len(c):
+            out.append(np.stack([c[:, 0] - c[:, 2], c[:, 1] - c[:, 2], c[:, 0] + c[:, 2], c[:, 1] + c[:, 2]], 1))
+        if len(self.boxes):
+            cs = box_corners(self.boxes)
+            out.append(np.concatenate([cs.min(1), cs.max(1)], 1))
+        for p in self.polygons:
+            out.append(np.concatenate([p.min(0), p.max(0)])[None])
+        return np.concatenate(out, 0) if out else np.zeros((0, 4))
+
+    def _primitive_sdf(self, k: int, pts: np.ndarray) -> np.ndarray:
+        nc, nb = len(self.circles), len(self.boxes)
+        if k < nc:
+            return circle_sdf(pts, self.circles[k])
+        if k < nc + nb:
+            return box_sdf(pts, self.boxes[k - nc])
+        return polygon_sdf(pts, self.polygons[k - nc - nb])
+
+    def _labelled_sdf(self, pts: np.ndarray, kk: np.ndarray) -> np.ndarray:
+        """Exact SDF of each point ``pts[n]`` to its own primitive ``kk[n]``."""
+        d = np.empty(len(kk))
+        nc, nb = len(self.circles), len(self.boxes)
+        m = kk < nc
+        d[m] = circle_sdf(pts[m], self.circles[kk[m]])
+        m = (kk >= nc) & (kk < nc + nb)
+        d[m] = box_sdf(pts[m], self.boxes[kk[m] - nc])
+        for q in np.unique(kk[kk >= nc + nb]):
+            m = kk == q
+            d[m] = polygon_sdf(pts[m], self.polygons[q - nc - nb])
+        return d
+
+    def _build_grids(self) -> None:
+        res = self.resolution
+        near = np.full((self.ny, self.nx), np.inf)
+        label = np.full((self.ny, self.nx), -1, dtype=np.int64)
+        margin = max(2.0 * res, self.exact_band)
+        for k, (bx0, by0, bx1, by1) in enumerate(self._primitive_bboxes()):
+            i0 = max(int(np.floor((bx0 - margin - self.bounds[0]) / res)), 0)
+            i1 = min(int(np.ceil((bx1 + margin - self.bounds[0]) / res)) + 1, self.nx)
+            j0 = max(int(np.floor((by0 - margin - self.bounds[1]) / res)), 0)
+            j1 = min(int(np.ceil((by1 + margin - self.bounds[1]) / res)) + 1, self.ny)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            gx, gy = np.meshgrid(self.xs[i0:i1], self.ys[j0:j1])
+            d = self._primitive_sdf(k, np.stack([gx.ravel(), gy.ravel()], 1)).reshape(gx.shape)
+            win = near[j0:j1, i0:i1]
+            better = d < win
+            win[better] = d[better]
+            label[j0:j1, i0:i1][better] = k
+        occ = near < 0
+        self.occupancy = occ
+        sdf = near.copy()
+        if occ.any():
+            idx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
+            far = ~occ & (near >= margin)  # a primitive nearer than margin is in `near`
+            cand = np.pad(label[idx[0], idx[1]], 1, mode="edge")
+            jj, ii = np.nonzero(far)
+            pts = np.stack([self.xs[ii], self.ys[jj]], 1)
+            d = np.full(len(jj), np.inf)
+            # The nearest occupied node's primitive can lose to a neighbour's near a medial
+            # ridge, so take the best of the 3x3 neighbourhood's candidates.
+            for dj in (0, 1, 2):
+                for di in (0, 1, 2):
+                    d = np.minimum(d, self._labelled_sdf(pts, cand[jj + dj, ii + di]))
+            sdf[jj, ii] = np.minimum(sdf[jj, ii], d)
+        else:
+            sdf[:] = float(np.hypot(self.bounds[2] - self.bounds[0], self.bounds[3] - self.bounds[1]))
+        self.sdf = sdf.astype(np.float32)
+
+    # ---------------------------------------------------------------- queries
+    def in_bounds(self, points: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """True where points [N, 2] lie inside the bounds shrunk by ``margin`` m."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        x0, y0, x1, y1 = self.bounds
+        return (p[:, 0] >= x0 + margin) & (p[:, 0] <= x1 - margin) & (p[:, 1] >= y0 + margin) & (p[:, 1] <= y1 - margin)
+
+    def _cell(self, points: np.ndarray):
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        fx = np.clip((p[:, 0] - self.bounds[0]) / self.resolution, 0.0, self.nx - 1.000001)
+        fy = np.clip((p[:, 1] - self.bounds[1]) / self.resolution, 0.0, self.ny - 1.000001)
+        i = np.floor(fx).astype(np.int64)
+        j = np.floor(fy).astype(np.int64)
+        return i, j, fx - i, fy - j
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Bilinear SDF [N] (m) at world points [N, 2]; clamped to the grid outside the bounds."""
+        i, j, tx, ty = self._cell(points)
+        g = self.sdf
+        v00, v10, v01, v11 = g[j, i], g[j, i + 1], g[j + 1, i], g[j + 1, i + 1]
+        return (v00 * (1 - tx) * (1 - ty) + v10 * tx * (1 - ty) + v01 * (1 - tx) * ty + v11 * tx * ty).astype(np.float64)
+
+    def sdf_gradient(self, points: np.ndarray) -> np.ndarray:
+        """Gradient [N, 2] of the bilinear SDF at world points [N, 2] (unitless, dx and dy)."""
+        i, j, tx, ty = self._cell(points)
+        g = self.sdf.astype(np.float64)
+        v00, v10, v01, v11 = g[j, i], g[j, i + 1], g[j + 1, i], g[j + 1, i + 1]
+        gx = ((v10 - v00) * (1 - ty) + (v11 - v01) * ty) / self.resolution
+        gy = ((v01 - v00) * (1 - tx) + (v11 - v10) * tx) / self.resolution
+        return np.stack([gx, gy], 1)
+
+    def exact_signed_distance(self, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
+        """Exact SDF [N] (m) to the union of primitives, by brute force (for checks, not hot paths)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        out = np.full(len(p), np.inf)
+        for s in range(0, len(p), chunk):
+            q = p[s : s + chunk]
+            best = np.full(len(q), np.inf)
+            if len(self.circles):
+                d = np.hypot(q[:, None, 0] - self.circles[None, :, 0], q[:, None, 1] - self.circles[None, :, 1])
+                best = np.minimum(best, (d - self.circles[None, :, 2]).min(1))
+            for b in self.boxes:
+                best = np.minimum(best, box_sdf(q, b))
+            for poly in self.polygons:
+                best = np.minimum(best, polygon_sdf(q, poly))
+            out[s : s + chunk] = best
+        return out
+
+    def occupied(self, points: np.ndarray) -> np.ndarray:
+        """Exact occupancy [N] (bool) of world points [N, 2]: inside any primitive."""
+        return self.exact_signed_distance(points) < 0
+
+    def free_fraction(self) -> float:
+        return float(1.0 - self.occupancy.mean())
+
+    # ------------------------------------------------------------ identity/io
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Plain arrays describing the world exactly (for storage and hashing)."""
+        verts = np.concatenate(self.polygons, 0) if self.polygons else np.zeros((0, 2))
+        offsets = np.cumsum([0] + [len(p) for p in self.polygons]).astype(np.int64)
+        return {
+            "bounds": np.asarray(self.bounds, dtype=np.float64),
+            "resolution": np.asarray([self.resolution], dtype=np.float64),
+            "circles": self.circles,
+            "boxes": self.boxes,
+            "polygon_vertices": verts,
+            "polygon_offsets": offsets,
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], family: str = "custom", seed: int = 0,
+                    params: dict[str, Any] | None = None) -> World:
+        off = np.asarray(arrays["polygon_offsets"], dtype=np.int64)
+        verts = np.asarray(arrays["polygon_vertices"], dtype=np.float64).reshape(-1, 2)
+        polys = [verts[off[i] : off[i + 1]] for i in range(len(off) - 1)]
+        return cls(
+            bounds=tuple(np.asarray(arrays["bounds"], dtype=np.float64).tolist()),
+            circles=arrays["circles"], boxes=arrays["boxes"], polygons=polys,
+            resolution=float(np.asarray(arrays["resolution"]).reshape(-1)[0]),
+            family=family, seed=seed, params=dict(params or {}),
+        )
+
+    @property
+    def content_hash(self) -> str:
+        """SHA-256 (hex, 16 chars) of the geometry, bounds and resolution: identifies a world."""
+        h = hashlib.sha256()
+        for k, v in self.to_arrays().items():
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(v, dtype=np.float64 if v.dtype.kind == "f" else np.int64).tobytes())
+        return h.hexdigest()[:16]
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "family": self.family, "seed": self.seed, "params": self.params,
+            "bounds": list(self.bounds), "resolution": self.resolution, "shape": [self.ny, self.nx],
+            "circles": len(self.circles), "boxes": len(self.boxes), "polygons": len(self.polygons),
+            "free_fraction": round(self.free_fraction(), 4), "hash": self.content_hash,
+        }
+
+    def __repr__(self) -> str:
+        return f"World({json.dumps(self.describe())})"
