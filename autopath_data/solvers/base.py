@@ -29,6 +29,8 @@ class SpeedModel:
     v_max: float = 1.0
     d_min: float = 0.02
     d_max: float = 0.3
+    # uniform=True: S = v_max everywhere (pure shortest path; the cost is length / v_max).
+    uniform: bool = False
 
     def __post_init__(self) -> None:
         check(self.v_max > 0, "v_max", f"must be > 0 m/s, got {self.v_max}")
@@ -36,6 +38,8 @@ class SpeedModel:
         check(self.d_max > self.d_min, "d_max", f"must be > d_min ({self.d_min}), got {self.d_max}")
 
     def speed_from_distance(self, d: np.ndarray, radius: float) -> np.ndarray:
+        if self.uniform:
+            return np.full(np.shape(d), self.v_max, dtype=np.float64)
         return self.v_max * np.clip(np.asarray(d) - radius, self.d_min, self.d_max) / self.d_max
 
     def speed(self, world: World, footprint: Footprint, points: np.ndarray) -> np.ndarray:

@@ -84,7 +84,11 @@ class Footprint:
     def is_free(self, world: World, poses: np.ndarray, margin: float = 0.0) -> np.ndarray:
         """True [N] where the footprint at each pose is inside the bounds and clear by ``margin`` m."""
         poses = np.asarray(poses, dtype=np.float64)
-        inside = world.in_bounds(poses[:, :2])
+        if self.kind == "disc":
+            inside = world.in_bounds(poses[:, :2], margin=self.radius)
+        else:  # every outline point (the corners included) inside the bounds
+            pts = self.sample_points(poses, spacing=max(self.length, self.width))
+            inside = world.in_bounds(pts.reshape(-1, 2)).reshape(pts.shape[:2]).all(1)
         return inside & (self.clearance(world, poses) >= margin)
 
     def free_grid(self, world: World, margin: float = 0.0) -> np.ndarray:

@@ -1,0 +1,189 @@
+"""Typed settings of the canonical transform: window, SDF codec, LiDAR, local goal, rules.
+
+Frames: the canonical frame F_s has its origin at the robot and its x axis towards the local
+goal (``goal_aligned=True``, the paper) or along the robot heading (``goal_aligned=False``,
+the "w.o. GACSR" ablation). Units: metres, radians (the LiDAR's angles are in degrees).
+
+Grid convention: the window ``(xmin, ymin, xmax, ymax)`` is tiled by ``grid = (ny, nx)``
+square cells; a value belongs to the cell *centre* ``x_i = xmin + (i + 0.5) * cell``,
+``y_j = ymin + (j + 0.5) * cell`` and arrays are ``[ny, nx]`` (row = y, like ``World``).
+With the defaults the centres are 0.02 .. 4.18 m in x and -2.08 .. 2.08 m in y.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from autopath_data.canonical.action import PolarActionSpace
+from autopath_data.config import check
+
+
+@dataclass(frozen=True)
+class SdfCodec:
+    """uint8 SDF quantiser: ``code = round((clip(d, lo, hi) - lo) / quantum)``.
+
+    ``decode(code) = lo + quantum * code`` (float32 m). Round trip error <= quantum / 2 inside
+    [lo, hi]; values outside are clipped first. Defaults: 250 levels over [-0.5, 2.0] m.
+    """
+
+    lo: float = -0.5
+    hi: float = 2.0
+    quantum: float = 0.01
+
+    def __post_init__(self) -> None:
+        check(self.quantum > 0, "quantum", f"must be > 0 m, got {self.quantum}")
+        check(self.hi > self.lo, "hi", f"must be > lo ({self.lo}), got {self.hi}")
+        levels = (self.hi - self.lo) / self.quantum
+        check(levels <= 255 + 1e-9, "quantum", f"(hi - lo) / quantum = {levels:.1f} > 255 levels")
+        check(
+            abs(levels - round(levels)) < 1e-6,
+            "quantum",
+            f"(hi - lo) / quantum must be an integer, got {levels}",
+        )
+
+    @property
+    def levels(self) -> int:
+        """The largest code (hi's code)."""
+        return int(round((self.hi - self.lo) / self.quantum))
+
+    def encode(self, d: np.ndarray) -> np.ndarray:
+        """Signed distances (m, any shape; NaN not allowed) to uint8 codes."""
+        d = np.asarray(d, dtype=np.float32)
+        q = np.rint((np.clip(d, self.lo, self.hi) - np.float32(self.lo)) / np.float32(self.quantum))
+        return q.astype(np.uint8)
+
+    def decode(self, code: np.ndarray) -> np.ndarray:
+        """uint8 codes to float32 signed distances (m)."""
+        c = np.asarray(code).astype(np.float32)
+        return np.float32(self.lo) + np.float32(self.quantum) * c
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """A planar LiDAR. Beam k looks at ``-fov/2 + (k + 0.5) * resolution`` (deg), robot frame.
+
+    Default: the TurtleBot2 Hokuyo, 270 deg at 0.25 deg = 1080 beams, 0.1 .. 30 m. ``noise_std``
+    (m) adds Gaussian range noise and ``dropout`` is the chance that a beam returns nothing.
+    """
+
+    fov_deg: float = 270.0
+    resolution_deg: float = 0.25
+    range_min: float = 0.1
+    range_max: float = 30.0
+    noise_std: float = 0.0
+    dropout: float = 0.0
+
+    def __post_init__(self) -> None:
+        check(0 < self.fov_deg <= 360, "fov_deg", f"must be in (0, 360], got {self.fov_deg}")
+        check(self.resolution_deg > 0, "resolution_deg", f"must be > 0, got {self.resolution_deg}")
+        k = self.fov_deg / self.resolution_deg
+        check(
+            abs(k - round(k)) < 1e-6 and round(k) >= 1,
+            "resolution_deg",
+            f"fov_deg / resolution_deg must be a whole number of beams, got {k}",
+        )
+        check(self.range_min >= 0, "range_min", f"must be >= 0 m, got {self.range_min}")
+        check(
+            self.range_max > self.range_min,
+            "range_max",
+            f"must be > range_min ({self.range_min}), got {self.range_max}",
+        )
+        check(self.noise_std >= 0, "noise_std", f"must be >= 0 m, got {self.noise_std}")
+        check(0 <= self.dropout < 1, "dropout", f"must be in [0, 1), got {self.dropout}")
+
+    @property
+    def beams(self) -> int:
+        """Number of beams: fov / resolution (1080 by default)."""
+        return int(round(self.fov_deg / self.resolution_deg))
+
+    def angles(self) -> np.ndarray:
+        """Beam angles [B] (rad), robot frame: ``-fov/2 + (k + 0.5) * resolution``, k = 0 .. B-1.
+
+        Beams are centred in their angular bins, so a 360 deg scan has no duplicate beam.
+        """
+        k = np.arange(self.beams) + 0.5
+        return np.radians(-0.5 * self.fov_deg + self.resolution_deg * k)
+
+
+def _default_action() -> PolarActionSpace:
+    return PolarActionSpace()
+
+
+@dataclass(frozen=True)
+class CanonicalConfig:
+    """Everything the pose -> (sdf, rho, prev_action, action) transform needs.
+
+    ``rho_max`` defaults to the manifold's reach ``n / (n + 1) * r_max`` (3.43 m for n = 6,
+    r_max = 4): the expert segment to the local goal is encoded whole, its last control point
+    at the goal, and r_n <= n / (n + 1) r_max bounds how far that can be. A larger ``rho_max``
+    is allowed; segments longer than the reach are then out of manifold (``too_long``).
+    ``out_of_manifold``: ``"reject"`` drops the pose (counted by reason); ``"clip"`` keeps it
+    with a flag bit (too long: the segment is cut at the reach; outside the cone: the angles
+    are clipped; poor fit: kept as fitted). The fit is poor when the mean / max distance
+    between decoded and expert points exceeds ``fit_tol_mean`` / ``fit_tol_max`` (m).
+    The robot heading at a pose is the path tangent: the direction of
+    ``path(s + heading_delta) - path(s - heading_delta)`` (ends clamped to the path).
+    """
+
+    window: tuple[float, float, float, float] = (0.0, -2.1, 4.2, 2.1)
+    grid: tuple[int, int] = (105, 105)
+    codec: SdfCodec = field(default_factory=SdfCodec)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    mode: Literal["lidar", "map"] = "lidar"
+    goal_aligned: bool = True
+    action: PolarActionSpace = field(default_factory=_default_action)
+    spline_count: int = 32
+    fit_iterations: int = 10
+    fit_tol_mean: float = 0.02
+    fit_tol_max: float = 0.05
+    rho_min: float = 0.8
+    rho_max: float | None = None
+    poses_per_path: int = 2
+    out_of_manifold: Literal["reject", "clip"] = "reject"
+    heading_delta: float = 0.05
+    min_path_length: float = 0.1
+
+    def __post_init__(self) -> None:
+        x0, y0, x1, y1 = self.window
+        check(x1 > x0 and y1 > y0, "window", f"needs xmax > xmin and ymax > ymin, got {self.window}")
+        ny, nx = self.grid
+        check(ny > 0 and nx > 0, "grid", f"must be positive, got {self.grid}")
+        cx, cy = (x1 - x0) / nx, (y1 - y0) / ny
+        check(abs(cx - cy) < 1e-9, "grid", f"cells must be square, got {cx} x {cy} m")
+        check(self.spline_count >= 2, "spline_count", f"must be >= 2, got {self.spline_count}")
+        check(self.fit_iterations >= 0, "fit_iterations", f"must be >= 0, got {self.fit_iterations}")
+        check(self.fit_tol_mean > 0, "fit_tol_mean", f"must be > 0 m, got {self.fit_tol_mean}")
+        check(self.fit_tol_max > 0, "fit_tol_max", f"must be > 0 m, got {self.fit_tol_max}")
+        check(self.rho_min > 0, "rho_min", f"must be > 0 m, got {self.rho_min}")
+        if self.rho_max is None:
+            object.__setattr__(self, "rho_max", self.action.reach)
+        check(
+            self.rho_max >= self.rho_min,
+            "rho_max",
+            f"must be >= rho_min ({self.rho_min}), got {self.rho_max}",
+        )
+        check(self.poses_per_path >= 1, "poses_per_path", f"must be >= 1, got {self.poses_per_path}")
+        check(self.heading_delta > 0, "heading_delta", f"must be > 0 m, got {self.heading_delta}")
+        check(self.min_path_length > 0, "min_path_length", f"must be > 0 m, got {self.min_path_length}")
+
+    @property
+    def cell(self) -> float:
+        """Cell side (m)."""
+        return (self.window[2] - self.window[0]) / self.grid[1]
+
+    @property
+    def reach(self) -> float:
+        """Farthest window point from the robot (m): beams need not be traced beyond it."""
+        x0, y0, x1, y1 = self.window
+        return float(max(math.hypot(x, y) for x in (x0, x1) for y in (y0, y1)))
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cell-centre coordinates (xs[nx], ys[ny]) in F_s (m)."""
+        x0, y0, _, _ = self.window
+        ny, nx = self.grid
+        h = self.cell
+        return x0 + h * (np.arange(nx) + 0.5), y0 + h * (np.arange(ny) + 0.5)

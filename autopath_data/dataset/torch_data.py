@@ -1,0 +1,324 @@
+"""Torch loading: a map-style ``AutoPathTorchDataset`` and a streaming ``AutoPathIterableDataset``.
+
+Items are dicts of tensors: ``sdf`` float32 [1, Gy, Gx] (metres, decoded ``lo + quantum*code``
+with the store's ``canonical.sdf_codec``), ``rho`` float32 [] (m), ``prev_action`` float32 [2n]
+(zeros when ``stage1_zero_prev_action``, the paper's Stage I), ``action`` float32 [2n]
+(a_norm), ``z`` = atanh(a_norm) float32 [2n], and int64 ``index``, ``path_index``,
+``world_index``. Stores are opened lazily in the process that reads (each DataLoader worker).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, IterableDataset, get_worker_info
+
+from autopath_data.dataset.reader import AutoPathDataset, SampleSelection, open_dataset
+from autopath_data.errors import DatasetError
+
+READ_FIELDS = ("sdf", "rho", "prev_action", "action", "path_index", "world_index")
+_EPS = 1e-6
+
+
+def _source(source: Any, indices: Any) -> tuple[str, np.ndarray | None]:
+    if isinstance(source, SampleSelection):
+        indices = np.asarray(source) if indices is None else indices
+        source = source.dataset
+    if isinstance(source, AutoPathDataset):
+        source = source.location.url
+    if not isinstance(source, (str, os.PathLike)):
+        raise DatasetError(
+            f"expected a dataset path/URL, AutoPathDataset or selection, "
+            f"got {type(source).__name__}"
+        )
+    return str(source), None if indices is None else np.asarray(indices, dtype=np.int64)
+
+
+def to_tensors(
+    rows: dict[str, np.ndarray], codec: dict[str, float], zero_prev: bool, index: np.ndarray
+) -> dict[str, torch.Tensor]:
+    """Batch dict of numpy rows (sdf uint8 [B, Gy, Gx]) -> batch dict of tensors."""
+    sdf = torch.from_numpy(np.ascontiguousarray(rows["sdf"])).to(torch.float32)
+    sdf.mul_(float(codec["quantum"])).add_(float(codec["lo"]))
+    action = torch.from_numpy(np.ascontiguousarray(rows["action"], dtype=np.float32))
+    prev = (
+        torch.zeros_like(action)
+        if zero_prev
+        else torch.from_numpy(np.ascontiguousarray(rows["prev_action"], dtype=np.float32))
+    )
+    return {
+        "sdf": sdf.unsqueeze(1),
+        "rho": torch.from_numpy(np.ascontiguousarray(rows["rho"], dtype=np.float32)),
+        "prev_action": prev,
+        "action": action,
+        "z": torch.atanh(action.clamp(-1 + _EPS, 1 - _EPS)),
+        "index": torch.from_numpy(np.asarray(index, dtype=np.int64)),
+        "path_index": torch.from_numpy(np.asarray(rows["path_index"], dtype=np.int64)),
+        "world_index": torch.from_numpy(np.asarray(rows["world_index"], dtype=np.int64)),
+    }
+
+
+class _Lazy:
+    """Opens the store on first use in each process (safe across fork/spawn)."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self._ds: AutoPathDataset | None = None
+        self._pid = -1
+
+    @property
+    def ds(self) -> AutoPathDataset:
+        if self._ds is None or self._pid != os.getpid():
+            self._ds = open_dataset(self.url)
+            self._pid = os.getpid()
+        return self._ds
+
+    def __getstate__(self):
+        return {"url": self.url, "_ds": None, "_pid": -1}
+
+
+class AutoPathTorchDataset(Dataset):
+    """Map-style dataset over all samples, or over ``indices`` (e.g. from ``split_by_world``).
+
+    ``__getitems__`` reads a whole batch with one zarr call per field (used by DataLoader
+    automatically); it returns a list of item dicts, or one batch dict when ``batched=True``
+    (then pass ``collate_fn=lambda b: b``; ``returns_batches`` says which).
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        indices: Any = None,
+        stage1_zero_prev_action: bool = True,
+        batched: bool = False,
+    ):
+        url, self.indices = _source(source, indices)
+        self._lazy = _Lazy(url)
+        meta = self._lazy.ds.metadata
+        self._n = len(self._lazy.ds)
+        self.codec = dict(meta["canonical"]["sdf_codec"])
+        self.zero_prev = bool(stage1_zero_prev_action)
+        self.returns_batches = bool(batched)
+        self._lazy._ds = None  # reopen in the reading process
+        if (
+            self.indices is not None
+            and len(self.indices)
+            and (self.indices.min() < 0 or self.indices.max() >= self._n)
+        ):
+            raise DatasetError(f"{url}: indices out of range [0, {self._n})")
+
+    def __len__(self) -> int:
+        return self._n if self.indices is None else len(self.indices)
+
+    def _rows(self, idx: list[int]) -> tuple[dict[str, torch.Tensor], np.ndarray]:
+        pos = np.asarray(idx, dtype=np.int64)
+        if len(pos) and (pos.min() < -len(self) or pos.max() >= len(self)):
+            raise IndexError(f"index out of range [0, {len(self)})")
+        pos = pos % max(1, len(self))
+        rows = pos if self.indices is None else self.indices[pos]
+        order = np.argsort(rows, kind="stable")
+        srt = rows[order]
+        uniq, inv = np.unique(srt, return_inverse=True)
+        raw = self._lazy.ds.get(uniq, fields=READ_FIELDS, decode=False)
+        back = np.empty_like(order)
+        back[order] = np.arange(len(order))
+        take = inv[back]
+        rows_np = {k: v[take] for k, v in raw.items()}
+        return to_tensors(rows_np, self.codec, self.zero_prev, rows), rows
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        batch, _ = self._rows([int(i)])
+        return {k: v[0] for k, v in batch.items()}
+
+    def __getitems__(self, idx: list[int]):
+        batch, _ = self._rows(list(idx))
+        if self.returns_batches:
+            return batch
+        return [{k: v[j] for k, v in batch.items()} for j in range(len(idx))]
+
+
+class _Pool:
+    """Fixed-capacity shuffle buffer of rows; ``take(k)`` removes k uniformly random rows."""
+
+    def __init__(self, capacity: int, rng: np.random.Generator):
+        self.cap, self.rng = capacity, rng
+        self.data: dict[str, np.ndarray] | None = None
+        self.free = np.arange(capacity - 1, -1, -1, dtype=np.int64)
+        self.nfree = capacity
+        self.occ = np.zeros(0, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return len(self.occ)
+
+    def add(self, block: dict[str, np.ndarray]) -> None:
+        b = len(next(iter(block.values())))
+        if self.data is None:
+            self.data = {k: np.empty((self.cap, *v.shape[1:]), v.dtype) for k, v in block.items()}
+        slots = self.free[self.nfree - b : self.nfree].copy()
+        self.nfree -= b
+        for k, v in block.items():
+            self.data[k][slots] = v
+        self.occ = np.concatenate([self.occ, slots])
+
+    def take(self, k: int) -> dict[str, np.ndarray]:
+        p = (
+            self.rng.choice(len(self.occ), size=k, replace=False)
+            if k < len(self.occ)
+            else self.rng.permutation(len(self.occ))
+        )
+        s = self.occ[p]
+        out = {key: v[s] for key, v in self.data.items()}
+        keep = np.ones(len(self.occ), dtype=bool)
+        keep[p] = False
+        self.occ = self.occ[keep]
+        self.free[self.nfree : self.nfree + len(s)] = s
+        self.nfree += len(s)
+        return out
+
+
+class AutoPathIterableDataset(IterableDataset):
+    """Streaming loader: shard-aware block shuffling plus a shuffle buffer.
+
+    Per epoch (``set_epoch``), the complete shards are permuted with ``(seed, epoch)``; each
+    consumer (DataLoader worker x ``world_size`` ranks) takes every C-th shard (every C-th
+    block when there are fewer shards than consumers) and reads its shards' blocks in a
+    permuted order through a buffer of ``buffer_size`` rows. Each sample is yielded exactly
+    once per epoch over all consumers; the order depends only on (seed, epoch, consumers).
+    ``batch_size``: yield batch dicts of that many rows (use ``DataLoader(batch_size=None)``),
+    or ``None`` for single items.
+    """
+
+    def __init__(
+        self,
+        source: Any,
+        batch_size: int | None = 256,
+        seed: int = 0,
+        shuffle: bool = True,
+        buffer_size: int = 8192,
+        block_rows: int | None = None,
+        drop_last: bool = False,
+        stage1_zero_prev_action: bool = True,
+        indices: Any = None,
+        rank: int = 0,
+        world_size: int = 1,
+        epoch: int = 0,
+    ):
+        url, idx = _source(source, indices)
+        self._lazy = _Lazy(url)
+        ds = self._lazy.ds
+        self.n = len(ds)
+        self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
+        lay = ds.layout
+        self.sps = int(lay["samples_per_shard"])
+        crow = int(lay.get("sdf_chunk_rows") or self.sps)
+        if block_rows is None:
+            block_rows = max(crow, (1024 // crow) * crow)
+        self.block_rows = int(min(max(1, block_rows), self.sps))
+        self.shards = ds.completed_shards()
+        self._lazy._ds = None
+        self.mask = None
+        if idx is not None:
+            self.mask = np.zeros(self.n, dtype=bool)
+            self.mask[idx] = True
+        if batch_size is not None and batch_size < 1:
+            raise DatasetError(f"batch_size must be >= 1 or None, got {batch_size}")
+        self.batch_size, self.seed, self.shuffle = batch_size, int(seed), bool(shuffle)
+        self.buffer_size, self.drop_last = max(1, int(buffer_size)), bool(drop_last)
+        self.zero_prev = bool(stage1_zero_prev_action)
+        self.rank, self.world_size, self.epoch = int(rank), int(world_size), int(epoch)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        """Samples per epoch over all consumers (complete shards, selection applied)."""
+        if self.mask is None:
+            return len(self.shards) * self.sps
+        return int(sum(self.mask[s * self.sps : (s + 1) * self.sps].sum() for s in self.shards))
+
+    def _blocks(self, consumer: int, consumers: int) -> list[tuple[int, int, int]]:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        shards = list(rng.permutation(self.shards)) if self.shuffle else list(self.shards)
+
+        def blocks_of(s: int) -> list[tuple[int, int, int]]:
+            b = [
+                (s, a, min(a + self.block_rows, self.sps))
+                for a in range(0, self.sps, self.block_rows)
+            ]
+            if self.shuffle:
+                order = np.random.default_rng([self.seed, self.epoch, int(s)]).permutation(len(b))
+                b = [b[i] for i in order]
+            return b
+
+        if len(shards) >= consumers:
+            return [blk for s in shards[consumer::consumers] for blk in blocks_of(s)]
+        return [blk for s in shards for blk in blocks_of(s)][consumer::consumers]
+
+    def _read(
+        self, ds: AutoPathDataset, cache: dict, shard: int, a: int, b: int
+    ) -> dict[str, np.ndarray]:
+        if cache.get("shard") != shard:  # small fields: one read per shard
+            s0 = shard * self.sps
+            cache.clear()
+            cache["shard"] = shard
+            for f in READ_FIELDS[1:]:
+                cache[f] = np.asarray(ds.samples[f][s0 : s0 + self.sps])
+        s0 = shard * self.sps
+        rows = {"sdf": np.asarray(ds.samples["sdf"][s0 + a : s0 + b])}
+        for f in READ_FIELDS[1:]:
+            rows[f] = cache[f][a:b]
+        rows["index"] = np.arange(s0 + a, s0 + b, dtype=np.int64)
+        if self.mask is not None:
+            keep = self.mask[s0 + a : s0 + b]
+            rows = {k: v[keep] for k, v in rows.items()}
+        return rows
+
+    def _emit(self, rows: dict[str, np.ndarray]):
+        t = to_tensors(rows, self.codec, self.zero_prev, rows["index"])
+        if self.batch_size is not None:
+            yield t
+        else:
+            for j in range(len(t["index"])):
+                yield {k: v[j] for k, v in t.items()}
+
+    def __iter__(self):
+        info = get_worker_info()
+        wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
+        consumers = nw * self.world_size
+        consumer = self.rank * nw + wid
+        ds = self._lazy.ds
+        blocks = self._blocks(consumer, consumers)
+        cache: dict = {}
+        k = self.batch_size or 1
+        if not self.shuffle:
+            carry: dict[str, np.ndarray] | None = None
+            for blk in blocks:
+                rows = self._read(ds, cache, *blk)
+                carry = (
+                    rows
+                    if carry is None
+                    else {q: np.concatenate([carry[q], rows[q]]) for q in rows}
+                )
+                while len(carry["index"]) >= k:
+                    yield from self._emit({q: v[:k] for q, v in carry.items()})
+                    carry = {q: v[k:] for q, v in carry.items()}
+            if carry is not None and len(carry["index"]) and not self.drop_last:
+                yield from self._emit(carry)
+            return
+        pool = _Pool(
+            self.buffer_size + self.block_rows,
+            np.random.default_rng([self.seed, self.epoch, consumer, 1]),
+        )
+        for blk in blocks:
+            rows = self._read(ds, cache, *blk)
+            if len(rows["index"]):
+                pool.add(rows)
+            while len(pool) >= max(self.buffer_size, k):
+                yield from self._emit(pool.take(k))
+        while len(pool):
+            if len(pool) < k and self.drop_last:
+                break
+            yield from self._emit(pool.take(min(k, len(pool))))

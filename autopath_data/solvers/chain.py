@@ -1,0 +1,151 @@
+"""Solver chain: each solver in turn plans the still-unsolved queries; only validated paths stay.
+
+Every candidate path is resampled to ``spacing`` m and checked by the independent fcl
+``PathValidator`` (inside the bounds, ends at start and goal, collision-free for the
+footprint); an invalid one falls through to the next solver. Queries whose ends are not free
+or lie in different free components of the footprint's grid are reported ``unreachable``
+and never given to a solver. Units: metres, seconds, world frame.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from autopath_data.config import check
+from autopath_data.solvers.base import OK, PlanBatch, Solver, SpeedModel, resample_by_spacing
+from autopath_data.solvers.fmm import path_metrics
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+
+def _default_factory(world: World, footprint: Footprint) -> Any:
+    from autopath_data.worlds.collision import PathValidator
+
+    return PathValidator(world, footprint)
+
+
+class SolverChain:
+    """Try ``solvers`` in order on the unsolved queries; keep only fcl-validated paths.
+
+    ``validator``: an object with ``validate(path, start, goal) -> (ok, reason, PathCheck)``
+    bound to one world (as the pipeline builds it), or a factory ``(world, footprint) ->
+    validator`` (default: ``PathValidator(world, footprint)``). ``speed``: the model under
+    which stored costs are recomputed for the resampled paths (default: the first solver's
+    ``config.speed``, else ``SpeedModel()``).
+    """
+
+    name = "chain"
+
+    def __init__(
+        self,
+        solvers: Sequence[Solver],
+        validator: Any | Callable[[World, Footprint], Any] | None = None,
+        spacing: float = 0.05,
+        speed: SpeedModel | None = None,
+    ):
+        check(len(solvers) > 0, "solver.chain", "needs at least one solver")
+        check(spacing > 0, "spacing", f"must be > 0 m, got {spacing}")
+        self.solvers = list(solvers)
+        self.validator = validator if validator is not None else _default_factory
+        self.spacing = float(spacing)
+        if speed is None:
+            speed = next((s.config.speed for s in self.solvers if hasattr(getattr(s, "config", None), "speed")), None)
+        self.speed = speed or SpeedModel()
+        self._cache: tuple[int, Footprint, Any] | None = None
+
+    def _validator(self, world: World, footprint: Footprint) -> Any:
+        if hasattr(self.validator, "validate"):
+            return self.validator
+        if self._cache is None or self._cache[0] != id(world) or self._cache[1] != footprint:
+            self._cache = (id(world), footprint, self.validator(world, footprint))
+        return self._cache[2]
+
+    def plan(
+        self,
+        world: World,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        footprint: Footprint,
+        labels: np.ndarray | None = None,
+    ) -> PlanBatch:
+        """Plan N queries (starts/goals [N, 2], m). ``labels``: precomputed ``free_components``."""
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        n = len(starts)
+        out = PlanBatch.empty(self.name, n)
+        solver_index = np.full(n, -1, dtype=np.int64)
+        per_solver = [
+            {"name": getattr(s, "name", type(s).__name__), "attempted": 0, "valid": 0, "seconds": 0.0}
+            for s in self.solvers
+        ]
+        out.extra.update(solver_index=solver_index, per_solver=per_solver)
+        if n == 0:
+            return out
+        t0 = time.perf_counter()
+        if labels is None:
+            labels = footprint.free_components(world)
+        cs = footprint.component_of(world, starts, labels)
+        cg = footprint.component_of(world, goals, labels)
+        reasons: list[list[str]] = [[] for _ in range(n)]
+        for q in range(n):
+            why = ""
+            if cs[q] == 0:
+                why = "start not free for the footprint"
+            elif cg[q] == 0:
+                why = "goal not free for the footprint"
+            elif cs[q] != cg[q]:
+                why = "start and goal lie in different free components"
+            if why:
+                out.status[q], out.reason[q] = "unreachable", why
+        remaining = np.nonzero(out.status != "unreachable")[0]
+        out.seconds[:] = (time.perf_counter() - t0) / n
+        validator = self._validator(world, footprint) if len(remaining) else None
+        for k, solver in enumerate(self.solvers):
+            if len(remaining) == 0:
+                break
+            stats = per_solver[k]
+            t1 = time.perf_counter()
+            b = solver.plan(world, starts[remaining], goals[remaining], footprint)
+            stats["attempted"] += len(remaining)
+            out.seconds[remaining] += np.asarray(b.seconds, dtype=np.float64)
+            t2 = time.perf_counter()
+            good_q, good_p, checks = [], [], []
+            for m, q in enumerate(remaining):
+                if b.status[m] != OK:
+                    out.status[q] = b.status[m]
+                    reasons[q].append(f"{stats['name']}: {b.status[m]} ({b.reason[m]})")
+                    continue
+                path = resample_by_spacing(b.paths[m], self.spacing)
+                ok, why, chk = validator.validate(path, starts[q], goals[q])
+                if not ok:
+                    out.status[q] = "invalid"
+                    reasons[q].append(f"{stats['name']}: invalid: {why}")
+                    continue
+                good_q.append(q)
+                good_p.append(path)
+                checks.append(chk)
+                solver_index[q] = k
+            if good_q:
+                cost, length, clear = path_metrics(world, footprint, self.speed, good_p)
+                for j, q in enumerate(good_q):
+                    m = int(np.nonzero(remaining == q)[0][0])
+                    out.paths[q] = good_p[j]
+                    out.status[q] = OK
+                    out.reason[q] = ""
+                    out.cost[q], out.length[q] = cost[j], length[j]
+                    fcl_c = getattr(checks[j], "min_clearance", None)
+                    out.min_clearance[q] = fcl_c if fcl_c is not None and np.isfinite(fcl_c) else clear[j]
+                    out.iterations[q] = b.iterations[m]
+            stats["valid"] += len(good_q)
+            out.seconds[remaining] += (time.perf_counter() - t2) / len(remaining)
+            stats["seconds"] += time.perf_counter() - t1
+            remaining = remaining[solver_index[remaining] < 0]
+        for q in remaining:
+            out.reason[q] = "; ".join(reasons[q]) or "no solver ran"
+            if out.status[q] == "not_run":
+                out.status[q] = "unsolved"
+        return out

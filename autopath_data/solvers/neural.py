@@ -1,0 +1,462 @@
+"""``NeuralTimeField``: a PC-Planner-style physics-informed time field, one model per world.
+
+A network ``T(qs, qg)`` is trained per (world, footprint, config) to satisfy the Eikonal
+equation ``|grad T| = 1 / S`` of the shared :class:`SpeedModel` (see ``neural_model``), then
+paths come from stepping both ends down the field, ``q <- q - step * S^2 grad_q T``, until they
+meet; colliding paths get PC-Planner's jump-point repair. Weights are cached on disk keyed by
+the world's content hash, the footprint and the training part of the config.
+
+Units: metres and seconds in the world frame at the interface; internally the unit box
+(``neural_model``). Runs on the CPU, or CUDA when ``device="auto"`` finds it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+
+from autopath_data.config import check, to_dict
+from autopath_data.solvers.base import OK, PlanBatch, SpeedModel, path_length, resample_by_spacing
+from autopath_data.solvers.neural_model import GridSpeed, Sampler, TimeFieldNet, TrainResult, TrainSettings, train_field
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+# Config fields that do not change the trained weights (left out of the cache key).
+_RUNTIME_FIELDS = {
+    "device", "threads", "cache_dir", "cache", "step", "meet", "max_step_m", "min_step_fraction",
+    "max_steps", "repair_vias", "repair_radius", "check_spacing", "batch_queries",
+}
+FORMAT_VERSION = 1
+
+
+def default_cache_dir() -> Path:
+    """``$AUTOPATH_CACHE/neural`` if set, else ``~/.cache/autopath-data/neural``."""
+    root = os.environ.get("AUTOPATH_CACHE")
+    return Path(root) / "neural" if root else Path.home() / ".cache" / "autopath-data" / "neural"
+
+
+@dataclass(frozen=True)
+class NeuralConfig:
+    """Neural time-field solver settings. Lengths marked *unit* are fractions of the world's
+    longer side ``L``; ``*_m`` are metres.
+
+    Network: ``frequencies`` Fourier features with ``B ~ fourier_scale * N(0, 1)`` (cycles per
+    ``L``), an encoder of ``layers`` x ``width`` (``activation``), smooth max/min with
+    sharpness ``smooth_beta``. Training: ``steps`` AdamW steps of ``batch`` pairs, ``lr`` with a
+    cosine decay to ``lr * lr_final_factor``; ``viscosity`` gamma (P-NTFields), Laplacian step
+    ``laplace_h`` (unit), both the Laplacian and the hinge on the first ``aux_fraction`` of
+    each batch (they cost extra forward passes); hinge weight and rollout length (unit, PC-Planner); progressive speed
+    ``alpha`` from ``alpha_start`` to 1 over the first ``alpha_ramp`` fraction of training;
+    ``band_fraction`` of starts in the speed band ``d - r in (0, d_max]``,
+    ``near_goal_fraction`` of goals within ``near_goal_radius`` (unit) of the start, the rest
+    uniform in free space; reload guard every ``epoch_steps`` steps (``reload_factor``,
+    ``reload_lr_factor``); ``max_train_seconds`` > 0 stops early (then not reproducible).
+    Paths: ``step`` (unit, capped at ``max_step_m``, at least ``min_step_fraction`` of it per
+    iteration), ends meet within ``meet`` steps, ``max_steps`` iterations; jump-point repair
+    with ``repair_vias`` via points within ``repair_radius`` (unit) of the first collision;
+    collision checks on the SDF every ``check_spacing`` m.
+    """
+
+    speed: SpeedModel = field(default_factory=SpeedModel)
+    frequencies: int = 128
+    fourier_scale: float = 0.5
+    width: int = 128
+    layers: int = 3
+    activation: Literal["elu", "silu"] = "elu"
+    smooth_beta: float = 10.0
+    steps: int = 600
+    batch: int = 2048
+    lr: float = 2e-3
+    lr_final_factor: float = 0.1
+    weight_decay: float = 0.1
+    viscosity: float = 0.001
+    laplace_h: float = 0.01
+    aux_fraction: float = 0.25
+    hinge_weight: float = 0.08
+    hinge_length: float = 0.05
+    alpha_start: float = 0.5
+    alpha_ramp: float = 0.7
+    band_fraction: float = 0.6
+    near_goal_fraction: float = 0.3
+    near_goal_radius: float = 0.15
+    epoch_steps: int = 50
+    reload_factor: float = 1.2
+    reload_lr_factor: float = 0.7
+    max_train_seconds: float = 0.0
+    step: float = 0.03
+    meet: float = 2.0
+    max_step_m: float = 0.08
+    min_step_fraction: float = 0.25
+    max_steps: int = 500
+    repair_vias: tuple[int, ...] = (5, 10, 15)
+    repair_radius: float = 0.1
+    check_spacing: float = 0.02
+    batch_queries: int = 8192
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    threads: int = 0
+    cache: bool = True
+    cache_dir: str = ""
+
+    def __post_init__(self) -> None:
+        pos_int = ("frequencies", "width", "layers", "steps", "batch", "epoch_steps", "max_steps",
+                   "batch_queries")
+        for name in pos_int:
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 1, name, f"must be an integer >= 1, got {v!r}")
+        pos = ("fourier_scale", "smooth_beta", "lr", "laplace_h", "step", "max_step_m", "meet",
+               "repair_radius", "check_spacing", "near_goal_radius", "hinge_length")
+        for name in pos:
+            v = getattr(self, name)
+            check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
+        nonneg = ("weight_decay", "viscosity", "hinge_weight", "max_train_seconds")
+        for name in nonneg:
+            v = getattr(self, name)
+            check(v >= 0 and math.isfinite(v), name, f"must be a finite number >= 0, got {v!r}")
+        for name in ("band_fraction", "near_goal_fraction", "aux_fraction", "alpha_start", "lr_final_factor",
+                     "min_step_fraction", "reload_lr_factor"):
+            v = getattr(self, name)
+            check(0.0 <= v <= 1.0, name, f"must be in [0, 1], got {v!r}")
+        check(0.0 < self.alpha_ramp <= 1.0, "alpha_ramp", f"must be in (0, 1], got {self.alpha_ramp!r}")
+        check(self.reload_factor > 1.0, "reload_factor", f"must be > 1, got {self.reload_factor!r}")
+        check(self.activation in ("elu", "silu"), "activation",
+              f"must be 'elu' or 'silu', got {self.activation!r}")
+        check(self.device in ("auto", "cpu", "cuda"), "device",
+              f"must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
+        check(all(isinstance(k, int) and k >= 1 for k in self.repair_vias), "repair_vias",
+              f"must be integers >= 1, got {self.repair_vias!r}")
+        check(isinstance(self.threads, int) and self.threads >= 0, "threads",
+              f"must be an integer >= 0 (0 = leave torch's setting), got {self.threads!r}")
+        check(isinstance(self.speed, SpeedModel), "speed", "must be a SpeedModel")
+
+    def training_key(self) -> str:
+        """Hash (16 hex) of the fields that determine the trained weights."""
+        d = {k: v for k, v in to_dict(self).items() if k not in _RUNTIME_FIELDS}
+        d["format"] = FORMAT_VERSION
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """Run with ``n`` intra-op threads (0 = unchanged), restoring the previous setting."""
+    if n <= 0:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+@dataclass
+class _Field:
+    """A trained model for one world + footprint, with its unit-box frame."""
+
+    model: TimeFieldNet
+    lo: np.ndarray
+    scale: float
+    clearance: GridSpeed
+    speed: GridSpeed
+    train_seconds: float
+    trained: bool
+    final_loss: float
+    box_lo: torch.Tensor  # unit-box limits of the footprint centre (inside the bounds by r)
+    box_hi: torch.Tensor
+
+
+class NeuralTimeField:
+    """Neural time-field solver (PC-Planner style). ``plan`` trains or loads the world's model."""
+
+    name = "neural"
+
+    def __init__(self, config: NeuralConfig | None = None) -> None:
+        self.config = config or NeuralConfig()
+        c = self.config
+        if c.device == "cuda" and not torch.cuda.is_available():
+            from autopath_data.errors import ConfigError
+
+            raise ConfigError("device", "'cuda' requested but torch.cuda.is_available() is False")
+        use_cuda = c.device == "cuda" or (c.device == "auto" and torch.cuda.is_available())
+        self.device = torch.device("cuda" if use_cuda else "cpu")
+        self._fields: dict[str, _Field] = {}
+
+    # ---------------------------------------------------------------- model
+    def cache_path(self, world: World, footprint: Footprint) -> Path:
+        root = Path(self.config.cache_dir).expanduser() if self.config.cache_dir else default_cache_dir()
+        fp = hashlib.sha256(json.dumps(dataclasses.asdict(footprint), sort_keys=True).encode()).hexdigest()[:8]
+        return root / f"{world.content_hash}-{fp}-{self.config.training_key()}.pt"
+
+    def _seed(self, world: World, footprint: Footprint) -> int:
+        h = hashlib.sha256(f"{self.config.seed}:{world.content_hash}:{footprint}".encode())
+        return int.from_bytes(h.digest()[:4], "little")
+
+    def field(self, world: World, footprint: Footprint) -> _Field:
+        """The world's trained field: from memory, the disk cache, or by training now."""
+        key = f"{world.content_hash}:{footprint}"
+        if key in self._fields:
+            return self._fields[key]
+        c = self.config
+        lo = np.asarray(world.bounds[:2], dtype=np.float64)
+        scale = float(max(world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]))
+        r = footprint.circumscribed_radius
+        clear = world.sdf.astype(np.float64) - r
+        sm = c.speed
+        speed_grid = np.clip(clear, sm.d_min, sm.d_max) / sm.d_max  # unit-box speed, 1 when free
+        clear_fn = GridSpeed(clear / scale, world.origin, world.resolution, scale, self.device)
+        speed_fn = GridSpeed(speed_grid, world.origin, world.resolution, scale, self.device)
+        seed = self._seed(world, footprint)
+        model = TimeFieldNet(c.frequencies, c.fourier_scale, c.width, c.layers, c.activation,
+                             c.smooth_beta, seed).to(self.device)
+        path = self.cache_path(world, footprint)
+        trained = False
+        if c.cache and path.exists():
+            blob = torch.load(path, map_location=self.device, weights_only=True)
+            model.load_state_dict(blob["state"])
+            result = TrainResult(float(blob["train_seconds"]), float(blob["final_loss"]))
+        else:
+            result = self._train(world, model, r, scale, lo, clear_fn, speed_fn, seed)
+            trained = True
+            if c.cache:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = path.with_suffix(f".tmp{os.getpid()}")
+                torch.save({"state": model.state_dict(), "train_seconds": result.seconds,
+                            "final_loss": result.final_loss, "losses": result.losses}, tmp)
+                os.replace(tmp, path)
+        model.eval()
+        for p in model.parameters():
+            p.requires_grad_(False)
+        margin = (r + 1e-6) / scale
+        ext = np.array([world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]]) / scale
+        box_lo = torch.full((2,), margin, dtype=torch.float32, device=self.device)
+        box_hi = torch.as_tensor(ext - margin, dtype=torch.float32, device=self.device)
+        fld = _Field(model, lo, scale, clear_fn, speed_fn, result.seconds, trained, result.final_loss,
+                     box_lo, box_hi)
+        self._fields[key] = fld
+        return fld
+
+    def _train(self, world, model, radius, scale, lo, clear_fn, speed_fn, seed) -> TrainResult:
+        c = self.config
+        gen = torch.Generator().manual_seed(seed + 1)
+        rng = np.random.default_rng(seed)
+        w, h = world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]
+        n_pool = 200_000
+        pts = rng.uniform([0, 0], [w, h], size=(n_pool, 2)) + lo
+        d = world.signed_distance(pts) - radius
+        pts_u = (pts - lo) / scale
+        extent = (w / scale, h / scale)
+        sampler = Sampler(d / scale, pts_u, 0.0, c.speed.d_max / scale, extent, self.device, gen)
+        if len(sampler.free) == 0:
+            from autopath_data.errors import WorldError
+
+            raise WorldError("neural solver: the world has no free space for the footprint")
+        s = TrainSettings(
+            steps=c.steps, batch=c.batch, lr=c.lr, weight_decay=c.weight_decay, viscosity=c.viscosity,
+            laplace_h=c.laplace_h, aux_fraction=c.aux_fraction, hinge_weight=c.hinge_weight, hinge_length=c.hinge_length,
+            alpha_start=c.alpha_start, alpha_ramp=c.alpha_ramp, band_fraction=c.band_fraction,
+            near_goal_fraction=c.near_goal_fraction, near_goal_radius=c.near_goal_radius,
+            epoch_steps=c.epoch_steps, reload_factor=c.reload_factor,
+            reload_lr_factor=c.reload_lr_factor, lr_final_factor=c.lr_final_factor,
+            max_seconds=c.max_train_seconds,
+        )
+        model.train()
+        return train_field(model, sampler, speed_fn, s, gen, clear_fn)
+
+    # ---------------------------------------------------------------- paths
+    def _descend(self, fld: _Field, us: np.ndarray, ug: np.ndarray):
+        """Bidirectional descent from unit-box ends [N, 2]; returns (paths_u list, met [N], iters [N])."""
+        c = self.config
+        dev = self.device
+        step = min(c.step, c.max_step_m / fld.scale)
+        meet = c.meet * step
+        out_paths: list[np.ndarray] = []
+        met_all, it_all = [], []
+        for s0 in range(0, len(us), c.batch_queries):
+            a = torch.as_tensor(us[s0 : s0 + c.batch_queries], dtype=torch.float32, device=dev)
+            b = torch.as_tensor(ug[s0 : s0 + c.batch_queries], dtype=torch.float32, device=dev)
+            n = len(a)
+            ha, hb = [a.clone()], [b.clone()]
+            active = torch.ones(n, dtype=torch.bool, device=dev)
+            met_at = torch.full((n,), -1, dtype=torch.long, device=dev)
+            done0 = _norm(a - b) < meet
+            met_at[done0] = 0
+            active &= ~done0
+            for k in range(1, c.max_steps + 1):
+                if not bool(active.any()):
+                    break
+                idx = active.nonzero()[:, 0]
+                xa = a[idx].clone().requires_grad_(True)
+                xb = b[idx].clone().requires_grad_(True)
+                with torch.enable_grad():
+                    t = fld.model.time(xa, xb)
+                    ga, gb = torch.autograd.grad(t.sum(), [xa, xb])
+                na = _move(xa.detach(), ga, fld, step, c.min_step_fraction)
+                nb = _move(xb.detach(), gb, fld, step, c.min_step_fraction)
+                a = a.index_put((idx,), na)
+                b = b.index_put((idx,), nb)
+                ha.append(a.clone())
+                hb.append(b.clone())
+                now = _norm(na - nb) < meet
+                met_at[idx[now]] = k
+                active[idx[now]] = False
+            ha_np = torch.stack(ha).cpu().numpy().astype(np.float64)
+            hb_np = torch.stack(hb).cpu().numpy().astype(np.float64)
+            m = met_at.cpu().numpy()
+            last = len(ha) - 1
+            for i in range(n):
+                k = m[i] if m[i] >= 0 else last
+                out_paths.append(np.concatenate([ha_np[: k + 1, i], hb_np[k::-1, i]], 0))
+            met_all.append(m >= 0)
+            it_all.append(np.where(m >= 0, m, last))
+        return out_paths, np.concatenate(met_all), np.concatenate(it_all)
+
+    def _collision(self, world: World, footprint: Footprint, path: np.ndarray) -> tuple[float, int, np.ndarray]:
+        """(min clearance m, index of the first colliding sample or -1, samples) along a path."""
+        p = resample_by_spacing(path, self.config.check_spacing)
+        clr = footprint.clearance(world, _poses(p))
+        inside = world.in_bounds(p, margin=footprint.circumscribed_radius)
+        bad = np.nonzero((clr < 0) | ~inside)[0]
+        return float(clr.min()), int(bad[0]) if len(bad) else -1, p
+
+    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch:
+        """Plan N queries ``starts[N, 2]`` -> ``goals[N, 2]`` (m, world frame)."""
+        t0 = time.perf_counter()
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        if starts.shape != goals.shape:
+            from autopath_data.errors import ConfigError
+
+            raise ConfigError("goals", f"shape {goals.shape} does not match starts {starts.shape}")
+        n = len(starts)
+        out = PlanBatch.empty(self.name, n)
+        if n == 0:
+            return out
+        with _torch_threads(self.config.threads):
+            fld = self.field(world, footprint)
+            t1 = time.perf_counter()
+            self._plan_into(world, footprint, fld, starts, goals, out)
+        elapsed = time.perf_counter() - t1
+        out.seconds[:] = elapsed / n
+        out.extra.update(train_seconds=fld.train_seconds, trained=fld.trained,
+                         final_loss=fld.final_loss, plan_seconds=elapsed,
+                         total_seconds=time.perf_counter() - t0)
+        return out
+
+    def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch) -> None:
+        c = self.config
+        sm = c.speed
+        us, ug = (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
+        rr = footprint.circumscribed_radius
+        bad_ends = (footprint.clearance(world, starts) < 0) | ~world.in_bounds(starts, rr)
+        bad_ends |= (footprint.clearance(world, goals) < 0) | ~world.in_bounds(goals, rr)
+        paths_u, met, iters = self._descend(fld, us, ug)
+        repair: list[int] = []
+        for i in range(len(starts)):
+            out.iterations[i] = iters[i]
+            if bad_ends[i]:
+                out.status[i], out.reason[i] = "invalid_query", "start or goal is not free for the footprint"
+                continue
+            if not met[i]:
+                out.status[i] = "not_converged"
+                out.reason[i] = f"the two ends did not meet within {c.max_steps} steps"
+                continue
+            path = _to_world(paths_u[i], fld, starts[i], goals[i])
+            clr, first, _ = self._collision(world, footprint, path)
+            if first >= 0:
+                repair.append(i)
+                out.status[i] = "collision"
+                out.reason[i] = "the descended path collides and jump-point repair found no free path"
+                continue
+            self._accept(out, i, path, clr, world, footprint, sm)
+        if repair and c.repair_vias:
+            self._repair(world, footprint, fld, starts, goals, paths_u, repair, out)
+
+    def _accept(self, out, i, path, clr, world, footprint, sm) -> None:
+        out.paths[i] = path
+        out.status[i], out.reason[i] = OK, ""
+        out.cost[i] = sm.path_cost(world, footprint, path)
+        out.length[i] = path_length(path)
+        out.min_clearance[i] = clr
+
+    def _repair(self, world, footprint, fld, starts, goals, paths_u, todo, out: PlanBatch) -> None:
+        """PC-Planner jump points: via points near the first collision, both halves replanned."""
+        c = self.config
+        rng = np.random.default_rng(self._seed(world, footprint) + 7)
+        for k in c.repair_vias:
+            if not todo:
+                return
+            vias, owner = [], []
+            for i in todo:
+                path = _to_world(paths_u[i], fld, starts[i], goals[i])
+                _, first, p = self._collision(world, footprint, path)
+                centre = p[max(first, 0)]
+                cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * c.repair_radius * fld.scale
+                ok = world.in_bounds(cand, footprint.circumscribed_radius) & (footprint.clearance(world, cand) > c.speed.d_min)
+                cand = cand[ok][:k]
+                vias.append(cand)
+                owner += [i] * len(cand)
+            if not owner:
+                continue
+            v = np.concatenate(vias, 0)
+            own = np.asarray(owner)
+            vu = (v - fld.lo) / fld.scale
+            su = (starts[own] - fld.lo) / fld.scale
+            gu = (goals[own] - fld.lo) / fld.scale
+            first_half, m1, _ = self._descend(fld, su, vu)
+            second_half, m2, _ = self._descend(fld, vu, gu)
+            best: dict[int, tuple[float, np.ndarray, float]] = {}
+            for j, i in enumerate(own):
+                if not (m1[j] and m2[j]):
+                    continue
+                pa = _to_world(first_half[j], fld, starts[i], v[j])
+                pb = _to_world(second_half[j], fld, v[j], goals[i])
+                path = np.concatenate([pa, pb[1:]], 0)
+                clr, first, _ = self._collision(world, footprint, path)
+                if first >= 0:
+                    continue
+                cost = c.speed.path_cost(world, footprint, path)
+                if i not in best or cost < best[i][0]:
+                    best[i] = (cost, path, clr)
+            for i, (_, path, clr) in best.items():
+                self._accept(out, i, path, clr, world, footprint, c.speed)
+                out.reason[i] = f"repaired with a jump point ({k} candidates)"
+            todo = [i for i in todo if i not in best]
+
+
+def _norm(x: torch.Tensor) -> torch.Tensor:
+    return torch.sqrt((x**2).sum(-1))
+
+
+def _move(x: torch.Tensor, g: torch.Tensor, fld: _Field, step: float, floor: float) -> torch.Tensor:
+    """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step],
+    kept inside the bounds shrunk by the footprint radius."""
+    s = fld.speed(x)
+    d = (s * s)[:, None] * g
+    ln = _norm(d)
+    target = ln.clamp(min=floor, max=1.0) * step
+    nx = x - d * (target / ln.clamp_min(1e-12))[:, None]
+    return torch.maximum(torch.minimum(nx, fld.box_hi), fld.box_lo)
+
+
+def _poses(p: np.ndarray) -> np.ndarray:
+    d = np.diff(p, axis=0, append=p[-1:] + (p[-1:] - p[-2:-1] if len(p) > 1 else 0))
+    return np.concatenate([p, np.arctan2(d[:, 1], d[:, 0])[:, None]], 1)
+
+
+def _to_world(pu: np.ndarray, fld: _Field, start: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Unit-box path to metres, with the exact start and goal as its ends."""
+    p = pu * fld.scale + fld.lo
+    p[0], p[-1] = start, goal
+    return p

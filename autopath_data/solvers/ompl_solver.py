@@ -1,0 +1,241 @@
+"""OMPL 2.x sampling-based fallback solver on R^2 (the robot centre), with the SDF as validity.
+
+The state space is ``RealVectorStateSpace(2)`` bounded by the world bounds shrunk by the
+footprint's circumscribed radius; a state is valid where the world SDF (bilinear, m) is at
+least that radius plus ``margin`` (conservative for a box, whose yaw is not planned).
+Objectives: ``travel_time`` (the integral of ds / S under the shared SpeedModel) or
+``length_clearance`` (the integral of 1 + clearance_weight / max(clearance, 0.01 m)).
+Units: metres, seconds, world frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from autopath_data.config import check
+from autopath_data.solvers.base import OK, PlanBatch, SpeedModel
+from autopath_data.solvers.fmm import path_metrics
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+NAME = "ompl"
+# PRM / PRMstar / LazyPRM grow their roadmap in a second thread that calls the Python
+# validity checker and deadlock on the GIL; FMT / BFMT need a sample count, not a time budget.
+PLANNERS = ("RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "SORRTstar", "AORRTC", "KPIECE1")
+_SEEDED: list[int] = []
+
+
+@dataclass(frozen=True)
+class OmplConfig:
+    """OMPL settings. ``time_budget`` / ``simplify_budget``: s per query. ``resolution``: motion
+    check step as a fraction of the space extent, capped at half a grid cell. ``seed``: OMPL's
+    global RNG seed, applied once per process (OMPL allows no reseeding)."""
+
+    planner: Literal["RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "SORRTstar", "AORRTC", "KPIECE1"] = "RRTConnect"
+    objective: Literal["travel_time", "length_clearance"] = "travel_time"
+    time_budget: float = 1.0
+    simplify: bool = True
+    simplify_budget: float = 0.1
+    smooth: bool = False
+    resolution: float = 0.005
+    margin: float = 0.01
+    clearance_weight: float = 0.05
+    cost_step: float = 0.05
+    speed: SpeedModel = field(default_factory=SpeedModel)
+    seed: int = 0
+    log_level: Literal["error", "warn", "info"] = "error"
+
+    def __post_init__(self) -> None:
+        check(self.planner in PLANNERS, "planner", f"must be one of {list(PLANNERS)}, got {self.planner!r}")
+        check(self.objective in ("travel_time", "length_clearance"), "objective",
+              f"must be 'travel_time' or 'length_clearance', got {self.objective!r}")
+        check(self.time_budget > 0, "time_budget", f"must be > 0 s, got {self.time_budget}")
+        check(self.simplify_budget >= 0, "simplify_budget", f"must be >= 0 s, got {self.simplify_budget}")
+        check(0 < self.resolution <= 0.1, "resolution", f"must be in (0, 0.1], got {self.resolution}")
+        check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
+        check(self.clearance_weight >= 0, "clearance_weight", f"must be >= 0 m, got {self.clearance_weight}")
+        check(self.cost_step > 0, "cost_step", f"must be > 0 m, got {self.cost_step}")
+        check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
+
+
+class _ScalarSdf:
+    """Bilinear SDF for single points in plain Python (the validity checker's hot path)."""
+
+    def __init__(self, world: World):
+        self.x0, self.y0 = world.bounds[0], world.bounds[1]
+        self.inv = 1.0 / world.resolution
+        self.nx, self.ny = world.nx, world.ny
+        self.g = world.sdf.astype(np.float64).ravel().tolist()
+
+    def __call__(self, x: float, y: float) -> float:
+        fx = min(max((x - self.x0) * self.inv, 0.0), self.nx - 1.000001)
+        fy = min(max((y - self.y0) * self.inv, 0.0), self.ny - 1.000001)
+        i, j = int(fx), int(fy)
+        tx, ty = fx - i, fy - j
+        b = j * self.nx + i
+        g = self.g
+        v0 = g[b] + (g[b + 1] - g[b]) * tx
+        v1 = g[b + self.nx] + (g[b + self.nx + 1] - g[b + self.nx]) * tx
+        return v0 + (v1 - v0) * ty
+
+
+def _import_ompl():
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    return ob, og, ou
+
+
+def _make_objective(ob, si, cfg: OmplConfig, sdf: _ScalarSdf, radius: float):
+    """A Python OptimizationObjective (motionCost/stateCost; the StateCostIntegral hook is dead)."""
+    sp = cfg.speed
+    step = cfg.cost_step
+    if cfg.objective == "travel_time":
+        lo, hi, scale = sp.d_min, sp.d_max, sp.v_max / sp.d_max
+        uniform = sp.uniform
+
+        def slowness(x: float, y: float) -> float:
+            if uniform:
+                return 1.0 / sp.v_max
+            return 1.0 / (scale * min(max(sdf(x, y) - radius, lo), hi))
+
+        floor = 1.0 / sp.v_max
+    else:
+        w = cfg.clearance_weight
+
+        def slowness(x: float, y: float) -> float:
+            return 1.0 + w / max(sdf(x, y) - radius, 0.01)
+
+        floor = 1.0
+
+    class _Objective(ob.OptimizationObjective):
+        def stateCost(self, s):  # noqa: N802 (OMPL API)
+            return ob.Cost(slowness(s[0], s[1]))
+
+        def motionCost(self, s1, s2):  # noqa: N802
+            x1, y1, x2, y2 = s1[0], s1[1], s2[0], s2[1]
+            length = math.hypot(x2 - x1, y2 - y1)
+            n = int(length / step) + 1
+            tot = 0.0
+            for k in range(n):
+                t = (k + 0.5) / n
+                tot += slowness(x1 + (x2 - x1) * t, y1 + (y2 - y1) * t)
+            return ob.Cost(length * tot / n)
+
+        def motionCostHeuristic(self, s1, s2):  # noqa: N802 (admissible: the fastest speed)
+            return ob.Cost(floor * math.hypot(s2[0] - s1[0], s2[1] - s1[1]))
+
+    return _Objective(si)
+
+
+class OmplSolver:
+    """OMPL fallback: one planning problem per query, each with ``time_budget`` seconds."""
+
+    name = NAME
+
+    def __init__(self, config: OmplConfig | None = None):
+        self.config = config or OmplConfig()
+
+    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch:
+        """Plan N queries (starts/goals [N, 2], m) one by one."""
+        cfg = self.config
+        ob, og, ou = _import_ompl()
+        level = {"error": ou.LogLevel.LOG_ERROR, "warn": ou.LogLevel.LOG_WARN, "info": ou.LogLevel.LOG_INFO}
+        ou.setLogLevel(level[cfg.log_level])
+        if not _SEEDED:
+            ou.RNG.setSeed(cfg.seed)
+            _SEEDED.append(cfg.seed)
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        n = len(starts)
+        batch = PlanBatch.empty(NAME, n)
+        if n == 0:
+            return batch
+        r = footprint.circumscribed_radius
+        need = r + cfg.margin
+        x0, y0, x1, y1 = world.bounds
+        if x1 - x0 <= 2 * r or y1 - y0 <= 2 * r:
+            for q in range(n):
+                batch.status[q], batch.reason[q] = "unreachable", "world narrower than the footprint"
+            return batch
+        sdf = _ScalarSdf(world)
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        bounds.setLow(0, x0 + r)
+        bounds.setHigh(0, x1 - r)
+        bounds.setLow(1, y0 + r)
+        bounds.setHigh(1, y1 - r)
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+
+        def valid(s) -> bool:
+            return sdf(s[0], s[1]) >= need
+
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        extent = math.hypot(x1 - x0 - 2 * r, y1 - y0 - 2 * r)
+        si.setStateValidityCheckingResolution(min(cfg.resolution, 0.5 * world.resolution / extent))
+        objective = _make_objective(ob, si, cfg, sdf, r)
+        ss.setOptimizationObjective(objective)
+        ss.setPlanner(getattr(og, cfg.planner)(si))
+        inb = world.in_bounds(starts, r), world.in_bounds(goals, r)
+        paths: list[np.ndarray] = []
+        solved: list[int] = []
+        for q in range(n):
+            t0 = time.perf_counter()
+            (sx, sy), (gx, gy) = starts[q], goals[q]
+            why = ""
+            if not inb[1][q]:
+                why = f"goal outside the bounds shrunk by {r:.3f} m"
+            elif sdf(gx, gy) < need:
+                why = f"goal not free: SDF {sdf(gx, gy):.3f} m < required {need:.3f} m"
+            elif not inb[0][q]:
+                why = f"start outside the bounds shrunk by {r:.3f} m"
+            elif sdf(sx, sy) < need:
+                why = f"start not free: SDF {sdf(sx, sy):.3f} m < required {need:.3f} m"
+            if why:
+                batch.status[q], batch.reason[q] = "unreachable", why
+                batch.seconds[q] = time.perf_counter() - t0
+                continue
+            ss.clear()
+            a, b = space.allocState(), space.allocState()
+            a[0], a[1], b[0], b[1] = sx, sy, gx, gy
+            ss.setStartAndGoalStates(a, b)
+            status = ss.solve(cfg.time_budget)
+            if not ss.haveExactSolutionPath():
+                batch.status[q] = "timeout"
+                batch.reason[q] = f"{cfg.planner}: no exact solution in {cfg.time_budget:g} s ({status.asString()})"
+                batch.seconds[q] = time.perf_counter() - t0
+                continue
+            if cfg.simplify and cfg.simplify_budget > 0:
+                ss.simplifySolution(cfg.simplify_budget)
+            path = ss.getSolutionPath()
+            if cfg.smooth:
+                ss.getPathSimplifier().smoothBSpline(path, 3)
+            m = path.getStateCount()
+            p = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(m)], dtype=np.float64)
+            p[0] = starts[q]
+            if np.linalg.norm(p[-1] - goals[q]) <= 1e-6:
+                p[-1] = goals[q]
+            else:
+                p = np.concatenate([p, goals[q][None]])
+            paths.append(p)
+            solved.append(q)
+            batch.paths[q] = p
+            batch.status[q] = OK
+            batch.iterations[q] = m
+            batch.seconds[q] = time.perf_counter() - t0
+        if solved:
+            cost, length, clear = path_metrics(world, footprint, cfg.speed, paths)
+            # Whatever the planning objective, the stored cost is the travel time under the
+            # shared speed model, so costs compare across solvers.
+            idx = np.asarray(solved)
+            batch.cost[idx], batch.length[idx], batch.min_clearance[idx] = cost, length, clear
+        batch.extra["planner"] = cfg.planner
+        return batch

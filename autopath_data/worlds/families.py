@@ -1,0 +1,554 @@
+"""World families: procedural generators and importers, each deterministic from (params, seed).
+
+``make_world(family, params, seed, resolution)`` validates ``params`` into the family's frozen
+config dataclass (unknown keys, wrong types and out-of-range values raise
+:class:`ConfigError` naming ``world.params.<key>``) and builds a :class:`World`. Every random
+draw comes from ``np.random.default_rng(SeedSequence([seed, attempt]))``. Procedural worlds
+span ``[0, size] x [0, size]`` m; walls are boxes (the bounds are not obstacles).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from autopath_data.config import build, check, to_dict
+from autopath_data.errors import ConfigError, WorldError
+from autopath_data.worlds import barn, rosmap
+from autopath_data.worlds.primitives import box_sdf, circle_sdf
+from autopath_data.worlds.world import DEFAULT_RESOLUTION, World
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def family_rng(seed: int, attempt: int = 0) -> np.random.Generator:
+    """The generator for try ``attempt`` of world ``seed`` (independent streams per attempt)."""
+    return np.random.default_rng(np.random.SeedSequence([int(seed), int(attempt)]))
+
+
+def border_walls(xmin: float, ymin: float, xmax: float, ymax: float, t: float) -> np.ndarray:
+    """Four wall boxes [4, 5] of thickness ``t`` m lying inside the rectangle's edge."""
+    w, h = xmax - xmin, ymax - ymin
+    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+    return np.array(
+        [
+            [cx, ymin + t / 2, w, t, 0.0],
+            [cx, ymax - t / 2, w, t, 0.0],
+            [xmin + t / 2, cy, t, h, 0.0],
+            [xmax - t / 2, cy, t, h, 0.0],
+        ]
+    )
+
+
+def grid_to_boxes(occ: np.ndarray, origin: tuple[float, float], cell: float) -> np.ndarray:
+    """Axis-aligned boxes [K, 5] covering the True cells of ``occ[ny, nx]`` (row = y).
+
+    Cell ``[j, i]`` spans ``origin + (i, j) * cell`` to ``origin + (i + 1, j + 1) * cell``.
+    Runs along each row are merged, then identical runs of consecutive rows, so a blob
+    becomes a few rectangles (fewer primitives make the SDF build faster).
+    """
+    occ = np.asarray(occ, dtype=bool)
+    ny, nx = occ.shape
+    pad = np.zeros((ny, nx + 2), dtype=np.int8)
+    pad[:, 1:-1] = occ
+    d = np.diff(pad, axis=1)
+    rows_s, cols_s = np.nonzero(d == 1)
+    _, cols_e = np.nonzero(d == -1)
+    rects: list[tuple[int, int, int, int]] = []  # (i0, i1, j0, j1) half-open
+    active: dict[tuple[int, int], int] = {}
+    bounds = np.searchsorted(rows_s, np.arange(ny + 1))
+    for j in range(ny + 1):
+        runs = set()
+        if j < ny:
+            a, b = bounds[j], bounds[j + 1]
+            runs = set(zip(cols_s[a:b].tolist(), cols_e[a:b].tolist(), strict=True))
+        for key in list(active):
+            if key not in runs:
+                rects.append((key[0], key[1], active.pop(key), j))
+        for key in runs:
+            active.setdefault(key, j)
+    if not rects:
+        return np.zeros((0, 5))
+    r = np.asarray(sorted(rects, key=lambda q: (q[2], q[0])), dtype=np.float64)
+    x0, y0 = origin
+    return np.stack(
+        [
+            x0 + 0.5 * (r[:, 0] + r[:, 1]) * cell,
+            y0 + 0.5 * (r[:, 2] + r[:, 3]) * cell,
+            (r[:, 1] - r[:, 0]) * cell,
+            (r[:, 3] - r[:, 2]) * cell,
+            np.zeros(len(r)),
+        ],
+        1,
+    )
+
+
+def footprint_free_components(occ: np.ndarray, cell: float, radius: float) -> np.ndarray:
+    """4-connected labels [ny, nx] of cells where a disc of ``radius`` m fits (0 = not free).
+
+    A cell is free when the distance from its centre to the nearest occupied cell's edge
+    (centre distance minus half a cell, conservative) is at least ``radius``.
+    """
+    if not occ.any():
+        labels = np.ones(occ.shape, dtype=np.int32)
+        return labels
+    dist = ndimage.distance_transform_edt(~occ) * cell - 0.5 * cell
+    labels, _ = ndimage.label(dist >= radius)
+    return labels.astype(np.int32)
+
+
+def connected_fraction(labels: np.ndarray) -> tuple[float, int]:
+    """(share of free cells in the largest component, number of free cells)."""
+    counts = np.bincount(labels.ravel())[1:]
+    total = int(counts.sum())
+    return (float(counts.max()) / total if total else 0.0), total
+
+
+def _check_size(size: float) -> None:
+    check(size > 0 and np.isfinite(size), "size", f"must be > 0 m, got {size}")
+
+
+def _check_range(lo: float, hi: float, name_lo: str, name_hi: str) -> None:
+    check(lo > 0, name_lo, f"must be > 0, got {lo}")
+    check(hi >= lo, name_hi, f"must be >= {name_lo} ({lo}), got {hi}")
+
+
+# ------------------------------------------------------------------------ random_dense
+
+_RASTER = 0.05  # m, coverage / connectivity raster of the procedural families
+
+
+@dataclass(frozen=True)
+class RandomDenseConfig:
+    """The paper's "random dense static" scene: random circles and yawed boxes (metres).
+
+    Obstacles are added until their union covers ``density`` of the area inside the walls
+    (measured on a 0.05 m raster) or ``max_obstacles`` is reached. A layout is kept when the
+    largest free component for a disc of ``robot_radius`` m holds at least ``min_connected``
+    of the free space; otherwise the next attempt's seed is tried, up to ``max_tries``.
+    """
+
+    size: float = 10.0
+    density: float = 0.2
+    circle_fraction: float = 0.5
+    radius_min: float = 0.1
+    radius_max: float = 0.35
+    side_min: float = 0.2
+    side_max: float = 0.7
+    walls: bool = True
+    wall_thickness: float = 0.1
+    max_obstacles: int = 1000
+    robot_radius: float = 0.2
+    min_connected: float = 0.9
+    max_tries: int = 50
+
+    def __post_init__(self) -> None:
+        _check_size(self.size)
+        check(0.0 <= self.density <= 0.6, "density", f"must be in [0, 0.6], got {self.density}")
+        check(0.0 <= self.circle_fraction <= 1.0, "circle_fraction", "must be in [0, 1]")
+        _check_range(self.radius_min, self.radius_max, "radius_min", "radius_max")
+        _check_range(self.side_min, self.side_max, "side_min", "side_max")
+        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(self.max_obstacles >= 0, "max_obstacles", "must be >= 0")
+        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
+        check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
+        check(self.max_tries >= 1, "max_tries", "must be >= 1")
+
+
+def _random_dense_layout(cfg: RandomDenseConfig, rng: np.random.Generator):
+    """Circles [K, 3], boxes [K, 5] and the 0.05 m coverage raster of one draw."""
+    s = cfg.size
+    t = cfg.wall_thickness if cfg.walls else 0.0
+    n = max(int(np.ceil((s - 2 * t) / _RASTER)), 1)
+    cov = np.zeros((n, n), dtype=bool)
+    cc = t + (np.arange(n) + 0.5) * _RASTER
+    target = cfg.density * cov.size
+    circles, boxes = [], []
+    covered = 0
+    for _ in range(cfg.max_obstacles):
+        if covered >= target:
+            break
+        x, y = rng.uniform(t, s - t, 2)
+        if rng.random() < cfg.circle_fraction:
+            r = rng.uniform(cfg.radius_min, cfg.radius_max)
+            prim, ext = np.array([x, y, r]), r
+        else:
+            ln, wd = rng.uniform(cfg.side_min, cfg.side_max, 2)
+            prim, ext = np.array([x, y, ln, wd, rng.uniform(0, np.pi)]), 0.5 * np.hypot(ln, wd)
+        i0, i1 = np.searchsorted(cc, [x - ext, x + ext])
+        j0, j1 = np.searchsorted(cc, [y - ext, y + ext])
+        gx, gy = np.meshgrid(cc[i0:i1], cc[j0:j1])
+        pts = np.stack([gx.ravel(), gy.ravel()], 1)
+        d = circle_sdf(pts, prim) if len(prim) == 3 else box_sdf(pts, prim)
+        win = cov[j0:j1, i0:i1]
+        new = (d.reshape(gx.shape) <= 0) & ~win
+        covered += int(new.sum())
+        win |= new
+        (circles if len(prim) == 3 else boxes).append(prim)
+    return np.array(circles).reshape(-1, 3), np.array(boxes).reshape(-1, 5), cov
+
+
+def _build_random_dense(cfg: RandomDenseConfig, seed: int, resolution: float) -> World:
+    best = 0.0
+    for attempt in range(cfg.max_tries):
+        circles, boxes, cov = _random_dense_layout(cfg, family_rng(seed, attempt))
+        if cfg.walls:
+            cov = np.pad(cov, 1, constant_values=True)
+        frac, total = connected_fraction(footprint_free_components(cov, _RASTER, cfg.robot_radius))
+        best = max(best, frac)
+        if total and frac >= cfg.min_connected:
+            s = cfg.size
+            walls = border_walls(0, 0, s, s, cfg.wall_thickness) if cfg.walls else np.zeros((0, 5))
+            return World(
+                (0.0, 0.0, s, s),
+                circles=circles,
+                boxes=np.concatenate([walls, boxes]),
+                resolution=resolution,
+            )
+    raise WorldError(
+        f"random_dense: no layout with free space connected for a {cfg.robot_radius} m disc in "
+        f"{cfg.max_tries} tries (seed {seed}, best largest-component share {best:.3f}); "
+        "lower density or min_connected"
+    )
+
+
+# -------------------------------------------------------------------------------- rects
+
+
+@dataclass(frozen=True)
+class RectsConfig:
+    """PC-Planner 2D: ``n`` axis-aligned rectangles, sides U(size*side_min_frac,
+    size*side_max_frac), at least ``min_gap`` m apart (and from the walls); border walls.
+    ``min_gap`` None means 0.1 * size (PC-Planner's 0.1 in the unit box)."""
+
+    size: float = 10.0
+    n: int = 10
+    side_min_frac: float = 0.05
+    side_max_frac: float = 0.2
+    min_gap: float | None = None
+    walls: bool = True
+    wall_thickness: float = 0.1
+    max_tries: int = 20000
+
+    def __post_init__(self) -> None:
+        _check_size(self.size)
+        check(self.n >= 0, "n", f"must be >= 0, got {self.n}")
+        _check_range(self.side_min_frac, self.side_max_frac, "side_min_frac", "side_max_frac")
+        check(self.side_max_frac < 1.0, "side_max_frac", "must be < 1")
+        check(self.min_gap is None or self.min_gap >= 0, "min_gap", f"must be >= 0 m, got {self.min_gap}")
+        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(self.max_tries >= 1, "max_tries", "must be >= 1")
+
+
+def _place_rects(cfg: RectsConfig, rng: np.random.Generator, gap: float, tries: int):
+    """Rectangles [n, 4] (x0, y0, x1, y1) by rejection sampling, or None when jammed."""
+    s = cfg.size
+    t = cfg.wall_thickness if cfg.walls else 0.0
+    lo, hi = t + (gap if cfg.walls else 0.0), s - t - (gap if cfg.walls else 0.0)
+    wh = rng.uniform(cfg.side_min_frac * s, cfg.side_max_frac * s, (tries, 2))
+    u = rng.random((tries, 2))
+    placed: list[tuple[float, float, float, float]] = []
+    for (w, h), (ux, uy) in zip(wh.tolist(), u.tolist(), strict=True):
+        if len(placed) == cfg.n:
+            break
+        if hi - lo < max(w, h):
+            continue
+        x0 = lo + ux * (hi - lo - w)
+        y0 = lo + uy * (hi - lo - h)
+        x1, y1 = x0 + w, y0 + h
+        if all(
+            x0 >= p[2] + gap or x1 <= p[0] - gap or y0 >= p[3] + gap or y1 <= p[1] - gap
+            for p in placed
+        ):
+            placed.append((x0, y0, x1, y1))
+    return np.array(placed).reshape(-1, 4) if len(placed) == cfg.n else None
+
+
+def _build_rects(cfg: RectsConfig, seed: int, resolution: float) -> World:
+    s = cfg.size
+    gap = 0.1 * s if cfg.min_gap is None else cfg.min_gap
+    # A jammed layout restarts from a fresh attempt seed rather than retrying forever.
+    per_attempt = max(50 * cfg.n, 200)
+    placed = None
+    for attempt in range(max(cfg.max_tries // per_attempt, 1)):
+        placed = _place_rects(cfg, family_rng(seed, attempt), gap, per_attempt)
+        if placed is not None:
+            break
+    if placed is None:
+        raise WorldError(
+            f"rects: cannot place {cfg.n} rectangles {gap} m apart in {cfg.max_tries} tries "
+            f"(seed {seed}); lower n, min_gap or side_max_frac"
+        )
+    boxes = np.stack(
+        [
+            0.5 * (placed[:, 0] + placed[:, 2]),
+            0.5 * (placed[:, 1] + placed[:, 3]),
+            placed[:, 2] - placed[:, 0],
+            placed[:, 3] - placed[:, 1],
+            np.zeros(len(placed)),
+        ],
+        1,
+    )
+    walls = border_walls(0, 0, s, s, cfg.wall_thickness) if cfg.walls else np.zeros((0, 5))
+    return World((0.0, 0.0, s, s), boxes=np.concatenate([walls, boxes]), resolution=resolution)
+
+
+# ----------------------------------------------------------------------------- cellular
+
+
+@dataclass(frozen=True)
+class CellularConfig:
+    """BARN-style cellular automaton on a grid of about ``cell`` m squares (the cell is
+    adjusted to ``size / round(size / cell)`` so the grid spans the world exactly).
+
+    Initial fill ~ U(fill_min, fill_max), then U{smooth_min..smooth_max} passes of: a cell
+    becomes filled with >= ``fill_threshold`` of its 8 neighbours filled, empty with
+    <= ``clear_threshold`` (BARN's rule; with ``walls`` the outer ring is filled and counts).
+    A map is kept only when the largest free component for a disc of ``robot_radius`` m
+    holds at least ``min_connected`` of the free cells; otherwise the next attempt's seed is
+    tried, up to ``max_tries``.
+    """
+
+    size: float = 10.0
+    cell: float = 0.15
+    fill_min: float = 0.15
+    fill_max: float = 0.30
+    smooth_min: int = 2
+    smooth_max: int = 4
+    fill_threshold: int = 5
+    clear_threshold: int = 1
+    walls: bool = True
+    robot_radius: float = 0.2
+    min_connected: float = 0.99
+    max_tries: int = 50
+
+    def __post_init__(self) -> None:
+        _check_size(self.size)
+        check(self.cell > 0, "cell", f"must be > 0 m, got {self.cell}")
+        check(self.size / self.cell >= 4, "cell", f"must be <= size / 4, got {self.cell}")
+        check(0 <= self.fill_min <= 1, "fill_min", f"must be in [0, 1], got {self.fill_min}")
+        check(self.fill_min <= self.fill_max <= 1, "fill_max", "must be in [fill_min, 1]")
+        check(self.smooth_min >= 0, "smooth_min", f"must be >= 0, got {self.smooth_min}")
+        check(self.smooth_max >= self.smooth_min, "smooth_max", "must be >= smooth_min")
+        check(0 <= self.fill_threshold <= 8, "fill_threshold", "must be in [0, 8]")
+        check(
+            0 <= self.clear_threshold < self.fill_threshold,
+            "clear_threshold",
+            "must be in [0, fill_threshold)",
+        )
+        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
+        check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
+        check(self.max_tries >= 1, "max_tries", "must be >= 1")
+
+
+_KERNEL8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.int16)
+
+
+def ca_step(occ: np.ndarray, fill_threshold: int = 5, clear_threshold: int = 1, walls: bool = True) -> np.ndarray:
+    """One smoothing pass: filled with >= ``fill_threshold`` of 8 neighbours filled, empty with
+    <= ``clear_threshold``, else unchanged; outside the grid counts as filled when ``walls``."""
+    cnt = ndimage.convolve(occ.astype(np.int16), _KERNEL8, mode="constant", cval=int(walls))
+    return np.where(cnt >= fill_threshold, True, np.where(cnt <= clear_threshold, False, occ))
+
+
+def cellular_grid(cfg: CellularConfig, rng: np.random.Generator) -> np.ndarray:
+    """One cellular-automaton occupancy grid [n, n] (bool, row = y) drawn from ``rng``."""
+    n = int(round(cfg.size / cfg.cell))
+    fill = rng.uniform(cfg.fill_min, cfg.fill_max)
+    passes = int(rng.integers(cfg.smooth_min, cfg.smooth_max + 1))
+    occ = rng.random((n, n)) < fill
+    ring = np.zeros((n, n), dtype=bool)
+    ring[[0, -1], :] = True
+    ring[:, [0, -1]] = True
+    if cfg.walls:
+        occ |= ring
+    for _ in range(passes):
+        occ = ca_step(occ, cfg.fill_threshold, cfg.clear_threshold, cfg.walls)
+        if cfg.walls:
+            occ |= ring
+    return occ
+
+
+def _build_cellular(cfg: CellularConfig, seed: int, resolution: float) -> World:
+    # Check connectivity on a sub-cell raster (cheap) before paying for the SDF build.
+    sub = max(int(np.ceil(cfg.cell / 0.05)), 1)
+    best = 0.0
+    for attempt in range(cfg.max_tries):
+        occ = cellular_grid(cfg, family_rng(seed, attempt))
+        fine = np.repeat(np.repeat(occ, sub, 0), sub, 1)
+        cell = cfg.size / occ.shape[0]
+        frac, total = connected_fraction(footprint_free_components(fine, cell / sub, cfg.robot_radius))
+        best = max(best, frac)
+        if total and frac >= cfg.min_connected:
+            boxes = grid_to_boxes(occ, (0.0, 0.0), cfg.size / occ.shape[0])
+            return World((0.0, 0.0, cfg.size, cfg.size), boxes=boxes, resolution=resolution)
+    raise WorldError(
+        f"cellular: no map with free space connected for a {cfg.robot_radius} m disc in "
+        f"{cfg.max_tries} tries (seed {seed}, best largest-component share {best:.3f}); "
+        "lower fill_max or robot_radius"
+    )
+
+
+# -------------------------------------------------------------------------------- rooms
+
+
+@dataclass(frozen=True)
+class RoomsConfig:
+    """Rooms on a jittered ``rows`` x ``cols`` grid, thin walls with door gaps, and an
+    optional corridor (a band ``corridor_width`` m tall between two room rows that every
+    neighbouring room opens onto). Doors form a random spanning tree (every room reachable)
+    plus extra doors with probability ``extra_door_prob``."""
+
+    size: float = 10.0
+    rows: int = 3
+    cols: int = 3
+    wall_thickness: float = 0.1
+    door_width: float = 0.8
+    jitter: float = 0.2
+    corridor: bool = True
+    corridor_width: float = 1.0
+    extra_door_prob: float = 0.3
+    robot_radius: float = 0.2
+
+    def __post_init__(self) -> None:
+        _check_size(self.size)
+        check(self.rows >= 1, "rows", f"must be >= 1, got {self.rows}")
+        check(self.cols >= 1, "cols", f"must be >= 1, got {self.cols}")
+        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
+        check(
+            self.door_width >= 2 * self.robot_radius,
+            "door_width",
+            f"must be >= 2 * robot_radius ({2 * self.robot_radius} m), got {self.door_width}",
+        )
+        check(0 <= self.jitter < 0.5, "jitter", f"must be in [0, 0.5), got {self.jitter}")
+        check(0 <= self.extra_door_prob <= 1, "extra_door_prob", "must be in [0, 1]")
+        check(
+            self.corridor_width >= 2 * self.robot_radius + self.wall_thickness,
+            "corridor_width",
+            "must be >= 2 * robot_radius + wall_thickness",
+        )
+        band = self.size - (self.corridor_width if self.corridor else 0.0)
+        need = self.door_width + 2 * self.wall_thickness + 0.1
+        room = min(band / self.rows, self.size / self.cols) * (1 - 2 * self.jitter)
+        check(room >= need, "size", f"rooms would be {room:.2f} m, too small for doors ({need:.2f} m)")
+
+
+def _splits(rng: np.random.Generator, total: float, n: int, jitter: float) -> np.ndarray:
+    base = np.linspace(0.0, total, n + 1)
+    base[1:-1] += rng.uniform(-jitter, jitter, n - 1) * total / n
+    return base
+
+
+def _build_rooms(cfg: RoomsConfig, seed: int, resolution: float) -> World:
+    rng = family_rng(seed)
+    s, t, door = cfg.size, cfg.wall_thickness, cfg.door_width
+    xb = _splits(rng, s, cfg.cols, cfg.jitter)
+    if cfg.corridor:
+        yr = _splits(rng, s - cfg.corridor_width, cfg.rows, cfg.jitter)
+        k = int(rng.integers(1, cfg.rows)) if cfg.rows >= 2 else int(rng.integers(0, 2))
+        yb = np.concatenate([yr[: k + 1], yr[k:] + cfg.corridor_width])
+        corridor_band = k
+    else:
+        yb = _splits(rng, s, cfg.rows, cfg.jitter)
+        corridor_band = -1
+    nb = len(yb) - 1
+
+    def node(b: int, c: int) -> int:
+        return -1 if b == corridor_band else b * cfg.cols + c
+
+    # Wall segments between neighbouring spaces: (orientation, coord, lo, hi, node_a, node_b).
+    segs = []
+    for b in range(nb):
+        if b == corridor_band:
+            continue
+        for c in range(cfg.cols - 1):
+            segs.append(("v", xb[c + 1], yb[b], yb[b + 1], node(b, c), node(b, c + 1)))
+    for b in range(nb - 1):
+        for c in range(cfg.cols):
+            segs.append(("h", yb[b + 1], xb[c], xb[c + 1], node(b, c), node(b + 1, c)))
+    # Random spanning tree (Kruskal on shuffled edges); the corridor is node -1.
+    parent: dict[int, int] = {}
+
+    def find(a: int) -> int:
+        while parent.setdefault(a, a) != a:
+            a = parent[a]
+        return a
+
+    has_door = np.zeros(len(segs), dtype=bool)
+    for e in rng.permutation(len(segs)):
+        a, b = find(segs[e][4]), find(segs[e][5])
+        if a != b:
+            parent[a] = b
+            has_door[e] = True
+    extra = rng.random(len(segs)) < cfg.extra_door_prob
+    to_corridor = np.array([seg[4] == -1 or seg[5] == -1 for seg in segs], dtype=bool)
+    has_door |= extra | to_corridor
+    door_pos = rng.random(len(segs))
+    boxes = [border_walls(0, 0, s, s, t)]
+    for e, (o, coord, lo, hi, _, _) in enumerate(segs):
+        lo, hi = lo - t / 2, hi + t / 2  # close the corners
+        pieces = [(lo, hi)]
+        if has_door[e]:
+            a, b = lo + t + door / 2 + 0.05, hi - t - door / 2 - 0.05
+            mid = a + door_pos[e] * max(b - a, 0.0)
+            pieces = [(lo, mid - door / 2), (mid + door / 2, hi)]
+        for p0, p1 in pieces:
+            if p1 - p0 <= 1e-9:
+                continue
+            c, ln = 0.5 * (p0 + p1), p1 - p0
+            boxes.append(np.array([[c, coord, ln, t, 0.0]] if o == "h" else [[coord, c, t, ln, 0.0]]))
+    return World((0.0, 0.0, s, s), boxes=np.concatenate(boxes), resolution=resolution)
+
+
+# ------------------------------------------------------------------------------ registry
+
+
+@dataclass(frozen=True)
+class Family:
+    """A registered family: its config class, its builder and a one-line description."""
+
+    config: type
+    builder: Callable[[Any, int, float], World]
+    description: str
+
+
+FAMILIES: dict[str, Family] = {
+    "random_dense": Family(
+        RandomDenseConfig, _build_random_dense, "paper's random dense static: circles and yawed boxes"
+    ),
+    "rects": Family(RectsConfig, _build_rects, "PC-Planner 2D: N axis-aligned rectangles, min gap"),
+    "cellular": Family(CellularConfig, _build_cellular, "BARN-style cellular automaton, connected"),
+    "rooms": Family(RoomsConfig, _build_rooms, "rooms joined by doors, optional corridor"),
+    "barn": Family(barn.BarnConfig, barn.build_barn, "the 300 real BARN worlds (seed = index)"),
+    "rosmap": Family(rosmap.RosMapConfig, rosmap.build_rosmap, "ROS map_server PGM + YAML (params.path)"),
+}
+
+
+def family_config(family: str, params: dict[str, Any] | None = None) -> Any:
+    """The validated config dataclass of ``family`` built from ``params``."""
+    if family not in FAMILIES:
+        raise ConfigError("world.family", f"unknown family {family!r} (known: {', '.join(FAMILIES)})")
+    return build(FAMILIES[family].config, params or {}, field="world.params")
+
+
+def make_world(
+    family: str, params: dict[str, Any] | None, seed: int, resolution: float = DEFAULT_RESOLUTION
+) -> World:
+    """Build the world of ``family`` from ``params`` and ``seed`` (deterministic).
+
+    ``resolution`` (m) is the SDF / occupancy grid spacing. Raises ConfigError for an unknown
+    family, bad params or seed, WorldError when the world cannot be built or loaded.
+    """
+    cfg = family_config(family, params)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError("seed", f"must be an integer >= 0, got {seed!r}")
+    if not (isinstance(resolution, (int, float)) and resolution > 0):
+        raise ConfigError("resolution", f"must be > 0 m, got {resolution!r}")
+    world = FAMILIES[family].builder(cfg, int(seed), float(resolution))
+    world.family, world.seed, world.params = family, int(seed), to_dict(cfg)
+    return world

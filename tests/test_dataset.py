@@ -1,0 +1,263 @@
+"""Dataset store: layout readable by plain zarr, crash safety, concurrency, corruption, reader."""
+
+from __future__ import annotations
+
+import filecmp
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from autopath_data.dataset import (
+    DatasetLayout,
+    DatasetWriter,
+    open_dataset,
+    synthetic_shard,
+    synthetic_worlds,
+    write_synthetic_dataset,
+)
+from autopath_data.dataset.schema import PATH_FIELDS, SAMPLE_FIELDS, array_specs
+from autopath_data.errors import DatasetError
+from autopath_data.inspect.dataset_cmd import validate_dataset
+
+ROOT = Path(__file__).resolve().parents[1]
+LAYOUT = dict(n_shards=3, samples_per_shard=128, paths_per_shard=8, worlds_per_shard=1)
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> str:
+    p = str(tmp_path_factory.mktemp("ds") / "ds.zarr")
+    write_synthetic_dataset(p, **LAYOUT)
+    return p
+
+
+def _run(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                          text=True, timeout=timeout, cwd=ROOT)
+
+
+def _all_arrays(path: str) -> dict[str, np.ndarray]:
+    g = zarr.open_group(path, mode="r")
+    names = [f"samples/{f}" for f in SAMPLE_FIELDS] + [f"paths/{f}" for f in PATH_FIELDS]
+    return {n: np.asarray(g[n][...]) for n in names}
+
+
+def test_plain_zarr_reads_documented_layout(store):
+    specs = {k: v for k, v in array_specs().items() if "{" not in k}
+    code = f"""
+        import json, sys, zarr
+        assert "autopath_data" not in sys.modules
+        g = zarr.open_group({store!r}, mode="r")
+        out = {{}}
+        for name in {sorted(specs)!r}:
+            a = g[name]
+            out[name] = [str(a.dtype), list(a.shape)]
+        out["attrs"] = g.attrs["autopath"]["schema_version"]
+        out["world0_circles"] = list(g["worlds/items/000000/circles"].shape)
+        assert "autopath_data" not in sys.modules
+        print(json.dumps(out))
+    """
+    r = _run(code)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    n, p, w = 3 * 128, 3 * 8, 3
+    sym = {"N": n, "P": p, "W": w, "D": 12, "Gy": 105, "Gx": 105, "K": 64}
+    for name, spec in specs.items():
+        want = [sym[d] if isinstance(d, str) else d for d in spec["shape"]]
+        assert got[name] == [spec["dtype"], want], name
+    assert got["attrs"] == "1.0.0"
+    assert got["world0_circles"] == [3, 3]
+
+
+def test_reader_rows_worlds_and_selection(store):
+    ds = open_dataset(store)
+    lay = DatasetLayout(**LAYOUT)
+    smp, pth = synthetic_shard(lay, 1)
+    assert len(ds) == 384 and ds.n_paths == 24 and ds.n_worlds == 3
+    np.testing.assert_array_equal(ds[128:256]["sdf"], smp["sdf"])
+    np.testing.assert_allclose(ds[130]["rho"], smp["rho"][2])
+    dec = ds.get(slice(128, 130), decode=True)["sdf"]
+    np.testing.assert_allclose(dec, -0.5 + 0.01 * smp["sdf"][:2].astype(np.float64), atol=1e-6)
+    assert dec.dtype == np.float32
+    w = ds.world(2)
+    ref = synthetic_worlds(3)[2]
+    assert w.content_hash == ref.content_hash and w.family == "synthetic" and w.seed == ref.seed
+    np.testing.assert_allclose(ds.worlds.grid(2), ref.sdf, atol=0.0006)
+    sel = ds.select(world=1)
+    assert set(np.unique(ds[:]["world_index"][sel])) == {1}
+    p = int(ds[200]["path_index"])
+    assert 200 in ds.select(path=p)
+    with pytest.raises(IndexError):
+        ds[384]
+
+
+def test_split_by_world_is_disjoint(store):
+    ds = open_dataset(store)
+    tr, va = ds.split_by_world(0.34, seed=3)
+    widx = ds[:]["world_index"]
+    assert len(tr) + len(va) == len(ds) and len(va) > 0
+    assert not set(widx[tr]) & set(widx[va])
+    tr2, va2 = ds.split_by_world(0.34, seed=3)
+    np.testing.assert_array_equal(va, va2)
+    with pytest.raises(DatasetError):
+        ds.split_by_world(0.99)
+
+
+def test_stats_and_metadata(store):
+    ds = open_dataset(store)
+    st = ds.metadata["stats"]
+    rho = ds[:]["rho"].astype(np.float64)
+    assert st["samples/rho"]["count"] == len(rho)
+    assert st["samples/rho"]["min"] == pytest.approx(rho.min())
+    assert st["samples/rho"]["mean"] == pytest.approx(rho.mean(), rel=1e-9)
+    assert st["samples/rho"]["std"] == pytest.approx(rho.std(), rel=1e-6)
+    assert st["samples/rho"]["q50"] == pytest.approx(np.quantile(rho, 0.5), rel=1e-5)
+    act = ds[:]["action"].astype(np.float64)
+    np.testing.assert_allclose(st["samples/action"]["max"], act.max(0), rtol=1e-6)
+    sdf = ds.get(slice(None), fields=("sdf",), decode=True)["sdf"].astype(np.float64)
+    assert st["samples/sdf"]["mean"] == pytest.approx(sdf.mean(), rel=1e-6)
+    assert st["samples/sdf"]["q99"] == pytest.approx(np.quantile(sdf, 0.99, method="inverted_cdf"), abs=1e-6)
+    assert ds.metadata["families"] == ["synthetic"] and ds.metadata["finalized"]
+    assert validate_dataset(store) == []
+
+
+def test_packaged_schema_is_identical():
+    assert filecmp.cmp(ROOT / "schemas/autopath-dataset-v1.json",
+                       ROOT / "autopath_data/schemas/autopath-dataset-v1.json", shallow=False)
+
+
+def test_bad_input_is_refused(tmp_path):
+    lay = DatasetLayout(n_shards=2, samples_per_shard=16, paths_per_shard=4, worlds_per_shard=1)
+    w = DatasetWriter.create(tmp_path / "a.zarr", lay, {})
+    smp, pth = synthetic_shard(lay, 0)
+    with pytest.raises(DatasetError, match="samples/rho"):
+        w.write_shard(0, {**smp, "rho": smp["rho"][:5]}, pth, synthetic_worlds(1))
+    with pytest.raises(DatasetError, match="shard_id"):
+        w.write_shard(2, smp, pth, synthetic_worlds(1))
+    with pytest.raises(DatasetError, match="missing"):
+        w.write_shard(0, {k: v for k, v in smp.items() if k != "pose"}, pth, synthetic_worlds(1))
+    with pytest.raises(DatasetError, match="exists"):
+        DatasetWriter.create(tmp_path / "a.zarr", lay, {})
+    with pytest.raises(DatasetError, match="action_dim"):
+        DatasetWriter.create(tmp_path / "b.zarr", DatasetLayout(1, 4, 1, 1, action_dim=8), {})
+    with pytest.raises(DatasetError, match="incomplete shards"):
+        w.finalize()
+
+
+def test_foreign_store_and_wrong_major_version_refused(tmp_path, store):
+    foreign = tmp_path / "foreign.zarr"
+    zarr.open_group(str(foreign), mode="w").create_array("x", shape=(3,), dtype="int8")
+    with pytest.raises(DatasetError, match="not an AutoPath dataset"):
+        open_dataset(foreign)
+    with pytest.raises(DatasetError, match="not a zarr"):
+        open_dataset(tmp_path)
+    with pytest.raises(DatasetError, match="not an AutoPath"):
+        DatasetWriter.create(foreign, DatasetLayout(1, 4, 1, 1), {}, overwrite=True)
+    v2 = tmp_path / "v2.zarr"
+    write_synthetic_dataset(v2, n_shards=1, samples_per_shard=8, paths_per_shard=2, finalize=False)
+    meta = json.loads((v2 / "zarr.json").read_text())
+    meta["attributes"]["autopath"]["schema_version"] = "2.0.0"
+    (v2 / "zarr.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"zarr.json: schema version 2.0.0"):
+        open_dataset(v2)
+    with pytest.raises(DatasetError, match="2.0.0"):
+        DatasetWriter.open_existing(v2)
+    assert any("2.0.0" in p for p in validate_dataset(str(v2)))
+
+
+def test_memory_url_round_trip():
+    url = "memory://autopath-test/ds.zarr"
+    write_synthetic_dataset(url, n_shards=2, samples_per_shard=16, paths_per_shard=4)
+    ds = open_dataset(url)
+    assert len(ds) == 32 and ds.completed_shards() == [0, 1]
+    lay = DatasetLayout(n_shards=2, samples_per_shard=16, paths_per_shard=4, worlds_per_shard=1)
+    np.testing.assert_array_equal(ds[16:32]["action"], synthetic_shard(lay, 1)[0]["action"])
+    assert validate_dataset(url) == []
+
+
+WRITER = """
+import os, signal, sys
+import numpy as np
+from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard, synthetic_worlds
+path, shards, kill_after = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], int(sys.argv[3])
+w = DatasetWriter.open_existing(path)
+lay = w.layout
+if kill_after >= 0:  # fault injection: SIGKILL ourselves after some array writes of the last shard
+    import zarr
+    orig = zarr.Array.__setitem__
+    count = [0]
+    def hook(self, key, value):
+        orig(self, key, value)
+        count[0] += 1
+        if count[0] == kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+worlds = synthetic_worlds(lay.n_shards)
+for i, s in enumerate(shards):
+    if kill_after >= 0 and i == len(shards) - 1:
+        zarr.Array.__setitem__ = hook
+    smp, pth = synthetic_shard(lay, s)
+    w.write_shard(s, smp, pth, [worlds[s]])
+"""
+
+
+def _create(path) -> DatasetWriter:
+    return DatasetWriter.create(path, DatasetLayout(**LAYOUT), {"solvers": ["fmm", "neural", "ompl"]})
+
+
+def test_concurrent_writers_and_kill_resume(tmp_path, store):
+    path = str(tmp_path / "c.zarr")
+    _create(path)
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, path, sh, "-1"], cwd=ROOT)
+             for sh in ("0,2", "1")]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    got, ref = _all_arrays(path), _all_arrays(store)
+    for k in ref:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+
+    killed = str(tmp_path / "k.zarr")
+    _create(killed)
+    r = subprocess.run([sys.executable, "-c", WRITER, killed, "0,1", "5"], cwd=ROOT, timeout=120)
+    assert r.returncode == -signal.SIGKILL
+    problems = validate_dataset(killed)
+    assert any(p.startswith("shard 000001: incomplete") for p in problems), problems
+    assert any(p.startswith("shard 000002: incomplete") for p in problems)
+    assert not any(p.startswith("shard 000000") for p in problems)
+    w = DatasetWriter.open_existing(killed)
+    assert w.completed_shards() == [0] and w.incomplete_shards() == [1, 2]
+    worlds = synthetic_worlds(3)
+    for s in w.incomplete_shards():
+        smp, pth = synthetic_shard(w.layout, s)
+        w.write_shard(s, smp, pth, [worlds[s]])
+    w.finalize()
+    assert validate_dataset(killed) == []
+    got = _all_arrays(killed)
+    for k in ref:
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate"])
+def test_corrupted_shard_is_named(tmp_path, store, damage):
+    import shutil
+
+    path = tmp_path / "x.zarr"
+    shutil.copytree(store, path)
+    f = path / "samples" / "sdf" / "c" / "1" / "0" / "0"
+    raw = bytearray(f.read_bytes())
+    if damage == "flip":
+        for off in (100, 2000, 5000):
+            raw[off] ^= 0xFF
+        f.write_bytes(bytes(raw))
+    else:
+        f.write_bytes(bytes(raw[: len(raw) // 2]))
+    problems = validate_dataset(str(path))
+    assert problems and all(p.startswith("shard 000001: samples/sdf") for p in problems), problems
+    small = path / "paths" / "length" / "c" / "2"
+    small.write_bytes(small.read_bytes()[:-7])
+    assert any(p.startswith("shard 000002: paths/length") for p in validate_dataset(str(path)))

@@ -1,0 +1,137 @@
+"""FmmSolver: straight lines in empty space, consistency with T, unreachable queries, BARN."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autopath_data.errors import ConfigError
+from autopath_data.solvers.base import OK, SpeedModel, path_length
+from autopath_data.solvers.fmm import FmmConfig, FmmSolver, path_metrics
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+DISC = Footprint(radius=0.2)
+
+
+@pytest.fixture(scope="module")
+def cluttered() -> World:
+    rng = np.random.default_rng(3)
+    circles = np.c_[rng.uniform(0.5, 5.5, (14, 2)), rng.uniform(0.15, 0.45, 14)]
+    boxes = np.array([[3.0, 3.0, 1.6, 0.3, 0.4]])
+    return World(bounds=(0, 0, 6, 6), circles=circles, boxes=boxes, resolution=0.04)
+
+
+def _lattice_queries(world: World, n: int, seed: int, min_dist: float) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and goals on free nodes (clearance >= 0.1 m), ``min_dist`` m apart, 4 goals."""
+    rng = np.random.default_rng(seed)
+    jj, ii = np.nonzero(DISC.free_grid(world, margin=0.1))
+    pts = np.c_[world.xs[ii], world.ys[jj]]
+    goals = pts[rng.choice(len(pts), 4, replace=False)]
+    s = pts[rng.choice(len(pts), 4 * n)]
+    g = np.repeat(goals, len(s) // 4, axis=0)
+    keep = np.linalg.norm(s - g, axis=1) >= min_dist
+    return s[keep], g[keep]
+
+
+def test_empty_world_speed_is_vmax() -> None:
+    w = World(bounds=(0, 0, 4, 4), resolution=0.05)
+    sm = SpeedModel(v_max=1.5)
+    assert np.allclose(sm.speed_grid(w, DISC), 1.5)
+
+
+def test_empty_space_straight_segment() -> None:
+    w = World(bounds=(0, 0, 4, 4), resolution=0.05)
+    v = 1.5
+    solver = FmmSolver(FmmConfig(speed=SpeedModel(v_max=v)))
+    starts = np.array([[0.5, 0.5], [3.5, 0.6], [0.7, 3.3], [2.0, 0.4]])
+    goals = np.tile([[2.7, 2.9]], (4, 1))
+    b = solver.plan(w, starts, goals, DISC)
+    assert list(b.status) == [OK] * 4
+    assert b.extra["goal_solves"] == 1
+    for q in range(4):
+        p = b.paths[q]
+        assert np.array_equal(p[0], starts[q]) and np.array_equal(p[-1], goals[q])
+        d = goals[q] - starts[q]
+        u = d / np.linalg.norm(d)
+        off = np.abs((p[:, 0] - starts[q, 0]) * u[1] - (p[:, 1] - starts[q, 1]) * u[0])
+        assert off.max() < w.resolution  # FMM direction bias: under one cell over 3 m
+        straight = np.linalg.norm(d) / v
+        assert b.cost[q] == pytest.approx(straight, rel=0.01)
+        assert b.length[q] == pytest.approx(np.linalg.norm(d), rel=0.01)
+        assert b.extra["fmm_time"][q] == pytest.approx(straight, rel=0.01)
+
+
+def test_travel_time_along_path_matches_fmm(cluttered: World) -> None:
+    starts, goals = _lattice_queries(cluttered, 60, seed=0, min_dist=1.0)
+    b = FmmSolver().plan(cluttered, starts, goals, DISC)
+    ok = b.ok
+    assert ok.sum() >= 100 and set(b.status[~ok]) <= {"unreachable"}
+    rel = b.cost[ok] / b.extra["fmm_time"][ok] - 1.0
+    assert np.abs(rel).max() < 0.02
+    assert np.median(np.abs(rel)) < 0.005
+    # optimal_cost is the same reference, computed without descent.
+    oc = FmmSolver().optimal_cost(cluttered, starts, goals, DISC)
+    assert np.allclose(oc[ok], b.extra["fmm_time"][ok])
+
+
+def test_results_consistent(cluttered: World) -> None:
+    starts, goals = _lattice_queries(cluttered, 20, seed=1, min_dist=0.5)
+    b = FmmSolver().plan(cluttered, starts, goals, DISC)
+    assert len(b) == len(starts) and (b.seconds > 0).all()
+    for q in range(len(b)):
+        if b.status[q] == OK:
+            assert b.length[q] == pytest.approx(path_length(b.paths[q]), rel=1e-9)
+            assert b.cost[q] >= b.length[q] / 1.0 - 1e-9  # never faster than v_max
+            assert b.min_clearance[q] > 0.0
+            assert b.iterations[q] > 0
+        else:
+            assert len(b.paths[q]) == 0 and b.reason[q]
+
+
+def test_unreachable_detected_before_descent() -> None:
+    wall = np.array([[2.0, 2.0, 0.2, 4.2, 0.0]])  # splits the world along x = 2
+    w = World(bounds=(0, 0, 4, 4), boxes=wall, resolution=0.05)
+    starts = np.array([[0.8, 1.0], [0.8, 3.0], [1.9, 2.0], [0.8, 2.0]])
+    goals = np.array([[3.2, 3.0], [3.2, 1.0], [3.2, 2.0], [0.6, 3.5]])
+    b = FmmSolver().plan(w, starts, goals, DISC)
+    assert list(b.status) == ["unreachable", "unreachable", "unreachable", OK]
+    assert "infinite" in b.reason[0] and "start not free" in b.reason[2]
+    assert b.iterations[0] == 0 and len(b.paths[0]) == 0 and np.isinf(b.extra["fmm_time"][0])
+    assert np.isinf(FmmSolver().time_field(w, goals[0], DISC)[40, 16])  # a node left of the wall
+
+
+def test_bad_config_raises() -> None:
+    with pytest.raises(ConfigError, match="order"):
+        FmmConfig(order=3)
+    with pytest.raises(ConfigError, match="max_step"):
+        FmmConfig(step=0.5, max_step=0.2)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.3, 3.7), st.floats(0.3, 3.7)), min_size=2, max_size=6))
+def test_path_metrics_match_reference(points) -> None:
+    w = World(bounds=(0, 0, 4, 4), circles=np.array([[2.0, 2.0, 0.5]]), resolution=0.05)
+    p = np.asarray(points)
+    sm = SpeedModel()
+    cost, length, clear = path_metrics(w, DISC, sm, [p], spacing=0.005)
+    assert length[0] == pytest.approx(path_length(p), abs=1e-9)
+    if length[0] > 0.05:
+        assert cost[0] == pytest.approx(sm.path_cost(w, DISC, p, spacing=0.005), rel=0.01)
+    dense = np.concatenate([np.linspace(a, b, 200) for a, b in zip(p[:-1], p[1:], strict=True)])
+    assert clear[0] <= DISC.clearance(w, dense).min() + 1e-3
+
+
+def test_barn_uniform_no_longer_than_reference() -> None:
+    from autopath_data.worlds.barn import BarnConfig, barn_reference_path, build_barn
+
+    solver = FmmSolver(FmmConfig(speed=SpeedModel(uniform=True)))
+    for i in (0, 60, 150):
+        w = build_barn(BarnConfig(), i, 0.04)
+        ref = barn_reference_path(i)
+        b = solver.plan(w, ref[:1], ref[-1:], DISC)
+        assert b.status[0] == OK
+        assert b.length[0] <= path_length(ref)
+        assert b.cost[0] == pytest.approx(b.length[0], rel=1e-6)  # uniform: cost = length / v_max

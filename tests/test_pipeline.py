@@ -1,0 +1,244 @@
+"""autopath-gen end to end on tiny worlds: determinism across workers, kill + resume, refusals,
+bad recipes, Ctrl-C, metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+
+from autopath_data.pipeline.cli import main
+from autopath_data.pipeline.runner import RunOptions, run
+
+TINY = """
+description = "tiny test recipe"
+
+[world]
+family = "random_dense"
+resolution = 0.05
+
+[world.params]
+size = 4.0
+density = 0.12
+
+[run]
+seed = 3
+paths_per_shard = 12
+paths_per_world = 24
+starts_per_goal = 6
+
+[footprint]
+kind = "disc"
+radius = 0.15
+
+[queries]
+min_distance = 0.8
+max_distance = 5.0
+
+[solver]
+chain = ["fmm"]
+
+[canonical]
+poses_per_path = 2
+
+[canonical.lidar]
+resolution_deg = 1.0
+
+[storage]
+"""
+N = 60  # 5 shards of 12 paths, 3 worlds
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("recipe") / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+@pytest.fixture(scope="module")
+def reference(tiny, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("ref") / "ds"
+    res = run(RunOptions(recipe=str(tiny), n_paths=N, out=str(out), workers=1, progress=False))
+    assert res["paths"] == N and res["shards_done"] == 5
+    return out
+
+
+def arrays(store: Path) -> dict[str, np.ndarray]:
+    """Every array of the store (samples/, paths/, worlds/), read with plain zarr."""
+    g = zarr.open_group(str(store), mode="r")
+    out = {}
+
+    def walk(node, prefix):
+        for name, child in node.members():
+            key = f"{prefix}{name}"
+            if isinstance(child, zarr.Array):
+                out[key] = child[...]
+            else:
+                walk(child, key + "/")
+
+    walk(g, "")
+    return out
+
+
+def assert_same_arrays(a: Path, b: Path) -> None:
+    xa, xb = arrays(a), arrays(b)
+    assert set(xa) == set(xb)
+    for k in xa:
+        assert np.array_equal(xa[k], xb[k]), k
+
+
+def cli(*args: str, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "autopath_data.pipeline.cli", *args],
+        capture_output=True, text=True, cwd=cwd, timeout=300, **kw,
+    )
+
+
+def test_reference_run_is_complete_and_valid(reference, tiny):
+    g = zarr.open_group(str(reference), mode="r")
+    meta = g.attrs["autopath"]
+    assert meta["finalized"] is True
+    assert meta["recipe"]["run"]["seed"] == 3
+    assert meta["provenance"]["seeds"]["root"] == 3
+    pipe = meta["pipeline"]
+    assert pipe["run"]["n_paths"] == N
+    assert set(pipe["stage_seconds"]) >= {"worlds", "solve", "validate", "canonicalise", "write"}
+    assert pipe["solver_mix"] == {"fmm": N}
+    assert g["samples/rho"].shape == (2 * N,) and g["paths/cost"].shape == (N,)
+    pidx = g["samples/path_index"][...]
+    assert np.array_equal(pidx, np.repeat(np.arange(N), 2))
+    # Each unit draws from one world; 24 paths per world.
+    assert np.array_equal(g["paths/world_index"][...], np.repeat([0, 1, 2], 24)[:N])
+    act = g["samples/action"][...]
+    assert np.all(np.abs(act) < 1)
+    assert np.all(g["paths/min_clearance"][...] >= 0)
+
+
+def test_workers_do_not_change_the_arrays(reference, tiny, tmp_path):
+    out = tmp_path / "w2"
+    res = run(RunOptions(recipe=str(tiny), n_paths=N, out=str(out), workers=2, progress=False))
+    assert res["units_run"] == 5
+    assert_same_arrays(reference, out)
+
+
+def test_sigkill_then_resume_matches(reference, tiny, tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "autopath_data.pipeline.cli", "run", str(tiny), "--paths", str(N),
+         "--out", str(out), "--workers", "1", "--no-progress"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )
+    manifest = out / "manifest"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if manifest.is_dir() and any(n.startswith("shard-") for n in os.listdir(manifest)):
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = [n for n in os.listdir(manifest) if n.startswith("shard-")]
+    assert 1 <= len(done) < 5, f"kill came too late or too early: {done}"
+    again = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--no-progress")
+    assert again.returncode == 2 and "--resume" in again.stderr
+    r = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "skipped" in r.stdout
+    assert_same_arrays(reference, out)
+
+
+def test_ctrl_c_stops_cleanly_and_resumes(reference, tiny, tmp_path):
+    out = tmp_path / "intr"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "autopath_data.pipeline.cli", "run", str(tiny), "--paths", str(N),
+         "--out", str(out), "--workers", "2", "--no-progress"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    manifest = out / "manifest"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if manifest.is_dir() and any(n.startswith("shard-") for n in os.listdir(manifest)):
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    r = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert_same_arrays(reference, out)
+
+
+def test_refuses_existing_output_and_overwrites(tiny, reference, tmp_path, capsys):
+    out = tmp_path / "exists"
+    out.mkdir()
+    (out / "keep.txt").write_text("not a dataset")
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "exists" in err
+    # --overwrite does not delete a directory that is not a dataset either.
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(out), "--overwrite", "--no-progress"]) == 2
+    assert (out / "keep.txt").exists()
+    ds = tmp_path / "ds"
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--no-progress"]) == 0
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--no-progress"]) == 2
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--overwrite", "--no-progress"]) == 0
+    # Resuming with another seed is refused: it would mix two runs in one store.
+    capsys.readouterr()
+    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--resume", "--seed", "9",
+                 "--no-progress"]) == 2
+    assert "cannot resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--set", "world.colour=1"], "world.colour: unknown key"),
+        (["--set", 'run.paths_per_shard="ten"'], "run.paths_per_shard: expected an integer"),
+        (["--set", "run.paths_per_shard=-4"], "run.paths_per_shard: must be > 0"),
+        (["--set", 'world.family="mars"'], "world.family: unknown family 'mars'"),
+        (["--set", 'solver.chain=["fmm", "astar"]'], "unknown solver 'astar'"),
+        (["--set", "canonical.lidar.fov_deg=-3"], "canonical.lidar.fov_deg"),
+        (["--paths", "-5"], "--paths: must be > 0"),
+    ],
+)
+def test_bad_recipes_exit_2_with_one_line(tiny, tmp_path, capsys, extra, needle):
+    args = ["run", str(tiny), "--paths", "12", "--out", str(tmp_path / "x"), "--no-progress", *extra]
+    if extra[0] == "--paths":
+        args = ["run", str(tiny), "--out", str(tmp_path / "x"), "--no-progress", *extra]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0], err
+    assert not (tmp_path / "x").exists()  # nothing written for a bad recipe
+
+
+def test_bad_recipe_file_and_console_script(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("[queries]", "[queries]\nmin_clearance = -1.0"))
+    r = subprocess.run(
+        [str(Path(sys.executable).parent / "autopath-gen"), "run", str(bad), "--paths", "4",
+         "--out", str(tmp_path / "o")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "queries.min_clearance" in r.stderr
+    r = subprocess.run([str(Path(sys.executable).parent / "autopath-gen"), "list"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "paper" in r.stdout and "barn" in r.stdout
+
+
+def test_partial_shard_count_rounds_up_and_summary(tiny, tmp_path, capsys):
+    out = tmp_path / "round"
+    assert main(["run", str(tiny), "--paths", "30", "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    g = zarr.open_group(str(out), mode="r")
+    assert g["paths/cost"].shape == (36,)  # 30 rounded up to 3 whole shards of 12
+    assert "paths/s" in text and "solver mix: fmm 36" in text and "bytes/pair" in text
+    assert json.loads(json.dumps(g.attrs["autopath"]["pipeline"]))["requested_paths"] == 30
