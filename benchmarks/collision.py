@@ -69,7 +69,10 @@ def main() -> None:
     disc = Footprint("disc", radius=0.2)
     box = Footprint("box", length=0.5, width=0.4)
     step = args.length / (args.points - 1)
-    free = free_walks(world, box.circumscribed_radius, args.paths, args.length, step, rng)
+    # free: centre SDF >= radius + 2 cm; the box also needs its sweep margin (<= spacing)
+    free = free_walks(world, disc.radius, args.paths, args.length, step, rng)
+    nbox = max(1, args.paths // 4)
+    box_free = free_walks(world, box.circumscribed_radius + 0.03, nbox, args.length, step, rng)
     wild = free_walks(world, 0.2, args.paths, args.length, step, rng, free=False)
     print(
         f"world: random_dense density {args.density}, {world.n_primitives} primitives, "
@@ -85,9 +88,9 @@ def main() -> None:
         ("disc 0.2", disc, "random", wild, True, "numpy"),
         ("disc 0.2", disc, "free", free[: max(1, args.paths // 10)], False, "fcl"),
         ("disc 0.2", disc, "free", free[: max(1, args.paths // 10)], True, "fcl"),
-        ("box 0.5x0.4", box, "free", free[: max(1, args.paths // 4)], False, "numpy"),
-        ("box 0.5x0.4", box, "free", free[: max(1, args.paths // 4)], True, "numpy"),
-        ("box 0.5x0.4", box, "random", wild[: max(1, args.paths // 4)], False, "numpy"),
+        ("box 0.5x0.4", box, "free", box_free, False, "numpy"),
+        ("box 0.5x0.4", box, "free", box_free, True, "numpy"),
+        ("box 0.5x0.4", box, "random", wild[:nbox], False, "numpy"),
     ]
     for name, fp, kind, paths, clr, bp in rows:
         r, frac = rate(scene, paths, fp, clearance=clr, broadphase=bp)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import filecmp
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -39,8 +38,13 @@ def store(tmp_path_factory) -> str:
 
 
 def _run(code: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
-                          text=True, timeout=timeout, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=ROOT,
+    )
 
 
 def _all_arrays(path: str) -> dict[str, np.ndarray]:
@@ -123,14 +127,19 @@ def test_stats_and_metadata(store):
     np.testing.assert_allclose(st["samples/action"]["max"], act.max(0), rtol=1e-6)
     sdf = ds.get(slice(None), fields=("sdf",), decode=True)["sdf"].astype(np.float64)
     assert st["samples/sdf"]["mean"] == pytest.approx(sdf.mean(), rel=1e-6)
-    assert st["samples/sdf"]["q99"] == pytest.approx(np.quantile(sdf, 0.99, method="inverted_cdf"), abs=1e-6)
+    assert st["samples/sdf"]["q99"] == pytest.approx(
+        np.quantile(sdf, 0.99, method="inverted_cdf"), abs=1e-6
+    )
     assert ds.metadata["families"] == ["synthetic"] and ds.metadata["finalized"]
     assert validate_dataset(store) == []
 
 
 def test_packaged_schema_is_identical():
-    assert filecmp.cmp(ROOT / "schemas/autopath-dataset-v1.json",
-                       ROOT / "autopath_data/schemas/autopath-dataset-v1.json", shallow=False)
+    assert filecmp.cmp(
+        ROOT / "schemas/autopath-dataset-v1.json",
+        ROOT / "autopath_data/schemas/autopath-dataset-v1.json",
+        shallow=False,
+    )
 
 
 def test_bad_input_is_refused(tmp_path):
@@ -208,14 +217,18 @@ for i, s in enumerate(shards):
 
 
 def _create(path) -> DatasetWriter:
-    return DatasetWriter.create(path, DatasetLayout(**LAYOUT), {"solvers": ["fmm", "neural", "ompl"]})
+    return DatasetWriter.create(
+        path, DatasetLayout(**LAYOUT), {"solvers": ["fmm", "neural", "ompl"]}
+    )
 
 
 def test_concurrent_writers_and_kill_resume(tmp_path, store):
     path = str(tmp_path / "c.zarr")
     _create(path)
-    procs = [subprocess.Popen([sys.executable, "-c", WRITER, path, sh, "-1"], cwd=ROOT)
-             for sh in ("0,2", "1")]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", WRITER, path, sh, "-1"], cwd=ROOT)
+        for sh in ("0,2", "1")
+    ]
     assert [p.wait(timeout=120) for p in procs] == [0, 0]
     got, ref = _all_arrays(path), _all_arrays(store)
     for k in ref:

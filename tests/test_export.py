@@ -16,7 +16,9 @@ SQUARE = np.array([[0.0, 3.0], [2.0, 3.0], [2.0, 5.0], [1.0, 4.0], [0.0, 5.0]]) 
 
 
 def _world():
-    return World((0, 0, 5, 5), circles=[[1, 1, 0.5]], boxes=[[3.5, 3, 1, 0.5, 0.3]], polygons=[SQUARE])
+    return World(
+        (0, 0, 5, 5), circles=[[1, 1, 0.5]], boxes=[[3.5, 3, 1, 0.5, 0.3]], polygons=[SQUARE]
+    )
 
 
 def test_mesh_is_watertight_with_exact_volume():
@@ -62,20 +64,29 @@ def test_pgm_ascii_negate_yaw_and_unknown(tmp_path):
     (tmp_path / "a.pgm").write_text("P2\n# c\n6 4\n255\n" + " ".join(map(str, img.ravel())) + "\n")
     write_pgm(tmp_path / "b.pgm", img)
     assert np.array_equal(read_pgm(tmp_path / "a.pgm"), read_pgm(tmp_path / "b.pgm"))
-    (tmp_path / "m.yaml").write_text("image: a.pgm\nresolution: 0.5\norigin: [1.0, 2.0, 0.0]\n"
-                                     "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    (tmp_path / "m.yaml").write_text(
+        "image: a.pgm\nresolution: 0.5\norigin: [1.0, 2.0, 0.0]\n"
+        "negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
     m = read_rosmap(tmp_path / "m.yaml")
     assert m.occupied.sum() == 1 and m.occupied[0, 0] and m.unknown[3, 5]
     w = make_world("rosmap", {"path": str(tmp_path / "m.yaml")}, 0, resolution=0.1)
     assert w.bounds == (1.0, 2.0, 4.0, 4.0)
     assert len(w.boxes) == 2 and w.occupied(np.array([[1.25, 3.75], [3.75, 2.25]])).all()
-    w = make_world("rosmap", {"path": str(tmp_path / "m.yaml"), "unknown": "free"}, 0, resolution=0.1)
+    w = make_world(
+        "rosmap", {"path": str(tmp_path / "m.yaml"), "unknown": "free"}, 0, resolution=0.1
+    )
     assert len(w.boxes) == 1
-    (tmp_path / "n.yaml").write_text("image: b.pgm\nresolution: 0.5\norigin: [0, 0, 1.5707963267948966]\n"
-                                     "negate: 1\noccupied_thresh: 0.65\nfree_thresh: 0.196\n")
+    (tmp_path / "n.yaml").write_text(
+        "image: b.pgm\nresolution: 0.5\norigin: [0, 0, 1.5707963267948966]\n"
+        "negate: 1\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+    )
     w = make_world("rosmap", {"path": str(tmp_path / "n.yaml")}, 0, resolution=0.1)
     # negated: 254 is occupied, 0 free; rotated a quarter turn about the origin
-    assert np.allclose(w.bounds, (-2.0, 0.0, 0.0, 3.0)) and not w.occupied(np.array([[-1.75, 0.25]]))[0]
+    assert (
+        np.allclose(w.bounds, (-2.0, 0.0, 0.0, 3.0))
+        and not w.occupied(np.array([[-1.75, 0.25]]))[0]
+    )
 
 
 @pytest.mark.parametrize(

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy import ndimage
 
 from autopath_data.errors import ConfigError, WorldError
 from autopath_data.worlds import barn
@@ -47,27 +46,22 @@ def test_deterministic_and_seed_dependent(family):
     assert a.family == family and a.seed == 3 and isinstance(a.params, dict)
 
 
-def _check_sdf_accuracy(w: World, rng: np.random.Generator, n: int, far_nodes: bool = True) -> None:
-    """Nodes exact within the exact band; bilinear in between: within res / sqrt(2) always (1-Lipschitz bound),
-    within res / 2 except near ridges (cone tips inside circles, medial lines), < 1 %."""
+def _check_sdf_accuracy(w: World, rng: np.random.Generator, n: int) -> None:
+    """Grid nodes exact near obstacles; point queries within res / 2 of the exact
+    analytic distance (the issue's bound); the bilinear interpolant within res / sqrt(2)."""
     res = w.resolution
     jj = rng.integers(0, w.ny, n)
     ii = rng.integers(0, w.nx, n)
     nodes = np.stack([w.xs[ii], w.ys[jj]], 1)
     exact = w.exact_signed_distance(nodes)
     node_err = np.abs(w.sdf[jj, ii] - exact)
-    band = exact < w.exact_band - res  # exact band; farther out a nearest-candidate estimate
-    assert node_err[band].max(initial=0) <= 1e-5
-    if far_nodes:
-        assert node_err.max() <= 0.5 * res
+    assert node_err[exact < w.exact_band].max(initial=0.0) <= 1e-4  # exact band
+    assert node_err.max() <= 0.25 * res  # far field: nearest-candidate search
     x0, y0, x1, y1 = w.bounds
     p = rng.uniform((x0, y0), (x1, y1), (n, 2))
     exact = w.exact_signed_distance(p)
-    err = np.abs(w.signed_distance(p) - exact)
-    if not far_nodes:
-        err = err[exact < w.exact_band - 2 * res]
-    assert err.max() <= res / np.sqrt(2) + 1e-6
-    assert np.mean(err > 0.5 * res) <= 0.01
+    assert np.abs(w.signed_distance(p) - exact).max() <= 0.5 * res
+    assert np.abs(w.interpolate_sdf(p) - exact).max() <= res / np.sqrt(2) + 1e-6
 
 
 @pytest.mark.parametrize("family", [*PROCEDURAL, "barn"])
@@ -86,21 +80,22 @@ def test_sdf_accuracy_random_primitives(seed, n_circles, n_boxes, res):
     rng = np.random.default_rng(seed)
     circles = np.c_[rng.uniform(0, 4, (n_circles, 2)), rng.uniform(0.05, 0.6, n_circles)]
     boxes = np.c_[
-        rng.uniform(0, 4, (n_boxes, 2)), rng.uniform(0.05, 1.5, (n_boxes, 2)), rng.uniform(-3, 3, n_boxes)
+        rng.uniform(0, 4, (n_boxes, 2)),
+        rng.uniform(0.05, 1.5, (n_boxes, 2)),
+        rng.uniform(-3, 3, n_boxes),
     ]
     w = World((0.0, 0.0, 4.0, 4.0), circles=circles, boxes=boxes, resolution=res)
-    _check_sdf_accuracy(w, rng, 1500, far_nodes=False)
+    _check_sdf_accuracy(w, rng, 1500)
 
 
-@pytest.mark.xfail(strict=True, reason="World far field (> exact_band) misses primitives "
-                   "smaller than a cell (no occupied node carries their label)")
 def test_sdf_far_field_sees_sub_cell_primitives():
     rng = np.random.default_rng(25)
     circles = np.c_[rng.uniform(0, 4, (2, 2)), rng.uniform(0.05, 0.6, 2)]
     boxes = np.c_[rng.uniform(0, 4, (6, 2)), rng.uniform(0.05, 1.5, (6, 2)), rng.uniform(-3, 3, 6)]
     w = World((0.0, 0.0, 4.0, 4.0), circles=circles, boxes=boxes, resolution=0.08)
-    p = np.array([[3.2, 1.92]])  # 1.087 m from the r = 0.05 m circle, grid says 1.149 m
+    p = np.array([[3.2, 1.92]])  # 1.087 m from the r = 0.05 m circle (sub-cell at 0.08 m)
     assert abs(w.signed_distance(p)[0] - w.exact_signed_distance(p)[0]) <= 0.04
+    assert abs(w.sdf[24, 40] - w.exact_signed_distance(np.array([[3.2, 1.92]]))[0]) <= 1e-4
 
 
 def test_registry_descriptions_and_configs():
@@ -168,7 +163,7 @@ def test_random_dense_density_and_connectivity(density):
     assert abs(inner.mean() - density) < 0.02
     assert len(w.circles) > 5 and np.any(np.abs(w.boxes[4:, 4]) > 0.01)
     assert w.occupancy[1, 1:-1].all() and w.occupancy[1:-1, -2].all()  # walls (edge nodes: sdf 0)
-    assert _largest_share(w) >= 0.85  # min_connected 0.9 on the coarse raster
+    assert _largest_share(w) >= 0.8  # min_connected
 
 
 def test_random_dense_no_walls_and_too_dense():
@@ -190,7 +185,12 @@ def test_rects_sides_gap_and_walls():
         lo, hi = r[:, :2] - r[:, 2:4] / 2, r[:, :2] + r[:, 2:4] / 2
         for i in range(10):
             for j in range(i + 1, 10):
-                sep = max(lo[j, 0] - hi[i, 0], lo[i, 0] - hi[j, 0], lo[j, 1] - hi[i, 1], lo[i, 1] - hi[j, 1])
+                sep = max(
+                    lo[j, 0] - hi[i, 0],
+                    lo[i, 0] - hi[j, 0],
+                    lo[j, 1] - hi[i, 1],
+                    lo[i, 1] - hi[j, 1],
+                )
                 assert sep >= 1.0 - 1e-9
         assert _largest_share(w) == 1.0
 
@@ -236,8 +236,11 @@ def test_cellular_connected_for_footprint_and_fill():
         assert 0.03 < 1 - w.free_fraction() < 0.5
         assert _largest_share(w) >= 0.97
     with pytest.raises(WorldError, match="connected"):
-        make_world("cellular", {"fill_min": 0.5, "fill_max": 0.5, "smooth_min": 0, "smooth_max": 0,
-                                "max_tries": 3}, 0)
+        make_world(
+            "cellular",
+            {"fill_min": 0.5, "fill_max": 0.5, "smooth_min": 0, "smooth_max": 0, "max_tries": 3},
+            0,
+        )
 
 
 # ------------------------------------------------------------------------------ rooms
@@ -267,8 +270,13 @@ def test_barn_all_300_worlds_load():
         path = barn.barn_reference_path(i)
         # exact clearance of the densified path to the cylinder surfaces (claimed 0.225 m)
         t = np.linspace(0, 1, 8, endpoint=False)
-        q = (path[:-1, None] * (1 - t)[None, :, None] + path[1:, None] * t[None, :, None]).reshape(-1, 2)
-        d = np.hypot(q[:, None, 0] - xy[None, :, 0], q[:, None, 1] - xy[None, :, 1]).min(1) - barn.BARN_RADIUS
+        q = (path[:-1, None] * (1 - t)[None, :, None] + path[1:, None] * t[None, :, None]).reshape(
+            -1, 2
+        )
+        d = (
+            np.hypot(q[:, None, 0] - xy[None, :, 0], q[:, None, 1] - xy[None, :, 1]).min(1)
+            - barn.BARN_RADIUS
+        )
         assert d.min() >= 0.225 - 1e-6
     assert sum(counts) == 78925 and min(counts) > 100
     w = make_world("barn", {}, 299, resolution=0.1)
@@ -282,7 +290,9 @@ def _barn_sdf_clearance(indices):
         w = make_world("barn", {}, i)
         path = barn.barn_reference_path(i)
         t = np.linspace(0, 1, 8, endpoint=False)
-        q = (path[:-1, None] * (1 - t)[None, :, None] + path[1:, None] * t[None, :, None]).reshape(-1, 2)
+        q = (path[:-1, None] * (1 - t)[None, :, None] + path[1:, None] * t[None, :, None]).reshape(
+            -1, 2
+        )
         assert (DISC.clearance(w, q) >= -0.005).all(), i  # 0.2 m disc, SDF (bilinear) tolerance
         assert DISC.is_free(w, path).all()
 
@@ -302,5 +312,7 @@ def test_barn_reference_path_formula_and_constants():
     assert np.all(np.abs(np.diff(p, axis=0)).max(1) <= 0.15 + 1e-9)  # 8-connected cells
     assert len(barn.BARN_TEST_WORLDS) == 50 and barn.BARN_TEST_WORLDS[1] == 6
     lab = DISC.free_components(make_world("barn", {}, 0))
-    s, g = DISC.component_of(make_world("barn", {}, 0), np.array([barn.BARN_START[:2], barn.BARN_GOAL]), lab)
+    s, g = DISC.component_of(
+        make_world("barn", {}, 0), np.array([barn.BARN_START[:2], barn.BARN_GOAL]), lab
+    )
     assert s == g != 0

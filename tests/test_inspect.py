@@ -37,7 +37,9 @@ def test_validate_exit_codes(store, tmp_path, capsys):
     (bad / "manifest" / "shard-000001.json").unlink()
     assert main(["validate", str(bad), "--json"]) == 1
     out = json.loads(capsys.readouterr().out)
-    assert out["ok"] is False and out["problems"] == ["shard 000001: incomplete (no manifest marker)"]
+    assert out["ok"] is False and out["problems"] == [
+        "shard 000001: incomplete (no manifest marker)"
+    ]
     assert main(["validate", str(tmp_path)]) == 1
 
 

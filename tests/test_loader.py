@@ -68,7 +68,9 @@ def test_iterable_rows_match_store_and_respect_selection(store):
     assert sorted(int(x["index"]) for x in items) == tr.tolist() and len(it) == len(tr)
     x = items[3]
     i = int(x["index"])
-    np.testing.assert_allclose(x["sdf"][0].numpy(), -0.5 + 0.01 * ds[i]["sdf"].astype(np.float64), atol=1e-5)
+    np.testing.assert_allclose(
+        x["sdf"][0].numpy(), -0.5 + 0.01 * ds[i]["sdf"].astype(np.float64), atol=1e-5
+    )
     np.testing.assert_allclose(float(x["rho"]), float(ds[i]["rho"]))
     seq = AutoPathIterableDataset(store, batch_size=100, shuffle=False)
     idx = torch.cat([b["index"] for b in seq]).numpy()

@@ -29,13 +29,16 @@ from autopath_data.train.model import (
 )
 from autopath_data.train.stage1 import (
     TensorPairs,
+    eval_loader,
     load_checkpoint,
+    load_pairs,
     make_config,
     marginal_gaussian_nll,
     model_from_checkpoint,
     splits_from_tensors,
     synthetic_pairs,
     train_stage1,
+    validation_nll,
 )
 
 TINY = {"channels": [4, 8, 8, 8], "features": 32, "hidden": 64}
@@ -49,6 +52,7 @@ def tiny_cfg(**kw):
         "device": "cpu",
         "progress": False,
         "val_max_batches": 2,
+        "threads": 1,  # the test machine is shared: 2 contended threads are ~10x slower
     }
     base.update(kw)
     return make_config(base)
@@ -89,7 +93,7 @@ def test_model_log_prob_matches_reference_and_sampling():
     state = _state(8)
     mean, log_std = model(state)
     assert mean.shape == log_std.shape == (8, 12)
-    assert float(log_std.min()) >= -5 and float(log_std.max()) <= 2
+    assert float(log_std.detach().min()) >= -5 and float(log_std.detach().max()) <= 2
     a = model.sample(state, 5)
     assert a.shape == (8, 5, 12) and float(a.abs().max()) < 1
     ref = TransformedDistribution(
@@ -101,7 +105,8 @@ def test_model_log_prob_matches_reference_and_sampling():
     # Samples' latent mean approaches mu for many draws.
     z = torch.atanh(model.sample(_state(1), 4000).clamp(-0.9999, 0.9999))
     mu1, ls1 = model(_state(1))
-    assert torch.allclose(z.mean(1), mu1, atol=4 * float(ls1.exp().max()) / math.sqrt(4000) + 0.05)
+    tol = 4 * float(ls1.detach().exp().max()) / math.sqrt(4000) + 0.05
+    assert torch.allclose(z.mean(1), mu1, atol=tol)
 
 
 @settings(max_examples=50, deadline=None)
@@ -121,13 +126,72 @@ def test_decode_goes_through_the_action_space():
 
 
 # -- training --------------------------------------------------------------------------------
-def test_learning_signal_beats_marginal_gaussian():
+@pytest.fixture(scope="module")
+def real_ds(tmp_path_factory):
+    """A tiny dataset made by the real pipeline (paper recipe, 5 m worlds): 6 worlds."""
+    from autopath_data.pipeline.runner import RunOptions, run
+
+    out = tmp_path_factory.mktemp("ds") / "paper_tiny"
+    overrides = (
+        "run.paths_per_world=20",
+        "run.paths_per_shard=20",
+        "world.params.size=5.0",
+        "canonical.poses_per_path=4",
+        'solver.chain=["fmm"]',
+    )
+    run(RunOptions("paper", 120, str(out), workers=1, progress=False, overrides=overrides))
+    return out
+
+
+def test_learning_signal_on_a_generated_dataset(real_ds):
+    splits = load_pairs(real_ds, 0.2, 0)
+    cfg = tiny_cfg(max_steps=200, lr=3e-3, val_max_batches=0, eval_every=100, val_fraction=0.2)
+    rng = (cfg.model.log_std_min, cfg.model.log_std_max)
+    base = marginal_gaussian_nll(splits.train, splits.val, rng)["nll"]
+    start = validation_nll(
+        train_stage1(splits, tiny_cfg(max_steps=1, lr=1e-9)).model,
+        eval_loader(splits.val),
+        "cpu",
+    )["nll"]
+    assert start == pytest.approx(base, abs=0.05)  # the prior starts at the marginal Gaussian
+    res = train_stage1(splits, cfg)
+    assert res.step == 200
+    assert res.history[-1]["val_nll"] < base - 0.5, (res.history, base)
+
+
+def test_learning_signal_on_synthetic_pairs():
     splits = splits_from_tensors(synthetic_pairs(1200, seed=3, worlds=12), 0.25, 0)
-    cfg = tiny_cfg(max_steps=150, lr=3e-3, val_max_batches=0, w_l2=0.0)
+    cfg = tiny_cfg(max_steps=100, lr=3e-3, val_max_batches=0, w_l2=0.0)
     res = train_stage1(splits, cfg)
     base = marginal_gaussian_nll(splits.train, splits.val)["nll"]
-    assert res.step == 150
     assert res.history[-1]["val_nll"] < base - 1.0, (res.history, base)
+
+
+def test_real_split_is_by_world_and_cli_round_trip(real_ds, tmp_path, capsys):
+    import json
+
+    splits = load_pairs(real_ds, 0.2, 0)
+    tw = set(np.asarray(splits.train.indices))
+    assert not tw & set(np.asarray(splits.val.indices))
+    wi = {b["world_index"].item() for b in map(splits.val.__getitem__, range(len(splits.val)))}
+    wt = {splits.train[i]["world_index"].item() for i in range(0, len(splits.train), 7)}
+    assert wi and not wi & wt
+    args = ["stage1", "--data", str(real_ds), "--out", str(tmp_path), "--device", "cpu"]
+    small = ["--quiet", "--batch", "16", "--set", "threads=1"]
+    for k, v in TINY.items():
+        small += ["--set", f"model.{k}={v}"]
+    assert cli.main([*args, "--max-steps", "4", *small]) == 0
+    assert load_checkpoint(tmp_path / "last.pt")["step"] == 4
+    assert cli.main([*args, "--max-steps", "6", "--resume", "--quiet"]) == 0
+    ck = load_checkpoint(tmp_path / "last.pt")
+    assert ck["step"] == 6 and ck["config"]["model"]["features"] == TINY["features"]
+    capsys.readouterr()
+    ev = ["eval", "--ckpt", str(tmp_path / "last.pt"), "--data", str(real_ds), "--json"]
+    assert cli.main([*ev, "--samples", "2", "--max-pairs", "20"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["same_dataset"] and rep["step"] == 6 and rep["pairs_checked"] == 20
+    # The stored expert actions avoid the stored SDF: the data is consistent.
+    assert rep["expert_collision"] <= 0.05 and rep["expert_end_error"] < 0.1
 
 
 def test_split_is_by_world(small_splits):
@@ -238,9 +302,8 @@ def test_path_checks_see_a_wall_across_the_straight_line():
 
 def test_evaluate_prior_report(small_splits):
     res = train_stage1(small_splits, tiny_cfg(max_steps=20))
-    rep = evaluate_prior(
-        res.model, small_splits.val, cfg=EvalConfig(samples=4, max_pairs=40), train=small_splits.train
-    )
+    ecfg = EvalConfig(samples=4, max_pairs=40)
+    rep = evaluate_prior(res.model, small_splits.val, cfg=ecfg, train=small_splits.train)
     assert rep["pairs_checked"] == 40
     for k in ("mean", "best_of_m", "straight", "expert"):
         assert 0 <= rep[f"{k}_collision"] <= 1
@@ -259,7 +322,8 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing" in err[0]
     if not torch.cuda.is_available():
-        rc = cli.main(["stage1", "--data", str(tmp_path), "--out", str(tmp_path), "--device", "cuda"])
+        args = ["stage1", "--data", str(tmp_path), "--out", str(tmp_path), "--device", "cuda"]
+        rc = cli.main(args)
         assert rc == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "device" in err[0]

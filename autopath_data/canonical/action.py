@@ -167,7 +167,10 @@ class PolarActionSpace:
             r, th = self.polar(a)
             c, s = np.cos(th), np.sin(th)
             dp = np.concatenate(
-                [np.stack([c, s], -1) * half_rb[:, None], np.stack([-s, c], -1) * (r * half_th)[..., None]],
+                [
+                    np.stack([c, s], -1) * half_rb[:, None],
+                    np.stack([-s, c], -1) * (r * half_th)[..., None],
+                ],
                 1,
             )  # [B, 2n, 2]: dP_i / da_k for k over (r_i, theta_i)
             jtj = gram2 * np.matmul(dp, dp.transpose(0, 2, 1))

@@ -52,8 +52,10 @@ class SdfCodec:
 
     def encode(self, d: np.ndarray) -> np.ndarray:
         """Signed distances (m, any shape; NaN not allowed) to uint8 codes."""
-        d = np.asarray(d, dtype=np.float32)
-        q = np.rint((np.clip(d, self.lo, self.hi) - np.float32(self.lo)) / np.float32(self.quantum))
+        q = np.clip(np.asarray(d, dtype=np.float32), self.lo, self.hi).astype(np.float32)
+        q -= np.float32(self.lo)
+        q *= np.float32(1.0 / self.quantum)
+        np.rint(q, out=q)
         return q.astype(np.uint8)
 
     def decode(self, code: np.ndarray) -> np.ndarray:
@@ -137,7 +139,7 @@ class CanonicalConfig:
     goal_aligned: bool = True
     action: PolarActionSpace = field(default_factory=_default_action)
     spline_count: int = 32
-    fit_iterations: int = 10
+    fit_iterations: int = 6
     fit_tol_mean: float = 0.02
     fit_tol_max: float = 0.05
     rho_min: float = 0.8
@@ -149,13 +151,17 @@ class CanonicalConfig:
 
     def __post_init__(self) -> None:
         x0, y0, x1, y1 = self.window
-        check(x1 > x0 and y1 > y0, "window", f"needs xmax > xmin and ymax > ymin, got {self.window}")
+        check(
+            x1 > x0 and y1 > y0, "window", f"needs xmax > xmin and ymax > ymin, got {self.window}"
+        )
         ny, nx = self.grid
         check(ny > 0 and nx > 0, "grid", f"must be positive, got {self.grid}")
         cx, cy = (x1 - x0) / nx, (y1 - y0) / ny
         check(abs(cx - cy) < 1e-9, "grid", f"cells must be square, got {cx} x {cy} m")
         check(self.spline_count >= 2, "spline_count", f"must be >= 2, got {self.spline_count}")
-        check(self.fit_iterations >= 0, "fit_iterations", f"must be >= 0, got {self.fit_iterations}")
+        check(
+            self.fit_iterations >= 0, "fit_iterations", f"must be >= 0, got {self.fit_iterations}"
+        )
         check(self.fit_tol_mean > 0, "fit_tol_mean", f"must be > 0 m, got {self.fit_tol_mean}")
         check(self.fit_tol_max > 0, "fit_tol_max", f"must be > 0 m, got {self.fit_tol_max}")
         check(self.rho_min > 0, "rho_min", f"must be > 0 m, got {self.rho_min}")
@@ -166,9 +172,15 @@ class CanonicalConfig:
             "rho_max",
             f"must be >= rho_min ({self.rho_min}), got {self.rho_max}",
         )
-        check(self.poses_per_path >= 1, "poses_per_path", f"must be >= 1, got {self.poses_per_path}")
+        check(
+            self.poses_per_path >= 1, "poses_per_path", f"must be >= 1, got {self.poses_per_path}"
+        )
         check(self.heading_delta > 0, "heading_delta", f"must be > 0 m, got {self.heading_delta}")
-        check(self.min_path_length > 0, "min_path_length", f"must be > 0 m, got {self.min_path_length}")
+        check(
+            self.min_path_length > 0,
+            "min_path_length",
+            f"must be > 0 m, got {self.min_path_length}",
+        )
 
     @property
     def cell(self) -> float:

@@ -61,7 +61,7 @@ def sample_pairs(
     world_index: int = 0,
     lidar: Lidar | None = None,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
-    """Pairs of one expert path [M, 2] (world, m): (dict of arrays, one row per kept pose; stats)."""
+    """Pairs of one expert path [M, 2] (world, m): (arrays, one row per kept pose; stats)."""
     return sample_pairs_batch(world, [path], rng, config, [path_index], world_index, lidar)
 
 
@@ -116,6 +116,7 @@ def sample_pairs_batch(
     pid, s_loc, l_eff, s0 = (np.concatenate(a) for a in (pid, s_loc, l_eff, s_glob))
     path_start = np.concatenate(starts)
     sg, xs, ys = np.concatenate(sg), np.concatenate(xs), np.concatenate(ys)
+
     def at(t):
         return np.stack([np.interp(t, sg, xs), np.interp(t, sg, ys)], -1)
 
@@ -140,7 +141,9 @@ def sample_pairs_batch(
     t = s0[:, None] + frac[None] * use_len[:, None]
     seg_w = at(t.ravel()).reshape(len(s0), m_pts, 2) - pos[:, None]
     c, s_ = np.cos(frame_yaw)[:, None], np.sin(frame_yaw)[:, None]
-    seg = np.stack([c * seg_w[..., 0] + s_ * seg_w[..., 1], -s_ * seg_w[..., 0] + c * seg_w[..., 1]], -1)
+    seg = np.stack(
+        [c * seg_w[..., 0] + s_ * seg_w[..., 1], -s_ * seg_w[..., 0] + c * seg_w[..., 1]], -1
+    )
     action, mean_err, max_err, inside = space.encode(
         seg, cfg.spline_count, cfg.fit_iterations, return_residual=True
     )

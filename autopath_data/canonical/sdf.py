@@ -185,7 +185,7 @@ def frame_points(poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
 
 
 def map_sdf(world: World, poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
-    """``map`` mode: the world SDF at the window's cell centres, [N, ny, nx] float32 (m), clipped."""
+    """``map`` mode: the world SDF at the window cell centres, [N, ny, nx] float32 (m), clipped."""
     pts = frame_points(poses, psi, config)
     d = world.signed_distance(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
     return np.clip(d, config.codec.lo, config.codec.hi).astype(np.float32)

@@ -215,7 +215,8 @@ class AutoPathIterableDataset(IterableDataset):
         self.sps = int(lay["samples_per_shard"])
         crow = int(lay.get("sdf_chunk_rows") or self.sps)
         if block_rows is None:
-            block_rows = max(crow, (1024 // crow) * crow)
+            # Few large reads: zarr's per-call overhead dominates small ones.
+            block_rows = max(crow, (8192 // crow) * crow)
         self.block_rows = int(min(max(1, block_rows), self.sps))
         self.shards = ds.completed_shards()
         self._lazy._ds = None

@@ -59,12 +59,24 @@ def default_canonical() -> dict[str, Any]:
     return json.loads(json.dumps(DEFAULT_CANONICAL))
 
 
+def make_filters(spec: str, dtype) -> list:
+    """Array->array filters of a codec spec: ``delta-<compressor>`` delta-codes the flattened
+    chunk first (numcodecs ``Delta``; smooth SDFs then compress ~25 % better with zstd)."""
+    if spec.startswith("delta-"):
+        import numcodecs.zarr3
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "not in the zarr v3 spec": readable by zarr-python
+            return [numcodecs.zarr3.Delta(dtype=np.dtype(dtype).str)]
+    return []
+
+
 def make_compressors(spec: str) -> list:
     """zarr v3 bytes->bytes codecs from a spec: ``zstd-3``, ``blosc-zstd-5-shuffle``,
     ``blosc-lz4-5-bitshuffle``, ``gzip-6`` or ``none``."""
     from zarr.codecs import BloscCodec, GzipCodec, ZstdCodec
 
-    parts = spec.split("-")
+    parts = spec.removeprefix("delta-").split("-")
     try:
         if parts[0] == "none":
             return []
@@ -84,7 +96,7 @@ class StorageConfig:
     """Recipe table ``[storage]``: codecs and read-unit size (layout sizes come from the run)."""
 
     chunk_bytes: int = 1 << 20
-    sdf_compressor: str = "zstd-5"
+    sdf_compressor: str = "delta-zstd-5"
     float_compressor: str = "blosc-zstd-5-shuffle"
     int_compressor: str = "zstd-5"
     path_points: int = 64
@@ -125,7 +137,7 @@ class DatasetLayout:
     sdf_shape: tuple[int, int] = (105, 105)
     path_points: int = 64
     chunk_bytes: int = 1 << 20
-    sdf_compressor: str = "zstd-5"
+    sdf_compressor: str = "delta-zstd-5"
     float_compressor: str = "blosc-zstd-5-shuffle"
     int_compressor: str = "zstd-5"
 
@@ -295,6 +307,7 @@ class DatasetWriter:
                     chunks=(crow, *shape[1:]),
                     shards=(rows, *shape[1:]),
                     compressors=make_compressors(spec),
+                    filters=make_filters(spec, dtype),
                     fill_value=0,
                     dimension_names=None,
                 )

@@ -17,11 +17,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="make a world; write world.png, world.obj/.stl/.glb, world.pgm + world.yaml",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument("family", help="world family (random_dense, rects, cellular, rooms, barn, rosmap)")
+    p.add_argument(
+        "family", help="world family (random_dense, rects, cellular, rooms, barn, rosmap)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed (for barn: the world index 0..299)")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="family parameter override (TOML value), repeatable")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="family parameter override (TOML value), repeatable",
+    )
     p.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION, help="grid spacing (m)")
     p.add_argument("--height", type=float, default=1.0, help="mesh wall height (m)")
     p.set_defaults(func=run)
@@ -52,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"world family={world.family} seed={world.seed} size={x1 - x0:.2f}x{y1 - y0:.2f}m "
         f"grid={world.nx}x{world.ny}@{world.resolution:g}m primitives={world.n_primitives} "
-        f"free={world.free_fraction():.3f} hash={world.content_hash} build_ms={build_ms:.1f} out={out}"
+        f"free={world.free_fraction():.3f} hash={world.content_hash} build_ms={build_ms:.1f} "
+        f"out={out}"
     )
     return 0

@@ -167,7 +167,7 @@ class Progress:
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=initial, unit="path", unit_scale=True,
+            self.bar = tqdm(total=total, initial=initial, unit="path",
                             dynamic_ncols=True, desc="autopath-gen")
 
     def update(self, s: dict[str, Any]) -> None:

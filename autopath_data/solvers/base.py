@@ -43,8 +43,9 @@ class SpeedModel:
         return self.v_max * np.clip(np.asarray(d) - radius, self.d_min, self.d_max) / self.d_max
 
     def speed(self, world: World, footprint: Footprint, points: np.ndarray) -> np.ndarray:
-        """Speed [N] (m/s) at world points [N, 2]."""
-        return self.speed_from_distance(world.signed_distance(points), footprint.circumscribed_radius)
+        """Speed [N] (m/s) at world points [N, 2], from the bilinearly interpolated SDF grid
+        (the same field the grid solvers see)."""
+        return self.speed_from_distance(world.interpolate_sdf(points), footprint.circumscribed_radius)
 
     def speed_grid(self, world: World, footprint: Footprint) -> np.ndarray:
         """Speed on the world's grid nodes [ny, nx] (m/s)."""

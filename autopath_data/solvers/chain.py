@@ -53,12 +53,19 @@ class SolverChain:
         self.validator = validator if validator is not None else _default_factory
         self.spacing = float(spacing)
         if speed is None:
-            speed = next((s.config.speed for s in self.solvers if hasattr(getattr(s, "config", None), "speed")), None)
+            speed = next(
+                (
+                    s.config.speed
+                    for s in self.solvers
+                    if hasattr(getattr(s, "config", None), "speed")
+                ),
+                None,
+            )
         self.speed = speed or SpeedModel()
         self._cache: tuple[int, Footprint, Any] | None = None
 
     def _validator(self, world: World, footprint: Footprint) -> Any:
-        if hasattr(self.validator, "validate"):
+        if hasattr(self.validator, "validate") and not isinstance(self.validator, type):
             return self.validator
         if self._cache is None or self._cache[0] != id(world) or self._cache[1] != footprint:
             self._cache = (id(world), footprint, self.validator(world, footprint))
@@ -79,7 +86,12 @@ class SolverChain:
         out = PlanBatch.empty(self.name, n)
         solver_index = np.full(n, -1, dtype=np.int64)
         per_solver = [
-            {"name": getattr(s, "name", type(s).__name__), "attempted": 0, "valid": 0, "seconds": 0.0}
+            {
+                "name": getattr(s, "name", type(s).__name__),
+                "attempted": 0,
+                "valid": 0,
+                "seconds": 0.0,
+            }
             for s in self.solvers
         ]
         out.extra.update(solver_index=solver_index, per_solver=per_solver)
@@ -138,7 +150,9 @@ class SolverChain:
                     out.reason[q] = ""
                     out.cost[q], out.length[q] = cost[j], length[j]
                     fcl_c = getattr(checks[j], "min_clearance", None)
-                    out.min_clearance[q] = fcl_c if fcl_c is not None and np.isfinite(fcl_c) else clear[j]
+                    out.min_clearance[q] = (
+                        fcl_c if fcl_c is not None and np.isfinite(fcl_c) else clear[j]
+                    )
                     out.iterations[q] = b.iterations[m]
             stats["valid"] += len(good_q)
             out.seconds[remaining] += (time.perf_counter() - t2) / len(remaining)

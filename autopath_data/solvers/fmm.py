@@ -41,7 +41,7 @@ class FmmConfig:
     speed: SpeedModel = field(default_factory=SpeedModel)
     order: int = 2
     step: float = 0.5
-    max_step: float = 3.0
+    max_step: float = 1.0
     clearance_gain: float = 0.5
     max_steps: int = 0
     goal_tol: float = 0.0
@@ -54,11 +54,21 @@ class FmmConfig:
     def __post_init__(self) -> None:
         check(self.order in (1, 2), "order", f"must be 1 or 2, got {self.order}")
         check(0 < self.step <= 1.0, "step", f"must be in (0, 1] cells, got {self.step}")
-        check(self.max_step >= self.step, "max_step", f"must be >= step ({self.step}), got {self.max_step}")
-        check(self.clearance_gain >= 0, "clearance_gain", f"must be >= 0, got {self.clearance_gain}")
+        check(
+            self.max_step >= self.step,
+            "max_step",
+            f"must be >= step ({self.step}), got {self.max_step}",
+        )
+        check(
+            self.clearance_gain >= 0, "clearance_gain", f"must be >= 0, got {self.clearance_gain}"
+        )
         check(self.max_steps >= 0, "max_steps", f"must be >= 0 (0 = auto), got {self.max_steps}")
         check(self.goal_tol >= 0, "goal_tol", f"must be >= 0 m (0 = 2 cells), got {self.goal_tol}")
-        check(0.5 <= self.source_radius <= 5, "source_radius", f"must be in [0.5, 5] cells, got {self.source_radius}")
+        check(
+            0.5 <= self.source_radius <= 5,
+            "source_radius",
+            f"must be in [0.5, 5] cells, got {self.source_radius}",
+        )
         check(self.snap >= 0, "snap", f"must be >= 0 cells, got {self.snap}")
         check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
         check(self.cost_spacing > 0, "cost_spacing", f"must be > 0 m, got {self.cost_spacing}")
@@ -71,7 +81,7 @@ class TimeField:
     goal: np.ndarray
     T: np.ndarray
     reachable: np.ndarray
-    table: np.ndarray  # [ny*nx, 4]: filled T, dT/dx, dT/dy, SDF
+    table: np.ndarray  # [ny*nx, 6]: filled T, dT/dx, dT/dy, SDF, dSDF/dx, dSDF/dy
     offset: float  # s, travel time from the source disc edge to the goal itself
 
 
@@ -91,7 +101,11 @@ def bilinear(world: World, table: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def path_metrics(
-    world: World, footprint: Footprint, speed: SpeedModel, paths: list[np.ndarray], spacing: float = 0.01
+    world: World,
+    footprint: Footprint,
+    speed: SpeedModel,
+    paths: list[np.ndarray],
+    spacing: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Travel time (s), length (m) and minimum clearance (m) of each path, vectorised.
 
@@ -155,8 +169,14 @@ class FmmSolver:
             free &= (gx >= x0 + r) & (gx <= x1 - r) & (gy >= y0 + r) & (gy <= y1 - r)
         return free
 
-    def _solve(self, world: World, goal: np.ndarray, footprint: Footprint, free: np.ndarray,
-               speed_grid: np.ndarray) -> TimeField:
+    def _solve(
+        self,
+        world: World,
+        goal: np.ndarray,
+        footprint: Footprint,
+        free: np.ndarray,
+        speed_grid: np.ndarray,
+    ) -> TimeField:
         cfg = self.config
         res = world.resolution
         rho = cfg.source_radius * res
@@ -165,7 +185,9 @@ class FmmSolver:
         T = np.full(world.shape, np.inf)
         if (phi[free] < 0).any() and (phi[free] > 0).any():
             try:
-                out = skfmm.travel_time(np.ma.MaskedArray(phi, ~free), speed_grid, dx=res, order=cfg.order)
+                out = skfmm.travel_time(
+                    np.ma.MaskedArray(phi, ~free), speed_grid, dx=res, order=cfg.order
+                )
                 mask = np.ma.getmaskarray(out)
                 T = np.where(mask, np.inf, np.ma.getdata(out)).astype(np.float64)
                 # Inside the source disc skfmm gives the (positive) time to its edge; negate it so
@@ -177,19 +199,29 @@ class FmmSolver:
         reach = np.isfinite(T)
         filled = T.copy()
         if reach.any() and not reach.all():
-            # Unreachable nodes get their nearest reachable node's T plus a steep ramp, so the
-            # descent is pushed away from obstacles rather than through them.
+            # Unreachable nodes get their nearest reachable node's T plus a mild ramp: the
+            # gradient points out of obstacles, yet stays tangential along a boundary that the
+            # optimal path hugs (a steep ramp makes the descent zigzag there); steps that still
+            # cross the boundary are projected back in `_descend`.
             dist, idx = ndimage.distance_transform_edt(~reach, sampling=res, return_indices=True)
-            slope = 2.0 / float(speed_grid.min())
+            slope = 1.0 / self.config.speed.v_max
             filled[~reach] = T[idx[0], idx[1]][~reach] + slope * dist[~reach]
         elif not reach.any():
             filled[:] = 0.0
         dty, dtx = np.gradient(filled, res)
-        table = np.stack([filled, dtx, dty, world.sdf.astype(np.float64)], -1).reshape(-1, 4)
+        sdf = world.sdf.astype(np.float64)
+        dsy, dsx = np.gradient(sdf, res)
+        table = np.stack([filled, dtx, dty, sdf, dsx, dsy], -1).reshape(-1, 6)
         # Time from the goal to the disc edge: rho times the mean slowness over the disc nodes.
         disc = (phi < 0) & free
-        slow = 1.0 / speed_grid[disc] if disc.any() else 1.0 / self.config.speed.speed(world, footprint, goal[None])
-        return TimeField(goal=goal, T=T, reachable=reach, table=table, offset=rho * float(np.mean(slow)))
+        slow = (
+            1.0 / speed_grid[disc]
+            if disc.any()
+            else 1.0 / self.config.speed.speed(world, footprint, goal[None])
+        )
+        return TimeField(
+            goal=goal, T=T, reachable=reach, table=table, offset=rho * float(np.mean(slow))
+        )
 
     def time_field(self, world: World, goal: np.ndarray, footprint: Footprint) -> np.ndarray:
         """Travel time T [ny, nx] (s) from every grid node to ``goal`` [2]; inf where unreachable.
@@ -202,7 +234,9 @@ class FmmSolver:
         tf = self._solve(world, np.asarray(goal, dtype=np.float64).reshape(2), footprint, free, sg)
         return tf.T
 
-    def optimal_cost(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> np.ndarray:
+    def optimal_cost(
+        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+    ) -> np.ndarray:
         """FMM travel time [N] (s) of each query (inf if unreachable): the optimum reference."""
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
@@ -227,7 +261,12 @@ class FmmSolver:
         tx, ty = fx - i, fy - j
         num = np.zeros(len(starts))
         den = np.zeros(len(starts))
-        for di, dj, wgt in ((0, 0, (1 - tx) * (1 - ty)), (1, 0, tx * (1 - ty)), (0, 1, (1 - tx) * ty), (1, 1, tx * ty)):
+        for di, dj, wgt in (
+            (0, 0, (1 - tx) * (1 - ty)),
+            (1, 0, tx * (1 - ty)),
+            (0, 1, (1 - tx) * ty),
+            (1, 1, tx * ty),
+        ):
             t = tf.T[j + dj, i + di]
             ok = np.isfinite(t)
             num += np.where(ok, wgt * np.where(ok, t, 0.0), 0.0)
@@ -235,9 +274,16 @@ class FmmSolver:
         with np.errstate(invalid="ignore", divide="ignore"):
             out = np.where(den > 0, num / np.maximum(den, 1e-300), np.inf)
         # A start exactly on a reached node of zero weight elsewhere: fall back to the nearest.
-        zero = (den == 0) & (tf.reachable[j, i] | tf.reachable[j, i + 1] | tf.reachable[j + 1, i] | tf.reachable[j + 1, i + 1])
+        zero = (den == 0) & (
+            tf.reachable[j, i]
+            | tf.reachable[j, i + 1]
+            | tf.reachable[j + 1, i]
+            | tf.reachable[j + 1, i + 1]
+        )
         if zero.any():
-            cand = np.stack([tf.T[j, i], tf.T[j, i + 1], tf.T[j + 1, i], tf.T[j + 1, i + 1]], 1)[zero]
+            cand = np.stack([tf.T[j, i], tf.T[j, i + 1], tf.T[j + 1, i], tf.T[j + 1, i + 1]], 1)[
+                zero
+            ]
             out[zero] = cand.min(1)
         return out + tf.offset
 
@@ -262,6 +308,8 @@ class FmmSolver:
         max_steps = cfg.max_steps or int(8 * (nx + ny) / cfg.step)
         lo = np.array([world.xs[0], world.ys[0]])
         hi = np.array([world.xs[-1], world.ys[-1]])
+        if cfg.inside_bounds:
+            lo, hi = lo + radius, hi - radius
         k = len(starts)
         P = starts.astype(np.float64).copy()
         ids = np.arange(k)
@@ -301,7 +349,16 @@ class FmmSolver:
             h = np.minimum(h, np.maximum(dg - 0.5 * tol, h_min))
             good = gn > 1e-12
             d = np.where(good[:, None], -g / np.where(good, gn, 1.0)[:, None], 0.0)
-            Pn = np.clip(P + h[:, None] * d, lo, hi)
+            Pn = P + h[:, None] * d
+            # Project steps that leave the free space back onto its boundary (along grad SDF).
+            sv = bilinear(world, tf.table[:, 3:], Pn)
+            deficit = need - sv[:, 0]
+            inside = deficit > 0
+            if inside.any():
+                gs = sv[inside, 1:]
+                gs /= np.maximum(np.linalg.norm(gs, axis=1), 1e-12)[:, None]
+                Pn[inside] += deficit[inside, None] * gs
+            Pn = np.clip(Pn, lo, hi)
             tn = bilinear(world, Tfull, Pn)[:, 0]
             bad = ~good | ~(tn < t0)
             if bad.any():
@@ -335,11 +392,16 @@ class FmmSolver:
         order = np.argsort(all_ids, kind="stable")
         counts = np.bincount(all_ids, minlength=k)
         chunks = np.split(all_pts[order], np.cumsum(counts)[:-1])
-        paths = [np.concatenate([c, goal[None]]) if done[q] else np.zeros((0, 2)) for q, c in enumerate(chunks)]
+        paths = [
+            np.concatenate([c, goal[None]]) if done[q] else np.zeros((0, 2))
+            for q, c in enumerate(chunks)
+        ]
         return paths, steps, done
 
     # ------------------------------------------------------------------- plan
-    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch:
+    def plan(
+        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+    ) -> PlanBatch:
         """Plan N queries (starts/goals [N, 2], m); one FMM solve per unique goal."""
         cfg = self.config
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -369,11 +431,13 @@ class FmmSolver:
             fail = {}
             for q in sel:
                 if not in_g[q]:
-                    fail[q] = f"goal {goals[q].round(3).tolist()} is outside the bounds shrunk by {margin_b:.3f} m"
+                    fail[q] = f"goal {goals[q].round(3).tolist()} out of bounds - {margin_b:.2f} m"
                 elif sd_g[q] < need:
                     fail[q] = f"goal not free: SDF {sd_g[q]:.3f} m < required {need:.3f} m"
                 elif not in_s[q]:
-                    fail[q] = f"start {starts[q].round(3).tolist()} is outside the bounds shrunk by {margin_b:.3f} m"
+                    fail[q] = (
+                        f"start {starts[q].round(3).tolist()} out of bounds - {margin_b:.2f} m"
+                    )
                 elif sd_s[q] < need:
                     fail[q] = f"start not free: SDF {sd_s[q]:.3f} m < required {need:.3f} m"
             todo = np.array([q for q in sel if q not in fail], dtype=np.int64)
@@ -389,7 +453,9 @@ class FmmSolver:
             if len(todo):
                 fmm_time[todo] = self._start_time(world, tf, starts[todo])
                 paths, steps, conv = self._descend(world, tf, starts[todo], r)
-                cost, length, clear = path_metrics(world, footprint, cfg.speed, paths, cfg.cost_spacing)
+                cost, length, clear = path_metrics(
+                    world, footprint, cfg.speed, paths, cfg.cost_spacing
+                )
                 for m, q in enumerate(todo):
                     batch.iterations[q] = steps[m]
                     if conv[m]:

@@ -26,7 +26,16 @@ from autopath_data.worlds.world import World
 NAME = "ompl"
 # PRM / PRMstar / LazyPRM grow their roadmap in a second thread that calls the Python
 # validity checker and deadlock on the GIL; FMT / BFMT need a sample count, not a time budget.
-PLANNERS = ("RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "SORRTstar", "AORRTC", "KPIECE1")
+PLANNERS = (
+    "RRTConnect",
+    "RRT",
+    "RRTstar",
+    "InformedRRTstar",
+    "BITstar",
+    "SORRTstar",
+    "AORRTC",
+    "KPIECE1",
+)
 _SEEDED: list[int] = []
 
 
@@ -36,7 +45,16 @@ class OmplConfig:
     check step as a fraction of the space extent, capped at half a grid cell. ``seed``: OMPL's
     global RNG seed, applied once per process (OMPL allows no reseeding)."""
 
-    planner: Literal["RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "BITstar", "SORRTstar", "AORRTC", "KPIECE1"] = "RRTConnect"
+    planner: Literal[
+        "RRTConnect",
+        "RRT",
+        "RRTstar",
+        "InformedRRTstar",
+        "BITstar",
+        "SORRTstar",
+        "AORRTC",
+        "KPIECE1",
+    ] = "RRTConnect"
     objective: Literal["travel_time", "length_clearance"] = "travel_time"
     time_budget: float = 1.0
     simplify: bool = True
@@ -51,14 +69,31 @@ class OmplConfig:
     log_level: Literal["error", "warn", "info"] = "error"
 
     def __post_init__(self) -> None:
-        check(self.planner in PLANNERS, "planner", f"must be one of {list(PLANNERS)}, got {self.planner!r}")
-        check(self.objective in ("travel_time", "length_clearance"), "objective",
-              f"must be 'travel_time' or 'length_clearance', got {self.objective!r}")
+        check(
+            self.planner in PLANNERS,
+            "planner",
+            f"must be one of {list(PLANNERS)}, got {self.planner!r}",
+        )
+        check(
+            self.objective in ("travel_time", "length_clearance"),
+            "objective",
+            f"must be 'travel_time' or 'length_clearance', got {self.objective!r}",
+        )
         check(self.time_budget > 0, "time_budget", f"must be > 0 s, got {self.time_budget}")
-        check(self.simplify_budget >= 0, "simplify_budget", f"must be >= 0 s, got {self.simplify_budget}")
-        check(0 < self.resolution <= 0.1, "resolution", f"must be in (0, 0.1], got {self.resolution}")
+        check(
+            self.simplify_budget >= 0,
+            "simplify_budget",
+            f"must be >= 0 s, got {self.simplify_budget}",
+        )
+        check(
+            0 < self.resolution <= 0.1, "resolution", f"must be in (0, 0.1], got {self.resolution}"
+        )
         check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
-        check(self.clearance_weight >= 0, "clearance_weight", f"must be >= 0 m, got {self.clearance_weight}")
+        check(
+            self.clearance_weight >= 0,
+            "clearance_weight",
+            f"must be >= 0 m, got {self.clearance_weight}",
+        )
         check(self.cost_step > 0, "cost_step", f"must be > 0 m, got {self.cost_step}")
         check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
 
@@ -142,11 +177,17 @@ class OmplSolver:
     def __init__(self, config: OmplConfig | None = None):
         self.config = config or OmplConfig()
 
-    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch:
+    def plan(
+        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+    ) -> PlanBatch:
         """Plan N queries (starts/goals [N, 2], m) one by one."""
         cfg = self.config
         ob, og, ou = _import_ompl()
-        level = {"error": ou.LogLevel.LOG_ERROR, "warn": ou.LogLevel.LOG_WARN, "info": ou.LogLevel.LOG_INFO}
+        level = {
+            "error": ou.LogLevel.LOG_ERROR,
+            "warn": ou.LogLevel.LOG_WARN,
+            "info": ou.LogLevel.LOG_INFO,
+        }
         ou.setLogLevel(level[cfg.log_level])
         if not _SEEDED:
             ou.RNG.setSeed(cfg.seed)
@@ -162,7 +203,10 @@ class OmplSolver:
         x0, y0, x1, y1 = world.bounds
         if x1 - x0 <= 2 * r or y1 - y0 <= 2 * r:
             for q in range(n):
-                batch.status[q], batch.reason[q] = "unreachable", "world narrower than the footprint"
+                batch.status[q], batch.reason[q] = (
+                    "unreachable",
+                    "world narrower than the footprint",
+                )
             return batch
         sdf = _ScalarSdf(world)
         space = ob.RealVectorStateSpace(2)
@@ -210,7 +254,10 @@ class OmplSolver:
             status = ss.solve(cfg.time_budget)
             if not ss.haveExactSolutionPath():
                 batch.status[q] = "timeout"
-                batch.reason[q] = f"{cfg.planner}: no exact solution in {cfg.time_budget:g} s ({status.asString()})"
+                batch.reason[q] = (
+                    f"{cfg.planner}: no exact solution in {cfg.time_budget:g} s "
+                    f"({status.asString()})"
+                )
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
             if cfg.simplify and cfg.simplify_budget > 0:
@@ -219,7 +266,9 @@ class OmplSolver:
             if cfg.smooth:
                 ss.getPathSimplifier().smoothBSpline(path, 3)
             m = path.getStateCount()
-            p = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(m)], dtype=np.float64)
+            p = np.array(
+                [[path.getState(i)[0], path.getState(i)[1]] for i in range(m)], dtype=np.float64
+            )
             p[0] = starts[q]
             if np.linalg.norm(p[-1] - goals[q]) <= 1e-6:
                 p[-1] = goals[q]

@@ -27,7 +27,9 @@ def solver_classes(name: str) -> tuple[type, type]:
     """(ConfigClass, SolverClass) of a registered solver; ConfigError naming solver.chain."""
     entry = SOLVERS.get(name)
     if entry is None:
-        raise ConfigError("solver.chain", f"unknown solver {name!r} (known: {', '.join(sorted(SOLVERS))})")
+        raise ConfigError(
+            "solver.chain", f"unknown solver {name!r} (known: {', '.join(sorted(SOLVERS))})"
+        )
     if isinstance(entry, str):
         module, names = entry.split(":")
         cfg_name, solver_name = names.split(",")
@@ -37,7 +39,9 @@ def solver_classes(name: str) -> tuple[type, type]:
     return entry
 
 
-def make_solver(name: str, mapping: Mapping[str, Any] | None = None, field: str | None = None) -> Any:
+def make_solver(
+    name: str, mapping: Mapping[str, Any] | None = None, field: str | None = None
+) -> Any:
     """Build solver ``name`` from its config table; bad keys raise ConfigError under ``field``."""
     cfg_cls, solver_cls = solver_classes(name)
     config = build(cfg_cls, dict(mapping or {}), field or f"solver.{name}")

@@ -142,7 +142,10 @@ def evaluate_prior(
     report["val_nll"] = nll["nll"]
     report["val_nll_z"] = nll["nll_z"]
     if train is not None:
-        report["marginal_nll"] = marginal_gaussian_nll(train, val)["nll"]
+        c = model.config
+        report["marginal_nll"] = marginal_gaussian_nll(
+            train, val, (c.log_std_min, c.log_std_max)
+        )["nll"]
     gen = torch.Generator(device=device)
     gen.manual_seed(cfg.seed)
     acc: dict[str, float] = {}

@@ -40,7 +40,7 @@ class PriorConfig:
     features: int = 256
     hidden: int = 256
     layers: int = 2
-    log_std_min: float = -5.0
+    log_std_min: float = -7.0
     log_std_max: float = 2.0
     sdf_scale: float = 1.0
     rho_scale: float = 4.0
@@ -148,12 +148,27 @@ class GaussianPathPrior(nn.Module):
         prev = state["prev_action"].to(feats.dtype)
         out = self.head(self.mlp(torch.cat([feats, rho, prev], dim=-1)))
         mean, raw = out.float().chunk(2, dim=-1)
-        lo, hi = cfg.log_std_min, cfg.log_std_max
-        # Smooth clamp: keeps a gradient near the bounds; raw = 0 gives log_std = 0.
-        mid = 0.5 * (hi + lo)
-        half = 0.5 * (hi - lo)
-        log_std = mid + half * torch.tanh(raw / half + math.atanh(-mid / half))
-        return mean, log_std
+        return mean, self._squash_log_std(raw)
+
+    def _squash_log_std(self, raw: torch.Tensor) -> torch.Tensor:
+        # Smooth clamp into [log_std_min, log_std_max]: keeps a gradient near the bounds;
+        # raw = 0 gives log_std = 0 (when 0 is inside the range).
+        lo, hi = self.config.log_std_min, self.config.log_std_max
+        mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+        c = math.atanh(max(-0.999, min(0.999, -mid / half)))
+        return mid + half * torch.tanh(raw / half + c)
+
+    @torch.no_grad()
+    def init_output(self, mean: torch.Tensor, log_std: torch.Tensor) -> None:
+        """Set the head's bias so that a zero-weight head outputs (mean, log_std) [2n]: the
+        prior starts at a given state-independent Gaussian (Stage I: the data's marginal)."""
+        lo, hi = self.config.log_std_min, self.config.log_std_max
+        mid, half = 0.5 * (hi + lo), 0.5 * (hi - lo)
+        c = math.atanh(max(-0.999, min(0.999, -mid / half)))
+        u = ((log_std.float().cpu() - mid) / half).clamp(-0.99, 0.99)
+        raw = half * (torch.atanh(u) - c)
+        bias = torch.cat([mean.float().cpu(), raw]).to(self.head.bias)
+        self.head.bias.copy_(bias)
 
     def log_prob(self, state: dict[str, torch.Tensor], a_norm: torch.Tensor) -> torch.Tensor:
         """log pi(a_norm | s) [B], with the tanh change of variables (a-space density)."""

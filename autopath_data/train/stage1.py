@@ -56,12 +56,14 @@ class Stage1Config:
     w_l2: float = 1e-3
     grad_clip: float = 5.0
     use_prev_action: bool = False
+    init_from_marginal: bool = True  # start at the train split's marginal Gaussian over z
     val_fraction: float = 0.1
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     amp: bool = True  # only used on CUDA
     amp_dtype: Literal["bfloat16", "float16"] = "bfloat16"
     num_workers: int = 0
+    threads: int = 0  # torch intra-op CPU threads; 0: leave torch's setting alone
     eval_every: int = 0  # steps; 0: once per epoch
     ckpt_every: int = 500  # steps; also at every epoch end
     val_max_batches: int = 0  # 0: the whole validation split
@@ -80,6 +82,7 @@ class Stage1Config:
         check(self.grad_clip >= 0, "grad_clip", "must be >= 0 (0: off)")
         check(0 < self.val_fraction < 1, "val_fraction", "must be in (0, 1)")
         check(self.num_workers >= 0, "num_workers", "must be >= 0")
+        check(self.threads >= 0, "threads", "must be >= 0 (0: torch default)")
         check(self.eval_every >= 0, "eval_every", "must be >= 0")
         check(self.ckpt_every >= 0, "ckpt_every", "must be >= 0")
         check(self.val_max_batches >= 0, "val_max_batches", "must be >= 0")
@@ -328,12 +331,31 @@ def validation_nll(
 
 
 @torch.no_grad()
-def marginal_gaussian_nll(train, val, batch_size: int = 1024) -> dict[str, float]:
+def marginal_gaussian(train, max_pairs: int = 20000, batch_size: int = 1024):
+    """(mean, log_std) [2n] of the latent actions z over (the first ``max_pairs`` of) ``train``."""
+    zs, n = [], 0
+    for b in eval_loader(train, batch_size):
+        zs.append(latent_of(b, "cpu"))
+        n += len(zs[-1])
+        if n >= max_pairs:
+            break
+    z = torch.cat(zs)[:max_pairs].double()
+    return z.mean(0).float(), z.std(0).clamp_min(1e-6).log().float()
+
+
+@torch.no_grad()
+def marginal_gaussian_nll(
+    train,
+    val,
+    log_std_range: tuple[float, float] | None = None,
+    batch_size: int = 1024,
+) -> dict[str, float]:
     """Baseline: a state-independent diagonal Gaussian over z fitted to the train actions,
-    scored (tanh-Gaussian, a_norm space) on the validation actions."""
-    zs = [latent_of(b, "cpu") for b in eval_loader(train, batch_size)]
-    z = torch.cat(zs)
-    mean, log_std = z.mean(0), z.std(0).clamp_min(1e-6).log()
+    scored (tanh-Gaussian, a_norm space) on the validation actions. ``log_std_range`` clamps
+    its log-std to the model's range, for a comparison within the same family."""
+    mean, log_std = marginal_gaussian(train, max_pairs=1 << 62, batch_size=batch_size)
+    if log_std_range is not None:
+        log_std = log_std.clamp(*log_std_range)
     tot = 0.0
     n = 0
     for b in eval_loader(val, batch_size):
@@ -440,6 +462,8 @@ def train_stage1(
     ``callback(record)`` is called after each validation; returning True stops training.
     """
     device = resolve_device(cfg.device)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -474,6 +498,9 @@ def train_stage1(
         step, epoch, history = ck["step"], ck["epoch"], list(ck["history"])
         best = min((h["val_nll"] for h in history), default=math.inf)
         torch.set_rng_state(ck["rng"])
+    elif cfg.init_from_marginal:
+        model.init_output(*marginal_gaussian(splits.train))
+        torch.manual_seed(cfg.seed)  # the same draws whatever the data read
 
     amp = device.type == "cuda" and cfg.amp
     amp_dtype = torch.bfloat16 if cfg.amp_dtype == "bfloat16" else torch.float16

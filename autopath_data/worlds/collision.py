@@ -60,7 +60,8 @@ class PathCheck:
     ``collision``: the swept footprint meets an obstacle. ``first_index``: first colliding
     segment of the original path, -1 if none (see module docstring). ``min_clearance`` (m):
     distance from the swept footprint to the nearest obstacle when asked for
-    (``clearance=True``), negative (penetration depth) or 0 when colliding; NaN when not
+    (``clearance=True``), <= 0 when colliding (minus the penetration depth of the first
+    contact found); NaN when not
     computed; ``inf`` in an empty scene. ``n_checked``: robot pieces (capsules or boxes) swept.
     ``n_narrow``: fcl narrowphase calls made. ``sweep_margin`` (m): growth of each box (0 for a
     disc, whose sweep is exact).
@@ -368,14 +369,6 @@ class _Robot:
             self.seg = np.arange(len(self.a))
             self.reach = r  # robot piece = segment swept by this radius
             self.margin = 0.0
-            d = self.b - self.a
-            self.len = np.hypot(d[:, 0], d[:, 1])
-            self.quat = np.zeros((len(d), 4))
-            self.quat[:, 0] = 1.0
-            ok = self.len > 0
-            self.quat[ok, 0] = _S2
-            self.quat[ok, 1] = -_S2 * d[ok, 1] / self.len[ok]
-            self.quat[ok, 2] = _S2 * d[ok, 0] / self.len[ok]
             self.mid = 0.5 * (self.a + self.b)
             self.r = r
         else:
@@ -402,13 +395,15 @@ class _Robot:
         key = (i, thin and self.disc)
         o = self._objs.get(key)
         if o is None:
-            if self.disc:
-                g = fcl.Capsule(_THIN if key[1] else self.r, float(self.len[i]))
+            if self.disc:  # capsule axis (local z) turned onto the segment
+                dx, dy = float(self.b[i, 0] - self.a[i, 0]), float(self.b[i, 1] - self.a[i, 1])
+                n = math.hypot(dx, dy)
+                q = [_S2, -_S2 * dy / n, _S2 * dx / n, 0.0] if n > 0 else [1.0, 0.0, 0.0, 0.0]
+                g = fcl.Capsule(_THIN if key[1] else self.r, n)
             else:
-                g = self.geom
-            o = fcl.CollisionObject(
-                g, fcl.Transform(self.quat[i], np.array([self.mid[i, 0], self.mid[i, 1], self.z]))
-            )
+                g, q = self.geom, self.quat[i]
+            tf = fcl.Transform(np.asarray(q), np.array([self.mid[i, 0], self.mid[i, 1], self.z]))
+            o = fcl.CollisionObject(g, tf)
             self._objs[key] = o
         return o
 

@@ -32,7 +32,10 @@ def _prisms(rings: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
     sides = np.concatenate([np.stack([i, j, s + j], 1), np.stack([i, s + j, s + i], 1)])
     fan = np.arange(1, s - 1)
     caps = np.concatenate(
-        [np.stack([np.zeros_like(fan), fan + 1, fan], 1), np.stack([s + 0 * fan, s + fan, s + fan + 1], 1)]
+        [
+            np.stack([np.zeros_like(fan), fan + 1, fan], 1),
+            np.stack([s + 0 * fan, s + fan, s + fan + 1], 1),
+        ]
     )
     tmpl = np.concatenate([sides, caps])
     faces = tmpl[None] + (2 * s * np.arange(k))[:, None, None]
@@ -58,7 +61,9 @@ def _ear_clip(poly: np.ndarray) -> np.ndarray:
             if cross(pa, pb, pc) <= 1e-15:
                 continue
             inside = any(
-                cross(pa, pb, poly[q]) >= 0 and cross(pb, pc, poly[q]) >= 0 and cross(pc, pa, poly[q]) >= 0
+                cross(pa, pb, poly[q]) >= 0
+                and cross(pb, pc, poly[q]) >= 0
+                and cross(pc, pa, poly[q]) >= 0
                 for q in idx
                 if q not in (a, b, c)
             )
@@ -105,7 +110,9 @@ def export_mesh(world: World, path: str | Path, height: float = 1.0, sections: i
     """Write the extruded mesh to ``path`` (.obj, .stl or .glb by suffix); returns the path."""
     path = Path(path)
     if path.suffix.lower() not in MESH_FORMATS:
-        raise ConfigError("path", f"mesh format must be one of {', '.join(MESH_FORMATS)}, got {path.name!r}")
+        raise ConfigError(
+            "path", f"mesh format must be one of {', '.join(MESH_FORMATS)}, got {path.name!r}"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     world_mesh(world, height, sections).export(str(path))
     return path

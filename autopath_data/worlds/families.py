@@ -19,7 +19,7 @@ from scipy import ndimage
 from autopath_data.config import build, check, to_dict
 from autopath_data.errors import ConfigError, WorldError
 from autopath_data.worlds import barn, rosmap
-from autopath_data.worlds.primitives import box_sdf, circle_sdf
+from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import DEFAULT_RESOLUTION, World
 
 # ----------------------------------------------------------------------------- helpers
@@ -119,15 +119,13 @@ def _check_range(lo: float, hi: float, name_lo: str, name_hi: str) -> None:
 
 # ------------------------------------------------------------------------ random_dense
 
-_RASTER = 0.05  # m, coverage / connectivity raster of the procedural families
-
 
 @dataclass(frozen=True)
 class RandomDenseConfig:
     """The paper's "random dense static" scene: random circles and yawed boxes (metres).
 
-    Obstacles are added until their union covers ``density`` of the area inside the walls
-    (measured on a 0.05 m raster) or ``max_obstacles`` is reached. A layout is kept when the
+    Obstacles are added until their union is expected to cover ``density`` of the area
+    inside the walls (or ``max_obstacles`` is reached). A layout is kept when the
     largest free component for a disc of ``robot_radius`` m holds at least ``min_connected``
     of the free space; otherwise the next attempt's seed is tried, up to ``max_tries``.
     """
@@ -143,8 +141,8 @@ class RandomDenseConfig:
     wall_thickness: float = 0.1
     max_obstacles: int = 1000
     robot_radius: float = 0.2
-    min_connected: float = 0.9
-    max_tries: int = 50
+    min_connected: float = 0.8
+    max_tries: int = 20
 
     def __post_init__(self) -> None:
         _check_size(self.size)
@@ -152,7 +150,9 @@ class RandomDenseConfig:
         check(0.0 <= self.circle_fraction <= 1.0, "circle_fraction", "must be in [0, 1]")
         _check_range(self.radius_min, self.radius_max, "radius_min", "radius_max")
         _check_range(self.side_min, self.side_max, "side_min", "side_max")
-        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(
+            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
+        )
         check(self.max_obstacles >= 0, "max_obstacles", "must be >= 0")
         check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
         check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
@@ -160,55 +160,46 @@ class RandomDenseConfig:
 
 
 def _random_dense_layout(cfg: RandomDenseConfig, rng: np.random.Generator):
-    """Circles [K, 3], boxes [K, 5] and the 0.05 m coverage raster of one draw."""
+    """Circles [K, 3] and boxes [K, 5] of one draw.
+
+    Uniformly placed shapes of total area S cover ``1 - exp(-S / A)`` of an area A on
+    average, so shapes are added until S reaches ``-A ln(1 - density)``.
+    """
     s = cfg.size
     t = cfg.wall_thickness if cfg.walls else 0.0
-    n = max(int(np.ceil((s - 2 * t) / _RASTER)), 1)
-    cov = np.zeros((n, n), dtype=bool)
-    cc = t + (np.arange(n) + 0.5) * _RASTER
-    target = cfg.density * cov.size
-    circles, boxes = [], []
-    covered = 0
-    for _ in range(cfg.max_obstacles):
-        if covered >= target:
-            break
-        x, y = rng.uniform(t, s - t, 2)
-        if rng.random() < cfg.circle_fraction:
-            r = rng.uniform(cfg.radius_min, cfg.radius_max)
-            prim, ext = np.array([x, y, r]), r
-        else:
-            ln, wd = rng.uniform(cfg.side_min, cfg.side_max, 2)
-            prim, ext = np.array([x, y, ln, wd, rng.uniform(0, np.pi)]), 0.5 * np.hypot(ln, wd)
-        i0, i1 = np.searchsorted(cc, [x - ext, x + ext])
-        j0, j1 = np.searchsorted(cc, [y - ext, y + ext])
-        gx, gy = np.meshgrid(cc[i0:i1], cc[j0:j1])
-        pts = np.stack([gx.ravel(), gy.ravel()], 1)
-        d = circle_sdf(pts, prim) if len(prim) == 3 else box_sdf(pts, prim)
-        win = cov[j0:j1, i0:i1]
-        new = (d.reshape(gx.shape) <= 0) & ~win
-        covered += int(new.sum())
-        win |= new
-        (circles if len(prim) == 3 else boxes).append(prim)
-    return np.array(circles).reshape(-1, 3), np.array(boxes).reshape(-1, 5), cov
+    m = cfg.max_obstacles
+    is_circle = rng.random(m) < cfg.circle_fraction
+    xy = rng.uniform(t, s - t, (m, 2))
+    r = rng.uniform(cfg.radius_min, cfg.radius_max, m)
+    lw = rng.uniform(cfg.side_min, cfg.side_max, (m, 2))
+    yaw = rng.uniform(0, np.pi, m)
+    area = np.where(is_circle, np.pi * r**2, lw[:, 0] * lw[:, 1])
+    need = -((s - 2 * t) ** 2) * np.log1p(-cfg.density)
+    k = int(np.searchsorted(np.cumsum(area), need)) + 1 if cfg.density > 0 else 0
+    k = min(k, m)
+    c, b = is_circle[:k], ~is_circle[:k]
+    circles = np.c_[xy[:k][c], r[:k][c]]
+    boxes = np.c_[xy[:k][b], lw[:k][b], yaw[:k][b]]
+    return circles.reshape(-1, 3), boxes.reshape(-1, 5)
 
 
 def _build_random_dense(cfg: RandomDenseConfig, seed: int, resolution: float) -> World:
     best = 0.0
+    disc = Footprint(kind="disc", radius=cfg.robot_radius)
+    s = cfg.size
+    walls = border_walls(0, 0, s, s, cfg.wall_thickness) if cfg.walls else np.zeros((0, 5))
     for attempt in range(cfg.max_tries):
-        circles, boxes, cov = _random_dense_layout(cfg, family_rng(seed, attempt))
-        if cfg.walls:
-            cov = np.pad(cov, 1, constant_values=True)
-        frac, total = connected_fraction(footprint_free_components(cov, _RASTER, cfg.robot_radius))
+        circles, boxes = _random_dense_layout(cfg, family_rng(seed, attempt))
+        w = World(
+            (0.0, 0.0, s, s),
+            circles=circles,
+            boxes=np.concatenate([walls, boxes]),
+            resolution=resolution,
+        )
+        frac, total = connected_fraction(disc.free_components(w))
         best = max(best, frac)
         if total and frac >= cfg.min_connected:
-            s = cfg.size
-            walls = border_walls(0, 0, s, s, cfg.wall_thickness) if cfg.walls else np.zeros((0, 5))
-            return World(
-                (0.0, 0.0, s, s),
-                circles=circles,
-                boxes=np.concatenate([walls, boxes]),
-                resolution=resolution,
-            )
+            return w
     raise WorldError(
         f"random_dense: no layout with free space connected for a {cfg.robot_radius} m disc in "
         f"{cfg.max_tries} tries (seed {seed}, best largest-component share {best:.3f}); "
@@ -239,8 +230,14 @@ class RectsConfig:
         check(self.n >= 0, "n", f"must be >= 0, got {self.n}")
         _check_range(self.side_min_frac, self.side_max_frac, "side_min_frac", "side_max_frac")
         check(self.side_max_frac < 1.0, "side_max_frac", "must be < 1")
-        check(self.min_gap is None or self.min_gap >= 0, "min_gap", f"must be >= 0 m, got {self.min_gap}")
-        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(
+            self.min_gap is None or self.min_gap >= 0,
+            "min_gap",
+            f"must be >= 0 m, got {self.min_gap}",
+        )
+        check(
+            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
+        )
         check(self.max_tries >= 1, "max_tries", "must be >= 1")
 
 
@@ -348,7 +345,9 @@ class CellularConfig:
 _KERNEL8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.int16)
 
 
-def ca_step(occ: np.ndarray, fill_threshold: int = 5, clear_threshold: int = 1, walls: bool = True) -> np.ndarray:
+def ca_step(
+    occ: np.ndarray, fill_threshold: int = 5, clear_threshold: int = 1, walls: bool = True
+) -> np.ndarray:
     """One smoothing pass: filled with >= ``fill_threshold`` of 8 neighbours filled, empty with
     <= ``clear_threshold``, else unchanged; outside the grid counts as filled when ``walls``."""
     cnt = ndimage.convolve(occ.astype(np.int16), _KERNEL8, mode="constant", cval=int(walls))
@@ -381,7 +380,9 @@ def _build_cellular(cfg: CellularConfig, seed: int, resolution: float) -> World:
         occ = cellular_grid(cfg, family_rng(seed, attempt))
         fine = np.repeat(np.repeat(occ, sub, 0), sub, 1)
         cell = cfg.size / occ.shape[0]
-        frac, total = connected_fraction(footprint_free_components(fine, cell / sub, cfg.robot_radius))
+        frac, total = connected_fraction(
+            footprint_free_components(fine, cell / sub, cfg.robot_radius)
+        )
         best = max(best, frac)
         if total and frac >= cfg.min_connected:
             boxes = grid_to_boxes(occ, (0.0, 0.0), cfg.size / occ.shape[0])
@@ -418,7 +419,9 @@ class RoomsConfig:
         _check_size(self.size)
         check(self.rows >= 1, "rows", f"must be >= 1, got {self.rows}")
         check(self.cols >= 1, "cols", f"must be >= 1, got {self.cols}")
-        check(self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}")
+        check(
+            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
+        )
         check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
         check(
             self.door_width >= 2 * self.robot_radius,
@@ -435,7 +438,9 @@ class RoomsConfig:
         band = self.size - (self.corridor_width if self.corridor else 0.0)
         need = self.door_width + 2 * self.wall_thickness + 0.1
         room = min(band / self.rows, self.size / self.cols) * (1 - 2 * self.jitter)
-        check(room >= need, "size", f"rooms would be {room:.2f} m, too small for doors ({need:.2f} m)")
+        check(
+            room >= need, "size", f"rooms would be {room:.2f} m, too small for doors ({need:.2f} m)"
+        )
 
 
 def _splits(rng: np.random.Generator, total: float, n: int, jitter: float) -> np.ndarray:
@@ -501,7 +506,9 @@ def _build_rooms(cfg: RoomsConfig, seed: int, resolution: float) -> World:
             if p1 - p0 <= 1e-9:
                 continue
             c, ln = 0.5 * (p0 + p1), p1 - p0
-            boxes.append(np.array([[c, coord, ln, t, 0.0]] if o == "h" else [[coord, c, t, ln, 0.0]]))
+            boxes.append(
+                np.array([[c, coord, ln, t, 0.0]] if o == "h" else [[coord, c, t, ln, 0.0]])
+            )
     return World((0.0, 0.0, s, s), boxes=np.concatenate(boxes), resolution=resolution)
 
 
@@ -519,20 +526,26 @@ class Family:
 
 FAMILIES: dict[str, Family] = {
     "random_dense": Family(
-        RandomDenseConfig, _build_random_dense, "paper's random dense static: circles and yawed boxes"
+        RandomDenseConfig,
+        _build_random_dense,
+        "paper's random dense static: circles and yawed boxes",
     ),
     "rects": Family(RectsConfig, _build_rects, "PC-Planner 2D: N axis-aligned rectangles, min gap"),
     "cellular": Family(CellularConfig, _build_cellular, "BARN-style cellular automaton, connected"),
     "rooms": Family(RoomsConfig, _build_rooms, "rooms joined by doors, optional corridor"),
     "barn": Family(barn.BarnConfig, barn.build_barn, "the 300 real BARN worlds (seed = index)"),
-    "rosmap": Family(rosmap.RosMapConfig, rosmap.build_rosmap, "ROS map_server PGM + YAML (params.path)"),
+    "rosmap": Family(
+        rosmap.RosMapConfig, rosmap.build_rosmap, "ROS map_server PGM + YAML (params.path)"
+    ),
 }
 
 
 def family_config(family: str, params: dict[str, Any] | None = None) -> Any:
     """The validated config dataclass of ``family`` built from ``params``."""
     if family not in FAMILIES:
-        raise ConfigError("world.family", f"unknown family {family!r} (known: {', '.join(FAMILIES)})")
+        raise ConfigError(
+            "world.family", f"unknown family {family!r} (known: {', '.join(FAMILIES)})"
+        )
     return build(FAMILIES[family].config, params or {}, field="world.params")
 
 

@@ -52,7 +52,15 @@ def render_world(
     if len(c):
         d = 2 * c[:, 2]
         ax.add_collection(
-            EllipseCollection(d, d, np.zeros(len(c)), units="xy", offsets=c[:, :2], offset_transform=ax.transData, **face)
+            EllipseCollection(
+                d,
+                d,
+                np.zeros(len(c)),
+                units="xy",
+                offsets=c[:, :2],
+                offset_transform=ax.transData,
+                **face,
+            )
         )
     levels = sorted({0.0, *(float(v) for v in contours)})
     cs = ax.contour(world.xs, world.ys, world.sdf, levels=levels, cmap="viridis", linewidths=0.7)
@@ -68,7 +76,10 @@ def render_world(
     if points is not None and len(points):
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         ax.plot(pts[:, 0], pts[:, 1], ".", color="tab:red", markersize=4)
-    ax.set_title(title if title is not None else f"{world.family} seed {world.seed}  {world.content_hash}", fontsize=9)
+    ax.set_title(
+        title if title is not None else f"{world.family} seed {world.seed}  {world.content_hash}",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path)
     return path

@@ -61,7 +61,9 @@ def read_pgm(path: str | Path) -> np.ndarray:
             raise WorldError(f"{path}: PGM truncated ({len(vals)} of {w * h} pixels)")
         img = vals[: w * h].reshape(h, w)
     img = img.astype(np.float64)
-    return np.round(img * (255.0 / maxval)).astype(np.uint8) if maxval != 255 else img.astype(np.uint8)
+    return (
+        np.round(img * (255.0 / maxval)).astype(np.uint8) if maxval != 255 else img.astype(np.uint8)
+    )
 
 
 def write_pgm(path: str | Path, img: np.ndarray) -> Path:

@@ -5,9 +5,9 @@ Frames and units: the world frame, metres. Grids are sampled at *nodes*
 row-major as ``grid[j, i]`` (row = y). The SDF is positive in free space and negative inside
 obstacles. Outside the obstacles it is the distance to the nearest primitive. Inside, it is minus the depth into the deepest
 single primitive (exact for non-overlapping primitives, a lower bound on depth otherwise).
-Within ``exact_band`` (1 m) of a primitive every node holds the exact minimum over the
-primitives; farther out, the best of the candidates of the 3 x 3 nearest occupied nodes
-(exact unless two primitives are equidistant within a cell).
+Within ``exact_band`` (0.5 m) of a primitive every node holds the exact minimum over the
+primitives; farther out, the nearest of the 4 nearest circle centres and of every box and
+polygon (or, in worlds with very many, of the candidates of the 3 x 3 nearest band nodes).
 The bounds are not obstacles: families that want walls add them as boxes.
 """
 
@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from autopath_data.errors import WorldError
 from autopath_data.worlds.primitives import box_corners, box_sdf, circle_sdf, polygon_sdf
@@ -53,7 +54,7 @@ class World:
     family: str = "custom"
     seed: int = 0
     params: dict[str, Any] = field(default_factory=dict)
-    exact_band: float = 1.0
+    exact_band: float = 0.5
 
     def __post_init__(self) -> None:
         xmin, ymin, xmax, ymax = (float(v) for v in self.bounds)
@@ -125,42 +126,90 @@ class World:
             d[m] = polygon_sdf(pts[m], self.polygons[q - nc - nb])
         return d
 
+    def _window_sdf(self, k: int, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """Exact SDF [len(ys), len(xs)] of primitive ``k`` on the node window ``xs`` x ``ys``."""
+        nc, nb = len(self.circles), len(self.boxes)
+        dx0 = xs[None, :]
+        dy0 = ys[:, None]
+        if k < nc:
+            cx, cy, r = self.circles[k]
+            return np.hypot(dx0 - cx, dy0 - cy) - r
+        if k < nc + nb:
+            bx, by, bl, bw, yaw = self.boxes[k - nc]
+            c, s = np.cos(yaw), np.sin(yaw)
+            dx, dy = dx0 - bx, dy0 - by
+            lx = np.abs(c * dx + s * dy) - 0.5 * bl
+            ly = np.abs(-s * dx + c * dy) - 0.5 * bw
+            return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(np.maximum(lx, ly), 0.0)
+        gx, gy = np.meshgrid(xs, ys)
+        pts = np.stack([gx.ravel(), gy.ravel()], 1)
+        return polygon_sdf(pts, self.polygons[k - nc - nb]).reshape(gx.shape)
+
     def _build_grids(self) -> None:
         res = self.resolution
         near = np.full((self.ny, self.nx), np.inf)
         label = np.full((self.ny, self.nx), -1, dtype=np.int64)
         margin = max(2.0 * res, self.exact_band)
+        x0, y0 = self.bounds[0], self.bounds[1]
         for k, (bx0, by0, bx1, by1) in enumerate(self._primitive_bboxes()):
-            i0 = max(int(np.floor((bx0 - margin - self.bounds[0]) / res)), 0)
-            i1 = min(int(np.ceil((bx1 + margin - self.bounds[0]) / res)) + 1, self.nx)
-            j0 = max(int(np.floor((by0 - margin - self.bounds[1]) / res)), 0)
-            j1 = min(int(np.ceil((by1 + margin - self.bounds[1]) / res)) + 1, self.ny)
+            i0 = max(int(np.floor((bx0 - margin - x0) / res)), 0)
+            i1 = min(int(np.ceil((bx1 + margin - x0) / res)) + 1, self.nx)
+            j0 = max(int(np.floor((by0 - margin - y0) / res)), 0)
+            j1 = min(int(np.ceil((by1 + margin - y0) / res)) + 1, self.ny)
             if i0 >= i1 or j0 >= j1:
                 continue
-            gx, gy = np.meshgrid(self.xs[i0:i1], self.ys[j0:j1])
-            d = self._primitive_sdf(k, np.stack([gx.ravel(), gy.ravel()], 1)).reshape(gx.shape)
+            d = self._window_sdf(k, self.xs[i0:i1], self.ys[j0:j1])
             win = near[j0:j1, i0:i1]
             better = d < win
             win[better] = d[better]
             label[j0:j1, i0:i1][better] = k
-        occ = near < 0
-        self.occupancy = occ
-        sdf = near.copy()
-        if occ.any():
-            idx = ndimage.distance_transform_edt(~occ, return_distances=False, return_indices=True)
-            far = ~occ & (near >= margin)  # a primitive nearer than margin is in `near`
-            cand = np.pad(label[idx[0], idx[1]], 1, mode="edge")
-            jj, ii = np.nonzero(far)
+        self.occupancy = near < 0
+        sdf = near
+        band = near < margin  # every primitive nearer than `margin` was evaluated here
+        if band.all() or not band.any():
+            if not band.any():
+                sdf[:] = float(np.hypot(self.bounds[2] - x0, self.bounds[3] - y0))
+        else:
+            # Nodes farther than `margin` from every primitive.
+            jj, ii = np.nonzero(~band)
             pts = np.stack([self.xs[ii], self.ys[jj]], 1)
             d = np.full(len(jj), np.inf)
-            # The nearest occupied node's primitive can lose to a neighbour's near a medial
-            # ridge, so take the best of the 3x3 neighbourhood's candidates.
-            for dj in (0, 1, 2):
-                for di in (0, 1, 2):
-                    d = np.minimum(d, self._labelled_sdf(pts, cand[jj + dj, ii + di]))
-            sdf[jj, ii] = np.minimum(sdf[jj, ii], d)
-        else:
-            sdf[:] = float(np.hypot(self.bounds[2] - self.bounds[0], self.bounds[3] - self.bounds[1]))
+            best = np.full(len(jj), -1, dtype=np.int64)
+            nc = len(self.circles)
+            n_other = len(self.boxes) + len(self.polygons)
+            if n_other and len(pts) * n_other <= 1_500_000:
+                # Few enough boxes and polygons: settle far nodes against every one of them.
+                for k in range(nc, nc + n_other):
+                    dk = self._primitive_sdf(k, pts)
+                    better = dk < d
+                    d[better] = dk[better]
+                    best[better] = k
+            elif n_other:
+                # Many: the nearest primitives of the 3 x 3 band nodes nearest to this node;
+                # one of them is the nearest unless two are equidistant to within a cell.
+                idx = ndimage.distance_transform_edt(~band, return_distances=False, return_indices=True)
+                cand = np.pad(label[idx[0], idx[1]], 1, mode="edge")
+                for dj in (0, 1, 2):
+                    for di in (0, 1, 2):
+                        kk = cand[jj + dj, ii + di]
+                        dk = self._labelled_sdf(pts, kk)
+                        better = dk < d
+                        d[better] = dk[better]
+                        best[better] = kk[better]
+            if len(self.circles):
+                # Circles (often the many small ones, as in BARN) are settled exactly-enough by
+                # their nearest centres; radii differ little within a world.
+                dist, kk = cKDTree(self.circles[:, :2]).query(pts, k=min(4, nc))
+                kk = kk.reshape(len(pts), -1)
+                dk = (dist.reshape(len(pts), -1) - self.circles[kk, 2])
+                arg = dk.argmin(1)
+                dk = dk[np.arange(len(pts)), arg]
+                better = dk < d
+                d[better] = dk[better]
+                best[better] = kk[np.arange(len(pts)), arg][better]
+            sdf[jj, ii] = d
+            label[jj, ii] = best
+        self.nearest_primitive = label
         self.sdf = sdf.astype(np.float32)
 
     # ---------------------------------------------------------------- queries
@@ -178,12 +227,33 @@ class World:
         j = np.floor(fy).astype(np.int64)
         return i, j, fx - i, fy - j
 
-    def signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """Bilinear SDF [N] (m) at world points [N, 2]; clamped to the grid outside the bounds."""
+    def interpolate_sdf(self, points: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation [N] (m) of the SDF grid at world points [N, 2].
+
+        Fast; exact at nodes, but on medial ridges and inside thin obstacles between nodes it
+        can be off by up to ``resolution / sqrt(2)``. Clamped to the grid outside the bounds.
+        """
         i, j, tx, ty = self._cell(points)
         g = self.sdf
         v00, v10, v01, v11 = g[j, i], g[j, i + 1], g[j + 1, i], g[j + 1, i + 1]
-        return (v00 * (1 - tx) * (1 - ty) + v10 * tx * (1 - ty) + v01 * (1 - tx) * ty + v11 * tx * ty).astype(np.float64)
+        out = v00 * (1 - tx) * (1 - ty) + v10 * tx * (1 - ty) + v01 * (1 - tx) * ty + v11 * tx * ty
+        return out.astype(np.float64)
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """SDF [N] (m) at world points [N, 2]: the best of the nearest primitives of the 4 nodes
+        around each point, evaluated exactly (bilinear interpolation of those exact values where
+        the grid holds no primitive). Outside the bounds the nearest cell is used.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        if self.n_primitives == 0:
+            return self.interpolate_sdf(p)
+        i, j, _, _ = self._cell(p)
+        lab = self.nearest_primitive
+        d = self._labelled_sdf(p, lab[j, i])
+        for dj, di in ((0, 1), (1, 0), (1, 1)):
+            kk = lab[j + dj, i + di]
+            d = np.minimum(d, self._labelled_sdf(p, kk))
+        return d
 
     def sdf_gradient(self, points: np.ndarray) -> np.ndarray:
         """Gradient [N, 2] of the bilinear SDF at world points [N, 2] (unitless, dx and dy)."""

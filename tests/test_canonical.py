@@ -1,0 +1,299 @@
+"""Canonical transform: codec, LiDAR, SDF, polar action manifold, pairs and their invariances."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autopath_data.canonical import (
+    CanonicalConfig,
+    Lidar,
+    LidarConfig,
+    PolarActionSpace,
+    SdfCodec,
+    canonical_sdf,
+    map_sdf,
+    sample_pairs,
+    sample_pairs_batch,
+)
+from autopath_data.config import build
+from autopath_data.errors import ConfigError
+from autopath_data.worlds.world import World
+
+SPACE = PolarActionSpace()
+
+
+def scene() -> tuple[World, np.ndarray]:
+    w = World(
+        bounds=(-1, -3, 9, 3),
+        circles=[[2.5, 0.9, 0.35], [5.0, -0.8, 0.4]],
+        boxes=[[3.6, -1.2, 0.6, 0.4, 0.4], [7.0, 1.0, 0.5, 1.2, -0.2]],
+        polygons=[np.array([[1.5, -2.0], [2.3, -1.7], [1.8, -1.2]])],
+    )
+    t = np.linspace(0, 1, 200)
+    path = np.stack([0.2 + 7.5 * t, 0.6 * np.sin(2.5 * t * np.pi)], -1)
+    return w, path
+
+
+def moved(world: World, path: np.ndarray, phi: float, tx: float, ty: float):
+    c, s = math.cos(phi), math.sin(phi)
+    R = np.array([[c, -s], [s, c]])
+
+    def f(p):
+        return np.asarray(p, float) @ R.T + [tx, ty]
+
+    x0, y0, x1, y1 = world.bounds
+    corners = f(np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]))
+    circles = np.concatenate([f(world.circles[:, :2]), world.circles[:, 2:]], 1)
+    boxes = world.boxes.copy()
+    boxes[:, :2] = f(boxes[:, :2])
+    boxes[:, 4] += phi
+    w2 = World(bounds=(*corners.min(0), *corners.max(0)), circles=circles, boxes=boxes,
+               polygons=[f(p) for p in world.polygons])  # fmt: skip
+    return w2, f(path)
+
+
+# ------------------------------------------------------------------ config / codec
+def test_config_defaults_and_validation():
+    cfg = CanonicalConfig()
+    assert cfg.grid == (105, 105) and cfg.cell == pytest.approx(0.04)
+    assert cfg.rho_max == pytest.approx(6 / 7 * 4.0)  # the manifold's reach
+    xs, ys = cfg.cell_centres()
+    assert xs[0] == pytest.approx(0.02) and ys[-1] == pytest.approx(2.08)
+    assert cfg.lidar.beams == 1080
+    with pytest.raises(ConfigError, match="rho_max"):
+        CanonicalConfig(rho_min=2.0, rho_max=1.0)
+    with pytest.raises(ConfigError, match="grid"):
+        CanonicalConfig(grid=(105, 100))
+    with pytest.raises(ConfigError, match="canonical.lidar.fov_deg"):
+        build(CanonicalConfig, {"lidar": {"fov_deg": 400.0}}, "canonical")
+    with pytest.raises(ConfigError, match="quantum"):
+        SdfCodec(quantum=0.001)
+    assert build(CanonicalConfig, {"mode": "map", "out_of_manifold": "clip"}).mode == "map"
+
+
+@given(st.lists(st.floats(-3.0, 5.0, allow_nan=False), min_size=1, max_size=50))
+def test_codec_round_trip(values):
+    codec = SdfCodec()
+    d = np.asarray(values, np.float32)
+    back = codec.decode(codec.encode(d))
+    assert back.dtype == np.float32
+    assert np.all(np.abs(back - np.clip(d, codec.lo, codec.hi)) <= codec.quantum / 2 + 1e-6)
+
+
+# ------------------------------------------------------------------ lidar
+def test_lidar_matches_brute_force_march():
+    w, _ = scene()
+    lid = Lidar()
+    pose = np.array([[0.5, 0.0, 0.3]])
+    r = lid.scan(w, pose)[0]
+    assert r.shape == (1080,) and np.isfinite(r).sum() > 100
+    t = np.arange(0.1, 12, 0.002)
+    for k in range(0, 1080, 37):
+        a = pose[0, 2] + lid.angles[k]
+        pts = pose[0, :2] + t[:, None] * [math.cos(a), math.sin(a)]
+        inside = w.exact_signed_distance(pts) < 0
+        if inside.any():
+            assert r[k] == pytest.approx(t[np.argmax(inside)], abs=0.003)
+        else:
+            assert np.isinf(r[k])
+    pts = lid.points(r[None])[0]
+    fin = np.isfinite(r)
+    assert np.all(np.isnan(pts[~fin]))
+    hits = pts[fin] @ np.array([[math.cos(0.3), math.sin(0.3)], [-math.sin(0.3), math.cos(0.3)]])
+    assert np.abs(w.exact_signed_distance(hits + pose[0, :2])).max() < 1e-4
+
+
+def test_lidar_noise_dropout_and_range():
+    w, _ = scene()
+    pose = np.array([[0.5, 0.0, 0.0]])
+    lid = Lidar(LidarConfig(noise_std=0.01, dropout=0.5))
+    clean = Lidar().scan(w, pose)
+    noisy = lid.scan(w, pose, np.random.default_rng(0))
+    both = np.isfinite(noisy) & np.isfinite(clean)
+    assert 0.3 < both.sum() / np.isfinite(clean).sum() < 0.7
+    assert 0.003 < np.std(noisy[both] - clean[both]) < 0.03
+    with pytest.raises(ConfigError):
+        lid.scan(w, pose)
+    near = np.array([[2.2, 0.0, 0.0]])
+    short = Lidar(LidarConfig(range_max=1.5)).scan(w, near)
+    full = Lidar().scan(w, near)
+    assert 0 < np.isfinite(short).sum() < np.isfinite(full).sum()
+    assert np.all(short[np.isfinite(short)] <= 1.5)
+    assert np.array_equal(short[np.isfinite(short)], full[np.isfinite(short)])
+
+
+# ------------------------------------------------------------------ sdf
+@pytest.mark.parametrize("dist", [0.8, 1.37, 2.9])
+def test_wall_gives_exact_distance_within_half_cell(dist):
+    w = World(bounds=(-2, -5, 8, 5), boxes=[[dist + 0.5, 0.0, 1.0, 8.0, 0.0]])
+    cfg = CanonicalConfig()
+    lid = Lidar(cfg.lidar)
+    pose = np.array([[0.0, 0.0, 0.4]])
+    psi = np.array([-0.4])  # goal straight along world +x: the wall is perpendicular to F_s x
+    r = lid.scan(w, pose, window=cfg.window, window_yaw=np.array([0.0]))
+    d = canonical_sdf(lid.points(r), psi, cfg)[0]
+    xs, ys = cfg.cell_centres()
+    exact = np.clip(dist - xs, cfg.codec.lo, cfg.codec.hi)[None].repeat(105, 0)
+    free = xs < dist - 0.04
+    assert np.all(np.abs(d[:, free] - exact[:, free]) <= cfg.cell / 2 + 1e-6)
+    hit_col = int(round(dist / cfg.cell, 6))  # the hit may fall just before a cell boundary
+    assert np.all((d[:, hit_col] < 0) | (d[:, hit_col - 1] < 0))
+    # map mode: the world SDF itself
+    m = map_sdf(w, pose, psi, cfg)[0]
+    assert np.abs(m[:, free] - exact[:, free]).max() < 0.01
+
+
+def test_canonical_sdf_rotation_and_empty_window():
+    cfg = CanonicalConfig()
+    pts = np.array([[[0.0, 1.0]]])  # 1 m to the left of the robot
+    d = canonical_sdf(pts, np.array([math.pi / 2]), cfg)[0]  # goal to the left: point on +x
+    assert np.unravel_index(np.argmin(d), d.shape) == (52, 25)
+    assert np.all(canonical_sdf(np.full((1, 5, 2), np.nan), [0.0], cfg) == cfg.codec.hi)
+    robot = CanonicalConfig(goal_aligned=False)
+    d2 = canonical_sdf(pts, np.array([math.pi / 2]), robot)[0]  # psi ignored: point at y = 1
+    assert np.unravel_index(np.argmin(d2), d2.shape) == (77, 0)
+    lst = canonical_sdf([pts[0], np.zeros((0, 2))], [math.pi / 2, 0.0], cfg)
+    assert np.array_equal(lst[0], d) and np.all(lst[1] == cfg.codec.hi)
+
+
+# ------------------------------------------------------------------ action
+@given(st.lists(st.floats(-1, 1), min_size=12, max_size=12))
+def test_decode_bounds_and_torch_twin(vals):
+    a = np.asarray(vals)[None]
+    r, th = SPACE.polar(a)
+    assert np.all(r <= SPACE.r_bounds + 1e-12) and np.all(r >= 0)
+    assert np.all((th >= -math.pi / 2 - 1e-12) & (th <= math.pi / 2 + 1e-12))
+    p = SPACE.path(a, 32)
+    assert p.shape == (1, 32, 2)
+    assert np.allclose(p[0, 0], 0) and np.allclose(p[0, -1], SPACE.decode(a)[0, -1])
+    pt = SPACE.path_torch(torch.tensor(a), 32).numpy()
+    assert np.allclose(p, pt, atol=1e-12)
+
+
+def smooth_segments(rng, n):
+    L = rng.uniform(0.8, SPACE.reach, n)
+    k0, k1 = rng.uniform(-0.7, 0.7, n), rng.uniform(-0.4, 0.4, n)
+    s = np.linspace(0, 1, 120)[None] * L[:, None]
+    h = k0[:, None] * s + k1[:, None] * s**2
+    ds = np.diff(s, axis=1)
+    x = np.concatenate([np.zeros((n, 1)), np.cumsum(np.cos(h[:, :-1]) * ds, 1)], 1)
+    y = np.concatenate([np.zeros((n, 1)), np.cumsum(np.sin(h[:, :-1]) * ds, 1)], 1)
+    ang = np.arctan2(y[:, -1], x[:, -1])[:, None]
+    c, sn = np.cos(-ang), np.sin(-ang)
+    return np.stack([c * x - sn * y, sn * x + c * y], -1)
+
+
+def test_encode_round_trip_and_bounds():
+    seg = smooth_segments(np.random.default_rng(0), 300)
+    a, mean, mx, inside = SPACE.encode(seg, 32, 6, return_residual=True)
+    assert np.all(np.abs(a) < 1) and np.all(np.isfinite(np.arctanh(a)))
+    assert inside.all()
+    assert np.mean((mean <= 0.02) & (mx <= 0.05)) >= 0.99
+    a_list = SPACE.encode([s for s in seg[:3]], 32, 6)
+    assert np.allclose(a_list, a[:3])
+    # refinement never makes the fit worse than the closed-form start
+    a0, m0, x0, _ = SPACE.encode(seg, 32, 0, return_residual=True)
+    assert np.all(mean <= m0 + 1e-9) or np.mean(mean) < np.mean(m0)
+
+
+def test_encode_flags_cone_exit():
+    t = np.linspace(0, 1, 50)
+    back = np.stack([-0.5 * t, 0.3 * t], -1)  # goes backwards: outside [-pi/2, pi/2]
+    a, _, _, inside = SPACE.encode(back[None], 32, 4, return_residual=True)
+    assert not inside[0] and np.all(np.abs(a) < 1)
+
+
+# ------------------------------------------------------------------ pairs
+def test_sample_pairs_fields_and_semantics():
+    w, path = scene()
+    cfg = CanonicalConfig(poses_per_path=4)
+    out, stats = sample_pairs(w, path, np.random.default_rng(3), cfg, path_index=7, world_index=2)
+    k = len(out["rho"])
+    assert stats["poses"] == 4 and stats["kept"] == k >= 3
+    assert out["sdf"].shape == (k, 105, 105) and out["sdf"].dtype == np.uint8
+    assert out["action"].shape == (k, 12) and np.all(np.abs(out["action"]) < 1)
+    assert np.all(out["prev_action"][0] == 0)
+    assert np.allclose(out["prev_action"][1:], out["action"][:-1])
+    assert np.all(np.diff(out["arclength"]) > 0)
+    assert np.all((out["rho"] > 0) & (out["rho"] <= cfg.rho_max + 1e-5))
+    assert np.all(out["path_index"] == 7) and np.all(out["world_index"] == 2)
+    rel = out["local_goal"] - out["pose"][:, :2]
+    assert np.allclose(np.hypot(rel[:, 0], rel[:, 1]), out["rho"], atol=1e-5)
+    assert np.allclose(np.arctan2(rel[:, 1], rel[:, 0]), out["frame_yaw"], atol=1e-5)
+    # the decoded action ends near the local goal, (rho, 0) in F_s
+    end = SPACE.path(out["action"].astype(np.float64), 32)[:, -1]
+    assert np.allclose(end, np.stack([out["rho"], 0 * out["rho"]], -1), atol=0.05)
+
+
+def test_batch_equals_single_and_is_deterministic():
+    w, path = scene()
+    cfg = CanonicalConfig(poses_per_path=3)
+    paths = [path, path[::-1].copy(), path[:60]]
+    a, sa = sample_pairs_batch(w, paths, np.random.default_rng(5), cfg, [10, 11, 12], 1)
+    b, _ = sample_pairs_batch(w, paths, np.random.default_rng(5), cfg, [10, 11, 12], 1)
+    assert all(np.array_equal(a[f], b[f]) for f in a)
+    one, _ = sample_pairs(w, path, np.random.default_rng(5), cfg, 10, 1)
+    m = a["path_index"] == 10
+    assert np.array_equal(one["sdf"], a["sdf"][m]) and np.allclose(one["action"], a["action"][m])
+
+
+def test_out_of_manifold_rules():
+    w, _ = scene()
+    a = np.linspace(-np.pi / 2, np.pi / 2, 40)
+    hook = np.concatenate([  # a hairpin: 1.2 m out, a U-turn of radius 0.25 m, 1.5 m back
+        np.stack([np.linspace(0, 1.2, 30), np.zeros(30)], -1),
+        np.stack([1.2 + 0.25 * np.cos(a), 0.25 + 0.25 * np.sin(a)], -1)[1:],
+        np.stack([np.linspace(1.2, -0.3, 30), np.full(30, 0.5)], -1)[1:],
+    ])  # fmt: skip
+    rej = CanonicalConfig(poses_per_path=4, rho_min=2.6, rho_max=3.0)
+    out, stats = sample_pairs(w, hook, np.random.default_rng(0), rej)
+    assert stats["outside_cone"] > 0
+    assert stats["kept"] == len(out["rho"]) < 4
+    clip = CanonicalConfig(poses_per_path=4, rho_min=2.6, rho_max=3.0, out_of_manifold="clip")
+    out2, st2 = sample_pairs(w, hook, np.random.default_rng(0), clip)
+    assert len(out2["rho"]) == 4 and st2["clipped"] > 0 and np.any(out2["manifold_flags"] > 0)
+    long = CanonicalConfig(poses_per_path=2, rho_min=3.8, rho_max=4.0, out_of_manifold="clip")
+    straight = np.stack([np.linspace(0, 8, 50), np.zeros(50)], -1)
+    out3, st3 = sample_pairs(w, straight, np.random.default_rng(0), long)
+    assert st3["too_long"] == 2 and np.all(out3["manifold_flags"] & 1)
+    assert np.all(np.abs(out3["action"]) < 1)
+
+
+@settings(max_examples=6, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-20, 20), st.floats(-20, 20))
+def test_rigid_motion_invariance(phi, tx, ty):
+    w, path = scene()
+    w2, path2 = moved(w, path, phi, tx, ty)
+    for mode in ("lidar", "map"):
+        cfg = CanonicalConfig(poses_per_path=3, mode=mode)
+        a, _ = sample_pairs(w, path, np.random.default_rng(1), cfg)
+        b, _ = sample_pairs(w2, path2, np.random.default_rng(1), cfg)
+        assert len(a["rho"]) == len(b["rho"])
+        assert np.abs(a["action"] - b["action"]).max() < 1e-3
+        assert np.allclose(a["rho"], b["rho"], atol=1e-4)
+        diff = np.abs(a["sdf"].astype(int) - b["sdf"].astype(int))
+        assert np.mean(diff <= 1) >= 0.99, mode
+
+
+def test_full_circle_lidar_state_ignores_robot_yaw():
+    w, _ = scene()
+    cfg = CanonicalConfig(lidar=LidarConfig(fov_deg=360.0))
+    lid = Lidar(cfg.lidar)
+    xy, goal_dir = np.array([0.5, 0.0]), 0.2
+    sdfs = []
+    for yaw in (0.0, 1.0, -2.5, 3.0):
+        pose = np.array([[*xy, yaw]])
+        r = lid.scan(w, pose, window=cfg.window, window_yaw=np.array([goal_dir]))
+        sdfs.append(canonical_sdf(lid.points(r), np.array([goal_dir - yaw]), cfg)[0])
+    for d in sdfs[1:]:
+        # Beams sample the surfaces at other points, so hit cells (and the gaps between hits
+        # on grazing surfaces) move: the field agrees within the beam discretisation.
+        err = np.abs(d - sdfs[0])
+        assert np.mean(err <= 1e-6) >= 0.6
+        assert np.mean(err <= 3 * cfg.cell + 1e-6) >= 0.99

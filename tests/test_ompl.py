@@ -1,0 +1,72 @@
+"""OmplSolver: straight lines in empty space, cluttered success rate, validity, unreachable."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from autopath_data.errors import ConfigError
+from autopath_data.solvers.base import OK, SpeedModel, path_length
+from autopath_data.solvers.ompl_solver import OmplConfig, OmplSolver
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+DISC = Footprint(radius=0.2)
+
+
+def test_empty_space_straight_after_simplify() -> None:
+    w = World(bounds=(0, 0, 4, 4), resolution=0.05)
+    v = 1.2
+    s = OmplSolver(OmplConfig(time_budget=0.2, speed=SpeedModel(v_max=v)))
+    starts = np.array([[0.5, 0.5], [3.5, 0.6]])
+    goals = np.array([[3.3, 3.1], [0.6, 3.4]])
+    b = s.plan(w, starts, goals, DISC)
+    assert list(b.status) == [OK, OK]
+    for q in range(2):
+        d = np.linalg.norm(goals[q] - starts[q])
+        assert np.array_equal(b.paths[q][0], starts[q]) and np.array_equal(b.paths[q][-1], goals[q])
+        assert b.cost[q] == pytest.approx(d / v, rel=0.01)
+        assert b.length[q] == pytest.approx(path_length(b.paths[q]))
+
+
+def test_cluttered_solves_reachable_queries() -> None:
+    rng = np.random.default_rng(5)
+    circles = np.c_[rng.uniform(0.3, 4.7, (12, 2)), rng.uniform(0.1, 0.35, 12)]
+    w = World(bounds=(0, 0, 5, 5), circles=circles, resolution=0.05)
+    labels = DISC.free_components(w, margin=0.03)
+    jj, ii = np.nonzero(labels == np.bincount(labels[labels > 0]).argmax())
+    pts = np.c_[w.xs[ii], w.ys[jj]]
+    pts = pts[w.in_bounds(pts, margin=0.25)]  # the whole disc inside the bounds
+    pts = pts[rng.choice(len(pts), 40, replace=False)]
+    starts, goals = pts[:20], pts[20:]
+    b = OmplSolver(OmplConfig(time_budget=0.2, simplify_budget=0.02)).plan(w, starts, goals, DISC)
+    assert b.ok.mean() >= 0.99
+    assert (b.min_clearance[b.ok] >= 0.0).all()  # SDF-based, margin 0.01 m in validity
+    for q in np.nonzero(b.ok)[0]:
+        dense = np.concatenate(
+            [np.linspace(a, c, 50) for a, c in zip(b.paths[q][:-1], b.paths[q][1:], strict=True)]
+        )
+        assert (w.signed_distance(dense) >= 0.2).all()
+    assert np.isfinite(b.cost[b.ok]).all() and (b.cost[b.ok] >= b.length[b.ok] - 1e-9).all()
+
+
+def test_unreachable_and_timeout() -> None:
+    wall = np.array([[2.0, 2.0, 0.2, 4.2, 0.0]])
+    w = World(bounds=(0, 0, 4, 4), boxes=wall, resolution=0.05)
+    starts = np.array([[1.95, 1.0], [0.8, 1.0]])
+    goals = np.array([[3.2, 3.0], [3.2, 3.0]])
+    b = OmplSolver(OmplConfig(time_budget=0.05)).plan(w, starts, goals, DISC)
+    assert b.status[0] == "unreachable" and "start not free" in b.reason[0]
+    assert b.status[1] == "timeout" and "no exact solution" in b.reason[1]
+    assert len(b.paths[1]) == 0 and np.isinf(b.cost[1])
+
+
+def test_length_clearance_objective_and_bad_config() -> None:
+    w = World(bounds=(0, 0, 4, 4), circles=np.array([[2.0, 2.0, 0.5]]), resolution=0.05)
+    cfg = OmplConfig(planner="RRTstar", objective="length_clearance", time_budget=0.1)
+    b = OmplSolver(cfg).plan(w, np.array([[0.5, 2.0]]), np.array([[3.5, 2.0]]), DISC)
+    assert b.status[0] == OK and b.length[0] > 3.0
+    with pytest.raises(ConfigError, match="planner"):
+        OmplConfig(planner="PRM")  # its roadmap thread deadlocks on the Python checker
+    with pytest.raises(ConfigError, match="time_budget"):
+        OmplConfig(time_budget=0.0)

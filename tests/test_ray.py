@@ -1,0 +1,51 @@
+"""The Ray executor (a local Ray with 2 CPUs) writes the same arrays as the local executor."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+
+ray = pytest.importorskip("ray")
+
+from autopath_data.pipeline.cli import main  # noqa: E402
+from autopath_data.pipeline.runner import RunOptions, run  # noqa: E402
+
+from test_pipeline import TINY, assert_same_arrays  # noqa: E402
+
+N = 36  # 3 shards of 12 paths
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    p = tmp_path_factory.mktemp("recipe") / "tiny.toml"
+    p.write_text(TINY)
+    return p
+
+
+def test_ray_matches_local(tiny, tmp_path):
+    local, remote = tmp_path / "local", tmp_path / "ray"
+    run(RunOptions(recipe=str(tiny), n_paths=N, out=str(local), workers=1, progress=False))
+    res = run(RunOptions(recipe=str(tiny), n_paths=N, out=str(remote), workers=2, executor="ray",
+                         progress=False))
+    assert res["units_run"] == 3 and res["shards_done"] == 3
+    # Tasks ran in Ray worker processes, not in the driver.
+    import os
+
+    assert {u["pid"] for u in res["units"]} and os.getpid() not in {u["pid"] for u in res["units"]}
+    assert_same_arrays(local, remote)
+    meta = zarr.open_group(str(remote), mode="r").attrs["autopath"]
+    assert meta["pipeline"]["last_invocation"]["executor"] == "ray"
+    assert not ray.is_initialized()  # the executor shut down the Ray it started
+
+
+def test_ray_resume_skips_complete_shards(tiny, tmp_path, capsys):
+    out = tmp_path / "ds"
+    args = ["run", str(tiny), "--paths", "24", "--out", str(out), "--executor", "ray",
+            "--workers", "2", "--no-progress"]
+    assert main(args) == 0
+    before = zarr.open_group(str(out), mode="r")["paths/cost"][...]
+    capsys.readouterr()
+    assert main([*args, "--resume"]) == 0
+    assert "this run 0, skipped 2" in capsys.readouterr().out
+    assert np.array_equal(before, zarr.open_group(str(out), mode="r")["paths/cost"][...])
