@@ -72,9 +72,13 @@ def reference(tiny, tmp_path_factory) -> Path:
     return out
 
 
-def arrays(store: Path) -> dict[str, np.ndarray]:
+def arrays(store: Path | str) -> dict[str, np.ndarray]:
     """Every array of the store (samples/, paths/, worlds/), read with plain zarr."""
-    g = zarr.open_group(str(store), mode="r")
+    if "://" in str(store):
+        store = zarr.storage.FsspecStore.from_url(str(store), read_only=True)
+    else:
+        store = str(store)
+    g = zarr.open_group(store, mode="r")
     out = {}
 
     def walk(node, prefix):
@@ -99,7 +103,11 @@ def assert_same_arrays(a: Path, b: Path) -> None:
 def cli(*args: str, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "autopath_data.pipeline.cli", *args],
-        capture_output=True, text=True, cwd=cwd, timeout=300, **kw,
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=300,
+        **kw,
     )
 
 
@@ -133,9 +141,22 @@ def test_workers_do_not_change_the_arrays(reference, tiny, tmp_path):
 def test_sigkill_then_resume_matches(reference, tiny, tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "autopath_data.pipeline.cli", "run", str(tiny), "--paths", str(N),
-         "--out", str(out), "--workers", "1", "--no-progress"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        [
+            sys.executable,
+            "-m",
+            "autopath_data.pipeline.cli",
+            "run",
+            str(tiny),
+            "--paths",
+            str(N),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+            "--no-progress",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
     )
     manifest = out / "manifest"
     deadline = time.time() + 120
@@ -158,9 +179,23 @@ def test_sigkill_then_resume_matches(reference, tiny, tmp_path):
 def test_ctrl_c_stops_cleanly_and_resumes(reference, tiny, tmp_path):
     out = tmp_path / "intr"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "autopath_data.pipeline.cli", "run", str(tiny), "--paths", str(N),
-         "--out", str(out), "--workers", "2", "--no-progress"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "autopath_data.pipeline.cli",
+            "run",
+            str(tiny),
+            "--paths",
+            str(N),
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--no-progress",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     manifest = out / "manifest"
     deadline = time.time() + 120
@@ -184,16 +219,37 @@ def test_refuses_existing_output_and_overwrites(tiny, reference, tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "exists" in err
     # --overwrite does not delete a directory that is not a dataset either.
-    assert main(["run", str(tiny), "--paths", "12", "--out", str(out), "--overwrite", "--no-progress"]) == 2
+    assert (
+        main(["run", str(tiny), "--paths", "12", "--out", str(out), "--overwrite", "--no-progress"])
+        == 2
+    )
     assert (out / "keep.txt").exists()
     ds = tmp_path / "ds"
     assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--no-progress"]) == 0
     assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--no-progress"]) == 2
-    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--overwrite", "--no-progress"]) == 0
+    assert (
+        main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--overwrite", "--no-progress"])
+        == 0
+    )
     # Resuming with another seed is refused: it would mix two runs in one store.
     capsys.readouterr()
-    assert main(["run", str(tiny), "--paths", "12", "--out", str(ds), "--resume", "--seed", "9",
-                 "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "run",
+                str(tiny),
+                "--paths",
+                "12",
+                "--out",
+                str(ds),
+                "--resume",
+                "--seed",
+                "9",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     assert "cannot resume" in capsys.readouterr().err
 
 
@@ -210,7 +266,16 @@ def test_refuses_existing_output_and_overwrites(tiny, reference, tmp_path, capsy
     ],
 )
 def test_bad_recipes_exit_2_with_one_line(tiny, tmp_path, capsys, extra, needle):
-    args = ["run", str(tiny), "--paths", "12", "--out", str(tmp_path / "x"), "--no-progress", *extra]
+    args = [
+        "run",
+        str(tiny),
+        "--paths",
+        "12",
+        "--out",
+        str(tmp_path / "x"),
+        "--no-progress",
+        *extra,
+    ]
     if extra[0] == "--paths":
         args = ["run", str(tiny), "--out", str(tmp_path / "x"), "--no-progress", *extra]
     assert main(args) == 2
@@ -223,14 +288,27 @@ def test_bad_recipe_file_and_console_script(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(TINY.replace("[queries]", "[queries]\nmin_clearance = -1.0"))
     r = subprocess.run(
-        [str(Path(sys.executable).parent / "autopath-gen"), "run", str(bad), "--paths", "4",
-         "--out", str(tmp_path / "o")],
-        capture_output=True, text=True, timeout=120,
+        [
+            str(Path(sys.executable).parent / "autopath-gen"),
+            "run",
+            str(bad),
+            "--paths",
+            "4",
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and "queries.min_clearance" in r.stderr
-    r = subprocess.run([str(Path(sys.executable).parent / "autopath-gen"), "list"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [str(Path(sys.executable).parent / "autopath-gen"), "list"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0 and "paper" in r.stdout and "barn" in r.stdout
 
 
@@ -242,3 +320,20 @@ def test_partial_shard_count_rounds_up_and_summary(tiny, tmp_path, capsys):
     assert g["paths/cost"].shape == (36,)  # 30 rounded up to 3 whole shards of 12
     assert "paths/s" in text and "solver mix: fmm 36" in text and "bytes/pair" in text
     assert json.loads(json.dumps(g.attrs["autopath"]["pipeline"]))["requested_paths"] == 30
+
+
+def test_url_store_gives_the_same_arrays(reference, tiny):
+    url = "memory://autopath-test-pipeline/ds"
+    res = run(RunOptions(recipe=str(tiny), n_paths=N, out=url, workers=1, progress=False))
+    assert res["shards_done"] == 5 and res["bytes"] > 0
+    assert_same_arrays(reference, url)
+
+
+def test_schedule_interleaves_worlds_and_keeps_every_unit():
+    from autopath_data.pipeline.plan import RunPlan
+    from autopath_data.pipeline.runner import schedule
+
+    plan = RunPlan(n_paths=100, paths_per_shard=10, poses_per_path=1, paths_per_world=30)
+    order = schedule(plan, [u for u in range(plan.n_shards) if u != 4])
+    assert sorted(order) == [0, 1, 2, 3, 5, 6, 7, 8, 9]
+    assert [plan.world_of_unit(u) for u in order[:4]] == [0, 1, 2, 3]  # one per world first

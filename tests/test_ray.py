@@ -8,10 +8,10 @@ import zarr
 
 ray = pytest.importorskip("ray")
 
+from test_pipeline import TINY, assert_same_arrays  # noqa: E402
+
 from autopath_data.pipeline.cli import main  # noqa: E402
 from autopath_data.pipeline.runner import RunOptions, run  # noqa: E402
-
-from test_pipeline import TINY, assert_same_arrays  # noqa: E402
 
 N = 36  # 3 shards of 12 paths
 
@@ -26,8 +26,11 @@ def tiny(tmp_path_factory):
 def test_ray_matches_local(tiny, tmp_path):
     local, remote = tmp_path / "local", tmp_path / "ray"
     run(RunOptions(recipe=str(tiny), n_paths=N, out=str(local), workers=1, progress=False))
-    res = run(RunOptions(recipe=str(tiny), n_paths=N, out=str(remote), workers=2, executor="ray",
-                         progress=False))
+    res = run(
+        RunOptions(
+            recipe=str(tiny), n_paths=N, out=str(remote), workers=2, executor="ray", progress=False
+        )
+    )
     assert res["units_run"] == 3 and res["shards_done"] == 3
     # Tasks ran in Ray worker processes, not in the driver.
     import os
@@ -41,8 +44,19 @@ def test_ray_matches_local(tiny, tmp_path):
 
 def test_ray_resume_skips_complete_shards(tiny, tmp_path, capsys):
     out = tmp_path / "ds"
-    args = ["run", str(tiny), "--paths", "24", "--out", str(out), "--executor", "ray",
-            "--workers", "2", "--no-progress"]
+    args = [
+        "run",
+        str(tiny),
+        "--paths",
+        "24",
+        "--out",
+        str(out),
+        "--executor",
+        "ray",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
     assert main(args) == 0
     before = zarr.open_group(str(out), mode="r")["paths/cost"][...]
     capsys.readouterr()

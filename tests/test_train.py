@@ -145,7 +145,7 @@ def real_ds(tmp_path_factory):
 
 def test_learning_signal_on_a_generated_dataset(real_ds):
     splits = load_pairs(real_ds, 0.2, 0)
-    cfg = tiny_cfg(max_steps=200, lr=3e-3, val_max_batches=0, eval_every=100, val_fraction=0.2)
+    cfg = tiny_cfg(max_steps=150, lr=3e-3, val_max_batches=0, eval_every=75, val_fraction=0.2)
     rng = (cfg.model.log_std_min, cfg.model.log_std_max)
     base = marginal_gaussian_nll(splits.train, splits.val, rng)["nll"]
     start = validation_nll(
@@ -155,8 +155,8 @@ def test_learning_signal_on_a_generated_dataset(real_ds):
     )["nll"]
     assert start == pytest.approx(base, abs=0.05)  # the prior starts at the marginal Gaussian
     res = train_stage1(splits, cfg)
-    assert res.step == 200
-    assert res.history[-1]["val_nll"] < base - 0.5, (res.history, base)
+    assert res.step == 150
+    assert res.history[-1]["val_nll"] < base - 2.0, (res.history, base)
 
 
 def test_learning_signal_on_synthetic_pairs():
@@ -239,6 +239,9 @@ def test_resume_refuses_another_dataset(tmp_path, small_splits):
     other = splits_from_tensors(synthetic_pairs(400, seed=2, worlds=8), 0.25, 0)
     with pytest.raises(DatasetError, match="trained on dataset"):
         train_stage1(other, tiny_cfg(max_steps=4), tmp_path, resume=True)
+    with pytest.raises(ConfigError, match="stage1.model"):
+        wider = tiny_cfg(max_steps=4, model={**TINY, "hidden": 8})
+        train_stage1(small_splits, wider, tmp_path, resume=True)
     with pytest.raises(DatasetError, match="checkpoint not found"):
         load_checkpoint(tmp_path / "nope.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")

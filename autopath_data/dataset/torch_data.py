@@ -10,12 +10,14 @@ with the store's ``canonical.sdf_codec``), ``rho`` float32 [] (m), ``prev_action
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from typing import Any
 
 import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from autopath_data.dataset.chunks import ChunkRowReader
 from autopath_data.dataset.reader import AutoPathDataset, SampleSelection, open_dataset
 from autopath_data.errors import DatasetError
 
@@ -37,20 +39,69 @@ def _source(source: Any, indices: Any) -> tuple[str, np.ndarray | None]:
     return str(source), None if indices is None else np.asarray(indices, dtype=np.int64)
 
 
+def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
+    """A new tensor; inside a DataLoader worker it is allocated in shared memory (as torch's
+    ``default_collate`` does), so sending the batch to the main process copies nothing."""
+    if get_worker_info() is None:
+        return torch.empty(shape, dtype=dtype)
+    n = int(np.prod(shape)) * torch.empty(0, dtype=dtype).element_size()
+    storage = torch.UntypedStorage._new_shared(n)
+    return torch.empty(0, dtype=dtype).set_(storage, 0, shape)
+
+
+def _sdf_codes(codes: np.ndarray) -> torch.Tensor:
+    """uint8 codes [B, Gy, Gx] -> uint8 tensor [B, 1, Gy, Gx] (shared memory in a worker)."""
+    out = _empty((codes.shape[0], 1, *codes.shape[1:]), torch.uint8)
+    out[:, 0].numpy()[...] = codes
+    return out
+
+
+def decode_sdf_codes(
+    codes: torch.Tensor, codec: dict[str, float], out: torch.Tensor | None = None
+) -> torch.Tensor:
+    """uint8 codes (any shape, any device) -> float32 metres ``lo + quantum * code``, one pass."""
+    if out is None:
+        out = torch.empty(codes.shape, dtype=torch.float32, device=codes.device)
+    lo = torch.tensor(float(codec["lo"]), dtype=torch.float32, device=codes.device)
+    return torch.add(lo, codes, alpha=float(codec["quantum"]), out=out)
+
+
+def decode_batch(batch: dict[str, torch.Tensor], codec: dict[str, float]) -> dict[str, Any]:
+    """Replace a batch's ``sdf_code`` (uint8, from ``decode_in_worker=False``) by ``sdf``."""
+    codes = batch.pop("sdf_code", None)
+    if codes is not None:
+        batch = {"sdf": decode_sdf_codes(codes, codec), **batch}
+    return batch
+
+
 def to_tensors(
-    rows: dict[str, np.ndarray], codec: dict[str, float], zero_prev: bool, index: np.ndarray
+    rows: dict[str, np.ndarray],
+    codec: dict[str, float],
+    zero_prev: bool,
+    index: np.ndarray,
+    decode: bool = True,
 ) -> dict[str, torch.Tensor]:
-    """Batch dict of numpy rows (sdf uint8 [B, Gy, Gx]) -> batch dict of tensors."""
-    sdf = torch.from_numpy(np.ascontiguousarray(rows["sdf"])).to(torch.float32)
-    sdf.mul_(float(codec["quantum"])).add_(float(codec["lo"]))
+    """Batch dict of numpy rows (sdf uint8 [B, Gy, Gx]) -> batch dict of tensors; with
+    ``decode=False`` the SDF stays uint8 codes under ``sdf_code`` (see ``decode_batch``)."""
     action = torch.from_numpy(np.ascontiguousarray(rows["action"], dtype=np.float32))
     prev = (
         torch.zeros_like(action)
         if zero_prev
         else torch.from_numpy(np.ascontiguousarray(rows["prev_action"], dtype=np.float32))
     )
+    codes = rows["sdf"]
+    if decode:
+        sdf = {
+            "sdf": decode_sdf_codes(
+                torch.from_numpy(np.ascontiguousarray(codes)).unsqueeze(1),
+                codec,
+                out=_empty((codes.shape[0], 1, *codes.shape[1:]), torch.float32),
+            )
+        }
+    else:
+        sdf = {"sdf_code": _sdf_codes(codes)}
     return {
-        "sdf": sdf.unsqueeze(1),
+        **sdf,
         "rho": torch.from_numpy(np.ascontiguousarray(rows["rho"], dtype=np.float32)),
         "prev_action": prev,
         "action": action,
@@ -62,30 +113,61 @@ def to_tensors(
 
 
 class _Lazy:
-    """Opens the store on first use in each process (safe across fork/spawn)."""
+    """Opens the store on first use in each process (safe across fork/spawn).
 
-    def __init__(self, url: str):
-        self.url = url
+    ``sdf`` reads go through ``ChunkRowReader`` (direct chunk decode, ~3x faster than zarr for
+    the delta-coded SDF) when the array's layout allows, else through zarr.
+    """
+
+    def __init__(self, url: str, fast: bool = True):
+        self.url, self.fast = url, fast
         self._ds: AutoPathDataset | None = None
+        self._sdf: ChunkRowReader | None = None
         self._pid = -1
 
     @property
     def ds(self) -> AutoPathDataset:
         if self._ds is None or self._pid != os.getpid():
             self._ds = open_dataset(self.url)
+            self._sdf = ChunkRowReader.open(self._ds.location, "samples/sdf") if self.fast else None
             self._pid = os.getpid()
         return self._ds
 
+    @property
+    def sdf(self) -> ChunkRowReader | None:
+        _ = self.ds
+        return self._sdf
+
+    def read_sdf(self, start: int, stop: int) -> np.ndarray:
+        r = self.sdf
+        if r is None:
+            return np.asarray(self.ds.samples["sdf"][start:stop])
+        return r.read(start, stop)
+
+    def take_sdf(self, rows: np.ndarray) -> np.ndarray:
+        """Rows (any order); zarr fallback reads them sorted and unique."""
+        r = self.sdf
+        if r is not None:
+            return r.take(rows)
+        uniq, inv = np.unique(rows, return_inverse=True)
+        return np.asarray(self.ds.samples["sdf"].get_orthogonal_selection((uniq,)))[inv]
+
+    def reset(self) -> None:
+        self._ds, self._sdf, self._pid = None, None, -1
+
     def __getstate__(self):
-        return {"url": self.url, "_ds": None, "_pid": -1}
+        return {"url": self.url, "fast": self.fast, "_ds": None, "_sdf": None, "_pid": -1}
 
 
 class AutoPathTorchDataset(Dataset):
     """Map-style dataset over all samples, or over ``indices`` (e.g. from ``split_by_world``).
 
-    ``__getitems__`` reads a whole batch with one zarr call per field (used by DataLoader
-    automatically); it returns a list of item dicts, or one batch dict when ``batched=True``
-    (then pass ``collate_fn=lambda b: b``; ``returns_batches`` says which).
+    ``__getitems__`` reads a whole batch at once (DataLoader calls it with each sampled batch):
+    every SDF chunk touched is decoded once (the last ``cache_chunks`` are kept), the small
+    fields are read a shard at a time (the last ``cache_shards`` kept). It returns a list of
+    item dicts, or one batch dict when ``batched=True`` (then pass ``collate_fn=lambda b: b``;
+    ``returns_batches`` says which). Random access decodes ~one chunk per sample; for
+    throughput use ``AutoPathIterableDataset``.
     """
 
     def __init__(
@@ -94,15 +176,20 @@ class AutoPathTorchDataset(Dataset):
         indices: Any = None,
         stage1_zero_prev_action: bool = True,
         batched: bool = False,
+        cache_shards: int = 16,
+        fast_decode: bool = True,
     ):
         url, self.indices = _source(source, indices)
-        self._lazy = _Lazy(url)
+        self._lazy = _Lazy(url, fast=fast_decode)
+        self.sps = int(self._lazy.ds.layout["samples_per_shard"])
+        self.cache_shards = max(1, int(cache_shards))
+        self._small: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
         meta = self._lazy.ds.metadata
         self._n = len(self._lazy.ds)
         self.codec = dict(meta["canonical"]["sdf_codec"])
         self.zero_prev = bool(stage1_zero_prev_action)
         self.returns_batches = bool(batched)
-        self._lazy._ds = None  # reopen in the reading process
+        self._lazy.reset()  # reopen in the reading process
         if (
             self.indices is not None
             and len(self.indices)
@@ -119,15 +206,38 @@ class AutoPathTorchDataset(Dataset):
             raise IndexError(f"index out of range [0, {len(self)})")
         pos = pos % max(1, len(self))
         rows = pos if self.indices is None else self.indices[pos]
-        order = np.argsort(rows, kind="stable")
-        srt = rows[order]
-        uniq, inv = np.unique(srt, return_inverse=True)
-        raw = self._lazy.ds.get(uniq, fields=READ_FIELDS, decode=False)
-        back = np.empty_like(order)
-        back[order] = np.arange(len(order))
-        take = inv[back]
-        rows_np = {k: v[take] for k, v in raw.items()}
+        rows_np = {"sdf": self._lazy.take_sdf(rows)}
+        small: dict[str, np.ndarray] = {}
+        shard = rows // self.sps
+        for s in np.unique(shard):
+            sel = np.nonzero(shard == s)[0]
+            part = self._shard_fields(int(s))
+            for f, v in part.items():
+                if f not in small:
+                    small[f] = np.empty((len(rows), *v.shape[1:]), dtype=v.dtype)
+                small[f][sel] = v[rows[sel] - int(s) * self.sps]
+        rows_np.update(small)
         return to_tensors(rows_np, self.codec, self.zero_prev, rows), rows
+
+    def _shard_fields(self, shard: int) -> dict[str, np.ndarray]:
+        """The small fields of one shard (one zarr read each), LRU-cached."""
+        if self._lazy._pid != os.getpid():
+            self._small.clear()
+        part = self._small.get(shard)
+        if part is None:
+            ds, s0 = self._lazy.ds, shard * self.sps
+            part = {f: np.asarray(ds.samples[f][s0 : s0 + self.sps]) for f in READ_FIELDS[1:]}
+            self._small[shard] = part
+            while len(self._small) > self.cache_shards:
+                self._small.popitem(last=False)
+        else:
+            self._small.move_to_end(shard)
+        return part
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_small"] = OrderedDict()
+        return d
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         batch, _ = self._rows([int(i)])
@@ -187,8 +297,9 @@ class AutoPathIterableDataset(IterableDataset):
     block when there are fewer shards than consumers) and reads its shards' blocks in a
     permuted order through a buffer of ``buffer_size`` rows. Each sample is yielded exactly
     once per epoch over all consumers; the order depends only on (seed, epoch, consumers).
-    ``batch_size``: yield batch dicts of that many rows (use ``DataLoader(batch_size=None)``),
-    or ``None`` for single items.
+    ``batch_size``: yield batch dicts of that many rows (use ``DataLoader(batch_size=None)``,
+    the fast path: no per-sample Python work), or ``None`` for single items. Blocks are
+    ``block_rows`` rows, a multiple of the SDF chunk, so each chunk is decoded exactly once.
     """
 
     def __init__(
@@ -205,9 +316,12 @@ class AutoPathIterableDataset(IterableDataset):
         rank: int = 0,
         world_size: int = 1,
         epoch: int = 0,
+        fast_decode: bool = True,
+        decode_in_worker: bool = True,
     ):
         url, idx = _source(source, indices)
-        self._lazy = _Lazy(url)
+        self.decode_in_worker = bool(decode_in_worker)
+        self._lazy = _Lazy(url, fast=fast_decode)
         ds = self._lazy.ds
         self.n = len(ds)
         self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
@@ -215,11 +329,13 @@ class AutoPathIterableDataset(IterableDataset):
         self.sps = int(lay["samples_per_shard"])
         crow = int(lay.get("sdf_chunk_rows") or self.sps)
         if block_rows is None:
-            # Few large reads: zarr's per-call overhead dominates small ones.
-            block_rows = max(crow, (8192 // crow) * crow)
+            # Chunk-aligned blocks. Direct chunk decode has little per-call cost, so ~1k-row
+            # blocks (finer shuffling); through zarr, few large reads amortise its overhead.
+            target = 1024 if self._lazy.sdf is not None else 8192
+            block_rows = max(crow, (target // crow) * crow)
         self.block_rows = int(min(max(1, block_rows), self.sps))
         self.shards = ds.completed_shards()
-        self._lazy._ds = None
+        self._lazy.reset()
         self.mask = None
         if idx is not None:
             self.mask = np.zeros(self.n, dtype=bool)
@@ -268,7 +384,7 @@ class AutoPathIterableDataset(IterableDataset):
             for f in READ_FIELDS[1:]:
                 cache[f] = np.asarray(ds.samples[f][s0 : s0 + self.sps])
         s0 = shard * self.sps
-        rows = {"sdf": np.asarray(ds.samples["sdf"][s0 + a : s0 + b])}
+        rows = {"sdf": self._lazy.read_sdf(s0 + a, s0 + b)}
         for f in READ_FIELDS[1:]:
             rows[f] = cache[f][a:b]
         rows["index"] = np.arange(s0 + a, s0 + b, dtype=np.int64)
@@ -278,7 +394,7 @@ class AutoPathIterableDataset(IterableDataset):
         return rows
 
     def _emit(self, rows: dict[str, np.ndarray]):
-        t = to_tensors(rows, self.codec, self.zero_prev, rows["index"])
+        t = to_tensors(rows, self.codec, self.zero_prev, rows["index"], self.decode_in_worker)
         if self.batch_size is not None:
             yield t
         else:
@@ -323,3 +439,47 @@ class AutoPathIterableDataset(IterableDataset):
             if len(pool) < k and self.drop_last:
                 break
             yield from self._emit(pool.take(min(k, len(pool))))
+
+
+class AutoPathLoader:
+    """The recommended fast loader: ``DataLoader(dataset, batch_size=None, num_workers=...)``
+    over an ``AutoPathIterableDataset`` whose workers ship uint8 SDF codes (4x fewer bytes
+    through shared memory); the main process decodes them to float32 metres (``sdf``) in one
+    pass, or, with ``device``, moves the codes there first and decodes on that device.
+    Iterating yields the same batch dicts as the dataset itself; ``set_epoch`` forwards (workers
+    are not persistent by default, so each epoch's workers see the new epoch).
+    """
+
+    def __init__(
+        self,
+        dataset: AutoPathIterableDataset,
+        num_workers: int = 2,
+        prefetch_factor: int = 4,
+        persistent_workers: bool = False,
+        device: str | torch.device | None = None,
+        **dataloader_kwargs: Any,
+    ):
+        from torch.utils.data import DataLoader
+
+        if not isinstance(dataset, AutoPathIterableDataset) or dataset.batch_size is None:
+            raise DatasetError("AutoPathLoader needs an AutoPathIterableDataset with batch_size")
+        dataset.decode_in_worker = False
+        self.dataset, self.device = dataset, device
+        self.dataloader = DataLoader(
+            dataset,
+            batch_size=None,
+            num_workers=num_workers,
+            prefetch_factor=prefetch_factor if num_workers else None,
+            persistent_workers=persistent_workers and num_workers > 0,
+            **dataloader_kwargs,
+        )
+
+    def set_epoch(self, epoch: int) -> None:
+        self.dataset.set_epoch(epoch)
+
+    def __iter__(self):
+        codec = self.dataset.codec
+        for b in self.dataloader:
+            if self.device is not None:
+                b = {k: v.to(self.device, non_blocking=True) for k, v in b.items()}
+            yield decode_batch(b, codec)

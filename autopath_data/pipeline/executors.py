@@ -58,8 +58,13 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def run_local(spec: UnitSpec, units: Sequence[int], workers: int, on_result: OnResult,
-              start_method: str = "spawn") -> None:
+def run_local(
+    spec: UnitSpec,
+    units: Sequence[int],
+    workers: int,
+    on_result: OnResult,
+    start_method: str = "spawn",
+) -> None:
     """Run units on a ``ProcessPoolExecutor`` of ``workers`` processes (spawn context)."""
     if workers <= 1:
         run_serial(spec, units, on_result)
@@ -103,15 +108,22 @@ def _ray_unit(spec: UnitSpec, unit: int) -> dict[str, Any]:
     return run_unit(spec, unit)
 
 
-def run_ray(spec: UnitSpec, units: Sequence[int], workers: int, on_result: OnResult,
-            address: str | None = None) -> None:
+def run_ray(
+    spec: UnitSpec,
+    units: Sequence[int],
+    workers: int,
+    on_result: OnResult,
+    address: str | None = None,
+) -> None:
     """Run units as Ray tasks (1 CPU each) on the cluster at ``address``, or on a local Ray
     with ``workers`` CPUs. Each task writes its shard into the shared store ``spec.out``
     (a path every node sees, or a URL)."""
     try:
         import ray
     except ImportError:
-        raise AutoPathError("the ray executor needs Ray: pip install 'autopath-data[ray]'") from None
+        raise AutoPathError(
+            "the ray executor needs Ray: pip install 'autopath-data[ray]'"
+        ) from None
     started_here = not ray.is_initialized()
     if started_here:
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}

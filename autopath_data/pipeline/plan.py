@@ -49,14 +49,27 @@ class RunPlan:
 
     def __post_init__(self) -> None:
         check(self.n_paths > 0, "paths", f"must be > 0, got {self.n_paths}")
-        check(self.paths_per_shard > 0, "run.paths_per_shard", f"must be > 0, got {self.paths_per_shard}")
-        check(self.poses_per_path > 0, "canonical.poses_per_path", f"must be > 0, got {self.poses_per_path}")
+        check(
+            self.paths_per_shard > 0,
+            "run.paths_per_shard",
+            f"must be > 0, got {self.paths_per_shard}",
+        )
+        check(
+            self.poses_per_path > 0,
+            "canonical.poses_per_path",
+            f"must be > 0, got {self.poses_per_path}",
+        )
         check(self.worlds > 0, "run.worlds", f"must be > 0, got {self.worlds}")
-        check(self.paths_per_world >= 0, "run.paths_per_world", f"must be >= 0, got {self.paths_per_world}")
+        check(
+            self.paths_per_world >= 0,
+            "run.paths_per_world",
+            f"must be >= 0, got {self.paths_per_world}",
+        )
         check(
             self.paths_per_world % self.paths_per_shard == 0,
             "run.paths_per_world",
-            f"must be a multiple of run.paths_per_shard ({self.paths_per_shard}), got {self.paths_per_world}",
+            f"must be a multiple of run.paths_per_shard ({self.paths_per_shard}), "
+            f"got {self.paths_per_world}",
         )
         check(0 <= self.seed < 2**63, "seed", f"must be in [0, 2**63), got {self.seed}")
 

@@ -38,7 +38,11 @@ class WorldSection:
 
     def __post_init__(self) -> None:
         check(bool(self.family), "family", "must not be empty")
-        check(self.seeds in ("derived", "index"), "seeds", f"must be 'derived' or 'index', got {self.seeds!r}")
+        check(
+            self.seeds in ("derived", "index"),
+            "seeds",
+            f"must be 'derived' or 'index', got {self.seeds!r}",
+        )
         check(self.seed_offset >= 0, "seed_offset", f"must be >= 0, got {self.seed_offset}")
         check(self.resolution > 0, "resolution", f"must be > 0 m, got {self.resolution}")
 
@@ -66,15 +70,24 @@ class RunSection:
 
     def __post_init__(self) -> None:
         check(self.worlds > 0, "worlds", f"must be > 0, got {self.worlds}")
-        check(self.paths_per_world >= 0, "paths_per_world", f"must be >= 0, got {self.paths_per_world}")
-        check(self.paths_per_shard > 0, "paths_per_shard", f"must be > 0, got {self.paths_per_shard}")
+        check(
+            self.paths_per_world >= 0,
+            "paths_per_world",
+            f"must be >= 0, got {self.paths_per_world}",
+        )
+        check(
+            self.paths_per_shard > 0, "paths_per_shard", f"must be > 0, got {self.paths_per_shard}"
+        )
         check(
             self.paths_per_world % self.paths_per_shard == 0,
             "paths_per_world",
-            f"must be a multiple of paths_per_shard ({self.paths_per_shard}), got {self.paths_per_world}",
+            f"must be a multiple of paths_per_shard ({self.paths_per_shard}), "
+            f"got {self.paths_per_world}",
         )
         check(0 <= self.seed < 2**63, "seed", f"must be in [0, 2**63), got {self.seed}")
-        check(self.starts_per_goal > 0, "starts_per_goal", f"must be > 0, got {self.starts_per_goal}")
+        check(
+            self.starts_per_goal > 0, "starts_per_goal", f"must be > 0, got {self.starts_per_goal}"
+        )
         check(self.oversample >= 1.0, "oversample", f"must be >= 1, got {self.oversample}")
         check(self.max_rounds > 0, "max_rounds", f"must be > 0, got {self.max_rounds}")
         check(self.threads > 0, "threads", f"must be > 0, got {self.threads}")
@@ -99,7 +112,11 @@ class ValidationSection:
     def __post_init__(self) -> None:
         check(self.start_tol >= 0, "start_tol", f"must be >= 0 m, got {self.start_tol}")
         check(self.goal_tol >= 0, "goal_tol", f"must be >= 0 m, got {self.goal_tol}")
-        check(self.spacing is None or self.spacing > 0, "spacing", f"must be > 0 m, got {self.spacing}")
+        check(
+            self.spacing is None or self.spacing > 0,
+            "spacing",
+            f"must be > 0 m, got {self.spacing}",
+        )
         check(self.resample > 0, "resample", f"must be > 0 m, got {self.resample}")
 
 
@@ -118,7 +135,11 @@ class SolverSection:
 
     def __post_init__(self) -> None:
         check(len(self.chain) > 0, "chain", "must name at least one solver")
-        check(len(set(self.chain)) == len(self.chain), "chain", f"names a solver twice: {list(self.chain)}")
+        check(
+            len(set(self.chain)) == len(self.chain),
+            "chain",
+            f"names a solver twice: {list(self.chain)}",
+        )
 
 
 @dataclass(frozen=True)
@@ -163,7 +184,9 @@ def find_recipe(name_or_path: str | Path) -> Path:
         return p
     known = list_recipes()
     if str(name_or_path) not in known:
-        raise ConfigError("recipe", f"unknown recipe {str(name_or_path)!r} (known: {', '.join(known) or 'none'})")
+        raise ConfigError(
+            "recipe", f"unknown recipe {str(name_or_path)!r} (known: {', '.join(known) or 'none'})"
+        )
     return known[str(name_or_path)]
 
 
@@ -205,7 +228,9 @@ def validate_recipe(recipe: Recipe) -> None:
 
     fam = recipe.world.family
     if fam not in FAMILIES:
-        raise ConfigError("world.family", f"unknown family {fam!r} (known: {', '.join(sorted(FAMILIES))})")
+        raise ConfigError(
+            "world.family", f"unknown family {fam!r} (known: {', '.join(sorted(FAMILIES))})"
+        )
     world_params_config(recipe)
     queries_config(recipe)
     canonical_config(recipe)
@@ -214,7 +239,10 @@ def validate_recipe(recipe: Recipe) -> None:
 
     for i, name in enumerate(recipe.solver.chain):
         if name not in SOLVERS:
-            raise ConfigError(f"solver.chain[{i}]", f"unknown solver {name!r} (known: {', '.join(sorted(SOLVERS))})")
+            raise ConfigError(
+                f"solver.chain[{i}]",
+                f"unknown solver {name!r} (known: {', '.join(sorted(SOLVERS))})",
+            )
         solver_config(recipe, name)
     for name in ("neural", "fmm", "ompl"):  # a typo in an unused table is still a typo
         if name not in recipe.solver.chain and getattr(recipe.solver, name) and name in SOLVERS:
@@ -286,7 +314,11 @@ def speed_config(recipe: Recipe) -> Any:
 def resolved_dict(recipe: Recipe) -> dict[str, Any]:
     """The recipe as plain data with every default filled in (stored in the dataset metadata)."""
     out = to_dict(recipe)
-    for key, fn in (("queries", queries_config), ("canonical", canonical_config), ("storage", storage_config)):
+    for key, fn in (
+        ("queries", queries_config),
+        ("canonical", canonical_config),
+        ("storage", storage_config),
+    ):
         try:
             out[key] = to_dict(fn(recipe))
         except ImportError:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import shutil
 import time
 from collections import Counter
@@ -59,9 +60,12 @@ def resolve(opts: RunOptions) -> tuple[dict[str, Any], rc.Recipe, RunPlan, int]:
     recipe = rc.build_recipe(resolved)
     canonical = rc.canonical_config(recipe)
     plan = RunPlan(
-        n_paths=n_paths, paths_per_shard=pps,
+        n_paths=n_paths,
+        paths_per_shard=pps,
         poses_per_path=int(getattr(canonical, "poses_per_path", 1)),
-        worlds=recipe.run.worlds, paths_per_world=recipe.run.paths_per_world, seed=recipe.run.seed,
+        worlds=recipe.run.worlds,
+        paths_per_world=recipe.run.paths_per_world,
+        seed=recipe.run.seed,
     )
     return resolved, recipe, plan, opts.n_paths
 
@@ -78,8 +82,12 @@ def _canonical_meta(canonical: Any) -> dict[str, Any]:
     return {
         "sdf_codec": to_dict(canonical.codec),
         "grid": {"shape": list(canonical.grid), "x": [x0, x1], "y": [y0, y1]},
-        "action_space": {"n": act.n, "r_max": act.r_max, "theta_min": act.theta_min,
-                         "theta_max": act.theta_max},
+        "action_space": {
+            "n": act.n,
+            "r_max": act.r_max,
+            "theta_min": act.theta_min,
+            "theta_max": act.theta_max,
+        },
         "config": to_dict(canonical),
     }
 
@@ -89,9 +97,13 @@ def _layout(recipe: rc.Recipe, plan: RunPlan, cmeta: dict[str, Any]):
 
     n = int(cmeta["action_space"]["n"])
     return DatasetLayout(
-        n_shards=plan.n_shards, samples_per_shard=plan.paths_per_shard * plan.poses_per_path,
-        paths_per_shard=plan.paths_per_shard, n_worlds=plan.n_worlds, worlds_per_shard=0,
-        action_dim=2 * n, sdf_shape=tuple(cmeta["grid"]["shape"]),
+        n_shards=plan.n_shards,
+        samples_per_shard=plan.paths_per_shard * plan.poses_per_path,
+        paths_per_shard=plan.paths_per_shard,
+        n_worlds=plan.n_worlds,
+        worlds_per_shard=0,
+        action_dim=2 * n,
+        sdf_shape=tuple(cmeta["grid"]["shape"]),
         **rc.storage_config(recipe).layout_kwargs(),
     )
 
@@ -106,7 +118,7 @@ def _remove_store(out: str) -> None:
         from autopath_data.dataset.reader import open_group
 
         open_group(loc, "r")  # only ever delete our own datasets
-    elif not loc.remote and any(__import__("os").scandir(loc.root)):
+    elif not loc.remote and any(os.scandir(loc.root)):
         raise DatasetError(f"{out}: exists and is not an AutoPath dataset; not deleting it")
     if loc.remote:
         loc.fs.rm(loc.root, recursive=True)
@@ -120,7 +132,9 @@ def prepare_store(opts: RunOptions, resolved: dict, recipe: rc.Recipe, plan: Run
     from autopath_data.dataset.writer import DatasetWriter
 
     loc = Location(opts.out)
-    exists = loc.exists("zarr.json") or (loc.exists() and not loc.remote and any(__import__("os").scandir(loc.root)))
+    exists = loc.exists("zarr.json") or (
+        loc.exists() and not loc.remote and any(os.scandir(loc.root))
+    )
     run_meta = {"recipe_name": str(opts.recipe), "n_paths": plan.n_paths, "seed": plan.seed}
     if exists and opts.resume:
         writer = DatasetWriter.open_existing(opts.out)
@@ -135,7 +149,9 @@ def prepare_store(opts: RunOptions, resolved: dict, recipe: rc.Recipe, plan: Run
             )
         return writer
     if exists and not opts.overwrite:
-        raise DatasetError(f"{opts.out}: exists; pass --resume to continue it or --overwrite to replace it")
+        raise DatasetError(
+            f"{opts.out}: exists; pass --resume to continue it or --overwrite to replace it"
+        )
     if exists:
         _remove_store(opts.out)
     canonical = rc.canonical_config(recipe)
@@ -144,9 +160,14 @@ def prepare_store(opts: RunOptions, resolved: dict, recipe: rc.Recipe, plan: Run
     from autopath_data.config import to_dict
 
     metadata = {
-        "recipe": resolved, "canonical": cmeta, "footprint": to_dict(recipe.footprint),
+        "recipe": resolved,
+        "canonical": cmeta,
+        "footprint": to_dict(recipe.footprint),
         "solvers": list(recipe.solver.chain),
-        "seeds": {"root": plan.seed, "worlds": [_world_seed(recipe, plan, w) for w in range(plan.n_worlds)]},
+        "seeds": {
+            "root": plan.seed,
+            "worlds": [_world_seed(recipe, plan, w) for w in range(plan.n_worlds)],
+        },
         META_KEY: {"run": run_meta},
     }
     return DatasetWriter.create(opts.out, layout, metadata)
@@ -167,8 +188,9 @@ class Progress:
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=initial, unit="path",
-                            dynamic_ncols=True, desc="autopath-gen")
+            self.bar = tqdm(
+                total=total, initial=initial, unit="path", dynamic_ncols=True, desc="autopath-gen"
+            )
 
     def update(self, s: dict[str, Any]) -> None:
         self.mix.update(s.get("solver_mix", {}))
@@ -200,8 +222,48 @@ def _aggregate(loc, done: list[int]) -> dict[str, Any]:
         rejected.update(s.get("rejected", {}))
         stages.update(s.get("stage_seconds", {}))
         queries += int(s.get("queries", 0))
-    return {"solver_mix": dict(mix), "rejected": dict(rejected), "stage_seconds": dict(stages),
-            "queries": queries, "units_with_summary": seen}
+    return {
+        "solver_mix": dict(mix),
+        "rejected": dict(rejected),
+        "stage_seconds": dict(stages),
+        "queries": queries,
+        "units_with_summary": seen,
+    }
+
+
+def schedule(plan: RunPlan, units: list[int]) -> list[int]:
+    """Submission order: the first unit of every world, then the second of every world, ...
+
+    Units started together then belong to different worlds, so per-world set-up (a neural
+    time field's training, cached on disk by world hash) is not done twice at once. The
+    order never changes the output (a unit depends only on its index).
+    """
+    rank: dict[int, int] = {}
+    keyed = []
+    for u in sorted(units):
+        w = plan.world_of_unit(u)
+        keyed.append((rank.get(w, 0), w, u))
+        rank[w] = rank.get(w, 0) + 1
+    return [u for _, _, u in sorted(keyed)]
+
+
+def _check_index_seeds(recipe: rc.Recipe, plan: RunPlan) -> None:
+    """With ``world.seeds = "index"`` the last world must exist (e.g. BARN has 300)."""
+    ws = recipe.world
+    if ws.seeds != "index":
+        return
+    from autopath_data.errors import AutoPathError
+    from autopath_data.worlds.families import make_world
+
+    last = ws.seed_offset + plan.n_worlds - 1
+    try:
+        make_world(ws.family, ws.params, last, ws.resolution)
+    except AutoPathError as e:
+        raise ConfigError(
+            "world.seeds",
+            f"this run needs {plan.n_worlds} worlds (seeds {ws.seed_offset}..{last}) but "
+            f"{ws.family} world {last} cannot be built: {e}",
+        ) from None
 
 
 def run(opts: RunOptions) -> dict[str, Any]:
@@ -210,9 +272,10 @@ def run(opts: RunOptions) -> dict[str, Any]:
     if opts.executor not in ("local", "ray"):
         raise ConfigError("--executor", f"must be 'local' or 'ray', got {opts.executor!r}")
     resolved, recipe, plan, requested = resolve(opts)
+    _check_index_seeds(recipe, plan)
     writer = prepare_store(opts, resolved, recipe, plan)
     done_before = set(writer.completed_shards())
-    pending = [u for u in range(plan.n_shards) if u not in done_before]
+    pending = schedule(plan, [u for u in range(plan.n_shards) if u not in done_before])
     spec = UnitSpec(recipe=resolved, n_paths=plan.n_paths, out=opts.out)
     progress = Progress(plan.n_paths, len(done_before) * plan.paths_per_shard, opts.progress)
     ran: list[dict[str, Any]] = []
@@ -236,11 +299,17 @@ def run(opts: RunOptions) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     meta_extra = {
         "run": {"recipe_name": str(opts.recipe), "n_paths": plan.n_paths, "seed": plan.seed},
-        "requested_paths": requested, "solver_mix": agg["solver_mix"],
-        "rejected": agg["rejected"], "queries": agg["queries"],
+        "requested_paths": requested,
+        "solver_mix": agg["solver_mix"],
+        "rejected": agg["rejected"],
+        "queries": agg["queries"],
         "stage_seconds": {k: round(v, 3) for k, v in agg["stage_seconds"].items()},
-        "last_invocation": {"workers": opts.workers, "executor": opts.executor,
-                            "units": len(ran), "wall_seconds": round(wall, 3)},
+        "last_invocation": {
+            "workers": opts.workers,
+            "executor": opts.executor,
+            "units": len(ran),
+            "wall_seconds": round(wall, 3),
+        },
     }
     meta = writer.metadata
     if not interrupted and len(done) == plan.n_shards:
@@ -249,14 +318,22 @@ def run(opts: RunOptions) -> dict[str, Any]:
     size = writer.location.size_bytes()
     paths_run = sum(s["paths"] for s in ran)
     return {
-        "out": opts.out, "interrupted": interrupted, "n_paths": plan.n_paths,
-        "requested_paths": requested, "paths": len(done) * plan.paths_per_shard,
+        "out": opts.out,
+        "interrupted": interrupted,
+        "n_paths": plan.n_paths,
+        "requested_paths": requested,
+        "paths": len(done) * plan.paths_per_shard,
         "pairs": len(done) * plan.paths_per_shard * plan.poses_per_path,
-        "n_shards": plan.n_shards, "shards_done": len(done), "units_run": len(ran),
-        "units_skipped": len(done_before), "wall_seconds": wall,
+        "n_shards": plan.n_shards,
+        "shards_done": len(done),
+        "units_run": len(ran),
+        "units_skipped": len(done_before),
+        "wall_seconds": wall,
         "paths_per_second": paths_run / wall if wall > 0 else 0.0,
         "bytes": size,
         "bytes_per_pair": size / max(len(done) * plan.paths_per_shard * plan.poses_per_path, 1),
-        "solver_mix": agg["solver_mix"], "rejected": agg["rejected"],
-        "stage_seconds": agg["stage_seconds"], "units": ran,
+        "solver_mix": agg["solver_mix"],
+        "rejected": agg["rejected"],
+        "stage_seconds": agg["stage_seconds"],
+        "units": ran,
     }

@@ -28,7 +28,16 @@ from autopath_data.errors import WorldError
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
 # Pair fields the unit stores (path_index / world_index are set from the unit's plan).
-SAMPLE_KEYS = ("sdf", "rho", "prev_action", "action", "pose", "frame_yaw", "local_goal", "arclength")
+SAMPLE_KEYS = (
+    "sdf",
+    "rho",
+    "prev_action",
+    "action",
+    "pose",
+    "frame_yaw",
+    "local_goal",
+    "arclength",
+)
 CANONICAL_REASONS = ("path_too_short", "degenerate", "too_long", "outside_cone", "fit_error")
 
 
@@ -94,9 +103,12 @@ class UnitContext:
         self.path_points = rc.storage_config(r).path_points
         self.poses_per_path = int(getattr(self.canonical, "poses_per_path", 1))
         self.plan = RunPlan(
-            n_paths=spec.n_paths, paths_per_shard=r.run.paths_per_shard,
-            poses_per_path=self.poses_per_path, worlds=r.run.worlds,
-            paths_per_world=r.run.paths_per_world, seed=r.run.seed,
+            n_paths=spec.n_paths,
+            paths_per_shard=r.run.paths_per_shard,
+            poses_per_path=self.poses_per_path,
+            worlds=r.run.worlds,
+            paths_per_world=r.run.paths_per_world,
+            seed=r.run.seed,
         )
         self.footprint = r.footprint
         self.solvers = [rc.make_chain_solver(r, name) for name in r.solver.chain]
@@ -125,10 +137,16 @@ class UnitContext:
         from autopath_data.worlds.collision import PathValidator
 
         v = self.validation
-        validator = _TimedValidator(PathValidator(
-            world, self.footprint, start_tol=v.start_tol, goal_tol=v.goal_tol, spacing=v.spacing,
-            clearance=v.clearance,
-        ))
+        validator = _TimedValidator(
+            PathValidator(
+                world,
+                self.footprint,
+                start_tol=v.start_tol,
+                goal_tol=v.goal_tol,
+                spacing=v.spacing,
+                clearance=v.clearance,
+            )
+        )
         return SolverChain(self.solvers, validator, spacing=v.resample, speed=self.speed)
 
     @property
@@ -194,9 +212,10 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
             break
         n_q = max(math.ceil(short / max(yield_rate, 0.05)), 1)
         n_goals = max(math.ceil(n_q / r.run.starts_per_goal), 1)
+        spg = math.ceil(n_q / n_goals)  # <= starts_per_goal, spread evenly over the goals
         with timer("queries"):
             starts, goals = sample_goals_and_starts(
-                world, ctx.footprint, n_goals, r.run.starts_per_goal, rng, ctx.queries, labels
+                world, ctx.footprint, n_goals, spg, rng, ctx.queries, labels
             )
         queries += len(starts)
         if len(starts) == 0:
@@ -247,8 +266,13 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
         )
     samples, paths = _assemble(kept_paths, kept_pairs, offset, w, k)
     return {
-        "samples": samples, "paths": paths, "world_index": w, "world": world,
-        "queries": queries, "rejected": dict(rejected), "solver_mix": dict(mix),
+        "samples": samples,
+        "paths": paths,
+        "world_index": w,
+        "world": world,
+        "queries": queries,
+        "rejected": dict(rejected),
+        "solver_mix": dict(mix),
         "canonical_pose_rejects": dict(pose_rejects),
     }
 
@@ -260,9 +284,13 @@ def _path_row(batch, q: int, solver_id: int, w: int, points: int) -> dict[str, A
     return {
         "path": path,
         "points": resample_by_count(path, points),
-        "start": path[0], "goal": path[-1],
-        "cost": batch.cost[q], "length": batch.length[q],
-        "min_clearance": batch.min_clearance[q], "solver_id": solver_id, "world_index": w,
+        "start": path[0],
+        "goal": path[-1],
+        "cost": batch.cost[q],
+        "length": batch.length[q],
+        "min_clearance": batch.min_clearance[q],
+        "solver_id": solver_id,
+        "world_index": w,
     }
 
 
@@ -278,8 +306,12 @@ def _assemble(paths: list[dict], pairs: list[dict], offset: int, w: int, k: int)
         "solver_id": np.array([p["solver_id"] for p in paths], np.uint8),
         "world_index": np.full(n, w, np.int32),
     }
-    samples = {key: np.concatenate([np.asarray(pp[key]).reshape(k, *np.shape(pp[key])[1:]) for pp in pairs])
-               for key in pairs[0]}
+    samples = {
+        key: np.concatenate(
+            [np.asarray(pp[key]).reshape(k, *np.shape(pp[key])[1:]) for pp in pairs]
+        )
+        for key in pairs[0]
+    }
     samples["path_index"] = np.repeat(np.arange(offset, offset + n, dtype=np.int64), k)
     samples["world_index"] = np.full(n * k, w, np.int32)
     return samples, out_paths
@@ -294,10 +326,16 @@ def run_unit(spec: UnitSpec, u: int) -> dict[str, Any]:
     w = res["world_index"]
     worlds = {w: res["world"]} if ctx.plan.units_of_world(w)[:1] == [u] else None
     summary = {
-        "unit": u, "paths": len(res["paths"]["cost"]), "pairs": len(res["samples"]["rho"]),
-        "world_index": w, "queries": res["queries"], "rejected": res["rejected"],
-        "solver_mix": res["solver_mix"], "canonical_pose_rejects": res["canonical_pose_rejects"],
-        "stage_seconds": timer.seconds, "pid": os.getpid(),
+        "unit": u,
+        "paths": len(res["paths"]["cost"]),
+        "pairs": len(res["samples"]["rho"]),
+        "world_index": w,
+        "queries": res["queries"],
+        "rejected": res["rejected"],
+        "solver_mix": res["solver_mix"],
+        "canonical_pose_rejects": res["canonical_pose_rejects"],
+        "stage_seconds": timer.seconds,
+        "pid": os.getpid(),
     }
     with timer("write"):
         ctx.writer.write_shard(u, res["samples"], res["paths"], worlds=worlds)

@@ -401,8 +401,15 @@ class NeuralTimeField:
             for i in todo:
                 path = _to_world(paths_u[i], fld, starts[i], goals[i])
                 _, first, p = self._collision(world, footprint, path)
-                centre = p[max(first, 0)]
-                cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * c.repair_radius * fld.scale
+                # Centre on the middle of the first colliding stretch, radius at least its
+                # half-length, so a via point can clear an obstacle hit head-on.
+                clr = footprint.clearance(world, _poses(p))
+                last = first
+                while last + 1 < len(p) and clr[last + 1] < 0:
+                    last += 1
+                centre = 0.5 * (p[first] + p[last])
+                rad = max(c.repair_radius * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first])))
+                cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * rad
                 ok = world.in_bounds(cand, footprint.circumscribed_radius) & (footprint.clearance(world, cand) > c.speed.d_min)
                 cand = cand[ok][:k]
                 vias.append(cand)

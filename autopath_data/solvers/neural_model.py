@@ -136,13 +136,15 @@ class TrainResult:
 
 
 class Sampler:
-    """Start/goal pairs for training: starts mostly in the speed band, goals anywhere free."""
+    """Start/goal pairs for training: starts mostly in the speed band (the rest uniform over
+    the box), goals uniform in free space or within a radius of the start."""
 
     def __init__(self, clearance_u: np.ndarray, pts_u: np.ndarray, d_lo: float, d_hi: float,
                  extent: tuple[float, float], device: torch.device, gen: torch.Generator) -> None:
         free = clearance_u > 0
         band = free & (clearance_u <= d_hi)
         self.free = torch.as_tensor(pts_u[free], dtype=torch.float32, device=device)
+        self.any = torch.as_tensor(pts_u, dtype=torch.float32, device=device)
         band_pts = pts_u[band] if band.sum() >= 16 else pts_u[free]
         self.band = torch.as_tensor(band_pts, dtype=torch.float32, device=device)
         self.extent = extent
@@ -156,7 +158,9 @@ class Sampler:
     def draw(self, n: int, band_fraction: float, near_fraction: float, near_radius: float,
              clearance_fn) -> tuple[torch.Tensor, torch.Tensor]:
         nb = int(round(n * band_fraction))
-        us = torch.cat([self._pick(self.band, nb), self._pick(self.free, n - nb)], 0)
+        # Non-band starts are uniform over the whole box, obstacles included, so the field
+        # also learns the low speed inside obstacles (never a shortcut through them).
+        us = torch.cat([self._pick(self.band, nb), self._pick(self.any, n - nb)], 0)
         ug = self._pick(self.free, n)
         nn_ = int(round(n * near_fraction))
         if nn_:

@@ -37,7 +37,7 @@ def _stage1(args: argparse.Namespace) -> int:
     res = train_stage1(splits, cfg, args.out, resume=args.resume)
     last = res.history[-1] if res.history else {}
     print(
-        f"stage1: {res.step} steps, {res.samples / max(res.seconds, 1e-9):.0f} samples/s, "
+        f"stage1: {res.step} steps, {res.samples_per_second:.0f} samples/s, "
         f"val NLL {last.get('val_nll', float('nan')):.3f} -> {res.checkpoint}"
     )
     return 0

@@ -16,8 +16,10 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from torch.utils.data import Subset
 
 from autopath_data.config import check
 from autopath_data.train.model import GaussianPathPrior
@@ -143,19 +145,19 @@ def evaluate_prior(
     report["val_nll_z"] = nll["nll_z"]
     if train is not None:
         c = model.config
-        report["marginal_nll"] = marginal_gaussian_nll(
-            train, val, (c.log_std_min, c.log_std_max)
-        )["nll"]
+        report["marginal_nll"] = marginal_gaussian_nll(train, val, (c.log_std_min, c.log_std_max))[
+            "nll"
+        ]
     gen = torch.Generator(device=device)
     gen.manual_seed(cfg.seed)
+    geo = val
+    if cfg.max_pairs and len(val) > cfg.max_pairs:  # a seeded subset spread over all worlds
+        pick = np.random.default_rng(cfg.seed).permutation(len(val))[: cfg.max_pairs]
+        geo = Subset(val, np.sort(pick).tolist())
     acc: dict[str, float] = {}
     n = 0
     m, kp = cfg.samples, cfg.path_points
-    for batch in loader:
-        if cfg.max_pairs and n >= cfg.max_pairs:
-            break
-        if cfg.max_pairs:
-            batch = {k: v[: cfg.max_pairs - n] for k, v in batch.items()}
+    for batch in eval_loader(geo, cfg.batch_size):
         state = state_of(batch, device, cfg.use_prev_action)
         sdf, rho = state["sdf"], state["rho"]
         b = rho.shape[0]

@@ -293,13 +293,14 @@ def lr_lambda(cfg: Stage1Config, total_steps: int) -> Callable[[int], float]:
 
 def stage1_loss(
     model: GaussianPathPrior, state: dict, z: torch.Tensor, cfg: Stage1Config
-) -> tuple[torch.Tensor, dict[str, float]]:
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Stage I loss of a batch and its detached parts (NLL of z, entropy), as tensors."""
     mean, log_std = model(state)
     nll = -gaussian_log_prob(z, mean, log_std).mean()
     ent = gaussian_entropy(log_std).mean()
     l2 = (mean * mean).mean()
     loss = nll - cfg.w_ent * ent + cfg.w_l2 * l2
-    return loss, {"nll_z": float(nll.detach()), "entropy": float(ent.detach())}
+    return loss, {"nll_z": nll.detach(), "entropy": ent.detach()}
 
 
 @torch.no_grad()
@@ -401,17 +402,28 @@ class Stage1Result:
     epoch: int
     history: list[dict]
     checkpoint: Path | None
-    seconds: float
-    samples: int
+    seconds: float  # wall time of this call (training, validation, checkpoints)
+    samples: int  # pairs seen by the optimiser in this call
+    train_seconds: float = 0.0  # of ``seconds``, the optimiser steps and data reads only
+
+    @property
+    def samples_per_second(self) -> float:
+        return self.samples / max(self.train_seconds, 1e-9)
 
 
 def _identity(x):
     return x
 
 
+def _returns_batches(data: Dataset) -> bool:
+    """Whether ``data.__getitems__`` returns one batch dict (also through a ``Subset``)."""
+    inner = getattr(data, "dataset", None)
+    return bool(getattr(data, "returns_batches", getattr(inner, "returns_batches", False)))
+
+
 def eval_loader(data: Dataset, batch_size: int = 512, num_workers: int = 0) -> DataLoader:
     """An in-order loader over ``data`` yielding batch dicts (whatever the dataset kind)."""
-    batched = getattr(data, "returns_batches", False)
+    batched = _returns_batches(data)
     return DataLoader(
         data,
         batch_size=batch_size,
@@ -439,7 +451,7 @@ class _Batches:
         order = torch.randperm(len(self.data), generator=g).tolist()
         b = self.cfg.batch_size
         batches = [order[i * b : (i + 1) * b] for i in range(len(self))][skip:]
-        batched = getattr(self.data, "returns_batches", False)
+        batched = _returns_batches(self.data)
         return DataLoader(
             self.data,
             batch_sampler=batches,
@@ -492,6 +504,8 @@ def train_stage1(
             raise DatasetError(
                 f"{out}/last.pt: trained on dataset {ck['fingerprint']}, not {splits.fingerprint}"
             )
+        if ck["config"]["model"] != to_dict(cfg.model):
+            raise ConfigError("stage1.model", f"differs from the model in {out}/last.pt")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
@@ -539,6 +553,8 @@ def train_stage1(
             "val_nll_z": v["nll_z"],
             "lr": float(sched.get_last_lr()[0]),
             "seconds": time.perf_counter() - t0 + prior_seconds,
+            "train_seconds": train_s + prior_train,
+            "samples": samples + prior_samples,
         }
         history.append(rec)
         is_best = v["nll"] < best
@@ -547,8 +563,11 @@ def train_stage1(
         return bool(callback(rec)) if callback else False
 
     prior_seconds = history[-1]["seconds"] if history else 0.0
+    prior_train = history[-1].get("train_seconds", 0.0) if history else 0.0
+    prior_samples = history[-1].get("samples", 0) if history else 0
     t0 = time.perf_counter()
     samples = 0
+    train_s = 0.0
     bar = None
     if cfg.progress:
         from tqdm.auto import tqdm
@@ -558,6 +577,7 @@ def train_stage1(
     model.train()
     while step < total and not stop:
         skip = step - epoch * per_epoch  # batches already done in this epoch (resume)
+        tb = time.perf_counter()
         for batch in batches.epoch(epoch, skip):
             state = state_of(batch, device, cfg.use_prev_action)
             z = latent_of(batch, device)
@@ -573,11 +593,13 @@ def train_stage1(
             sched.step()
             step += 1
             samples += z.shape[0]
+            train_s += time.perf_counter() - tb
             if step - epoch * per_epoch >= per_epoch:
                 epoch += 1
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f"{float(loss):.3f}", nll_z=f"{info['nll_z']:.3f}")
+                if step % 10 == 0 or step == total:  # float() syncs a GPU: not every step
+                    bar.set_postfix(loss=f"{float(loss):.3f}", nll_z=f"{float(info['nll_z']):.3f}")
             at_epoch_end = step == epoch * per_epoch
             if (cfg.eval_every and step % cfg.eval_every == 0) or (
                 not cfg.eval_every and at_epoch_end
@@ -587,6 +609,7 @@ def train_stage1(
                 checkpoint()
             if stop or step >= total:
                 break
+            tb = time.perf_counter()
     if not history or history[-1]["step"] != step:
         evaluate_now()
     if bar is not None:
@@ -594,7 +617,7 @@ def train_stage1(
     seconds = time.perf_counter() - t0
     model.eval()
     return Stage1Result(
-        model, step, epoch, history, (out / "last.pt") if out else None, seconds, samples
+        model, step, epoch, history, (out / "last.pt") if out else None, seconds, samples, train_s
     )
 
 
