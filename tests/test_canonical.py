@@ -198,7 +198,7 @@ def test_encode_round_trip_and_bounds():
     a_list = SPACE.encode([s for s in seg[:3]], 32, 6)
     assert np.allclose(a_list, a[:3])
     # refinement never makes the fit worse than the closed-form start
-    a0, m0, x0, _ = SPACE.encode(seg, 32, 0, return_residual=True)
+    a0, m0, x0, _ = SPACE.encode(seg, 32, 0, return_residual=True, rounds=0)
     assert np.all(mean <= m0 + 1e-9) or np.mean(mean) < np.mean(m0)
 
 
@@ -297,3 +297,44 @@ def test_full_circle_lidar_state_ignores_robot_yaw():
         err = np.abs(d - sdfs[0])
         assert np.mean(err <= 1e-6) >= 0.6
         assert np.mean(err <= 3 * cfg.cell + 1e-6) >= 0.99
+
+
+def test_round_trip_on_real_fmm_paths():
+    """decode(encode(segment)) vs FMM expert segments: >= 99 % within mean 2 cm, max 5 cm."""
+    from autopath_data.canonical.action import resample_segments, round_trip_distances
+    from autopath_data.queries import QueryConfig, sample_queries
+    from autopath_data.solvers.fmm import FmmSolver
+    from autopath_data.worlds.families import make_world
+    from autopath_data.worlds.footprint import Footprint
+
+    world = make_world("random_dense", {"size": 6.0}, 3)
+    fp = Footprint(radius=0.2)
+    starts, goals = sample_queries(world, fp, 16, np.random.default_rng(3), QueryConfig())
+    batch = FmmSolver().plan(world, starts, goals, fp)
+    rng = np.random.default_rng(0)
+    segs = []
+    for p, ok in zip(batch.paths, batch.ok, strict=True):
+        p = np.asarray(p, float)
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+        if not ok or s[-1] < 1.0:
+            continue
+        for _ in range(16):  # pose at s0, local goal L further on, as in sample_pairs
+            s0 = rng.uniform(0, s[-1] - 0.8)
+            t = np.linspace(s0, min(s0 + rng.uniform(0.8, SPACE.reach), s[-1]), 200)
+            seg = np.stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])], -1)
+            seg = seg - seg[0]
+            ang = math.atan2(seg[-1, 1], seg[-1, 0])  # F_s: x towards the local goal
+            c, sn = math.cos(ang), math.sin(ang)
+            segs.append(seg @ np.array([[c, -sn], [sn, c]]))
+    assert len(segs) >= 150
+    seg = resample_segments(segs, 128)
+    a, mean_fit, max_fit, _ = SPACE.encode(seg, 32, 6, return_residual=True)
+    mean, mx = round_trip_distances(SPACE, a, seg)
+    ok = (mean <= 0.02) & (mx <= 0.05)
+    assert ok.mean() >= 0.99, (ok.mean(), np.quantile(mx, [0.5, 0.99]))
+    # the encoder's own residual (used for the fit_error flag) is conservative on the max
+    assert np.mean(max_fit >= mx - 0.005) >= 0.99
+    # the re-pairing rounds matter: the fixed-pairing fit alone does worse
+    a0 = SPACE.encode(seg, 32, 6, rounds=0)
+    m0, x0 = round_trip_distances(SPACE, a0, seg)
+    assert np.quantile(mx, 0.99) < np.quantile(x0, 0.99)

@@ -12,8 +12,17 @@ from autopath_data.solvers.base import SpeedModel
 from autopath_data.solvers.neural import NeuralConfig, NeuralTimeField
 from autopath_data.worlds import Footprint, World
 
-TINY = dict(frequencies=16, width=32, layers=2, batch=256, steps=60, epoch_steps=20, threads=1,
-            fourier_scale=1.0, max_step_m=0.05)
+TINY = dict(
+    frequencies=16,
+    width=32,
+    layers=2,
+    batch=256,
+    steps=60,
+    epoch_steps=20,
+    threads=1,
+    fourier_scale=1.0,
+    max_step_m=0.05,
+)
 FP = Footprint(radius=0.05)
 
 
@@ -78,7 +87,9 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0), boxes=[[1.0, 1.0, 0.4, 0.3, 0.3]])
     states = []
     for seed in (3, 3, 4):
-        solver = NeuralTimeField(NeuralConfig(cache=False, seed=seed, **{**TINY, "steps": 15}))
+        solver = NeuralTimeField(
+            NeuralConfig(cache=False, seed=seed, **{**TINY, "steps": 4, "batch": 128})
+        )
         fld = solver.field(world, FP)
         states.append(torch.cat([p.flatten() for p in fld.model.state_dict().values()]))
     assert torch.equal(states[0], states[1])

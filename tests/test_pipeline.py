@@ -100,17 +100,6 @@ def assert_same_arrays(a: Path, b: Path) -> None:
         assert np.array_equal(xa[k], xb[k]), k
 
 
-def cli(*args: str, cwd: Path | None = None, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "autopath_data.pipeline.cli", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        timeout=300,
-        **kw,
-    )
-
-
 def test_reference_run_is_complete_and_valid(reference, tiny):
     g = zarr.open_group(str(reference), mode="r")
     meta = g.attrs["autopath"]
@@ -138,7 +127,7 @@ def test_workers_do_not_change_the_arrays(reference, tiny, tmp_path):
     assert_same_arrays(reference, out)
 
 
-def test_sigkill_then_resume_matches(reference, tiny, tmp_path):
+def test_sigkill_then_resume_matches(reference, tiny, tmp_path, capsys):
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [
@@ -168,11 +157,11 @@ def test_sigkill_then_resume_matches(reference, tiny, tmp_path):
     proc.wait()
     done = [n for n in os.listdir(manifest) if n.startswith("shard-")]
     assert 1 <= len(done) < 5, f"kill came too late or too early: {done}"
-    again = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--no-progress")
-    assert again.returncode == 2 and "--resume" in again.stderr
-    r = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress")
-    assert r.returncode == 0, r.stderr
-    assert "skipped" in r.stdout
+    args = ["run", str(tiny), "--paths", str(N), "--out", str(out), "--no-progress"]
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0
+    assert f"skipped {len(done)}" in capsys.readouterr().out
     assert_same_arrays(reference, out)
 
 
@@ -204,10 +193,11 @@ def test_ctrl_c_stops_cleanly_and_resumes(reference, tiny, tmp_path):
             break
         time.sleep(0.005)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    stdout, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    r = cli("run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress")
-    assert r.returncode == 0, r.stderr
+    assert "interrupted" in stdout and "--resume" in stdout
+    args = ["run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress"]
+    assert main(args) == 0
     assert_same_arrays(reference, out)
 
 

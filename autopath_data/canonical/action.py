@@ -11,18 +11,32 @@ radially ordered at roughly equal spacing, and make the decoder one constant lin
 ``path = W[count, n] @ P`` (the origin's column drops out): the numpy and torch decoders
 share ``W`` and are exact, differentiable and batched.
 
-Encoding: the expert segment is resampled at ``count`` points evenly spaced in arc length
-(point j pairs with parameter ``t_j``); the start places P_i on the segment at arc-length
-fraction i / n (so P_n is the segment's end), then projected Levenberg-Marquardt steps in
-the a_norm domain minimise the squared distances between paired points, batched over all
-segments. a_norm is kept in [-1 + margin, 1 - margin] so ``z = atanh(a_norm)`` is finite.
+Encoding (:meth:`PolarActionSpace.encode`), batched over segments: the expert segment is
+resampled at ``count`` points p_j evenly spaced in arc length; the start places P_i on the
+segment at arc-length fraction i / n (so P_n is the segment's end); projected
+Levenberg-Marquardt steps in the a_norm domain then minimise ``sum_j |C(t_j) - p_j|^2`` with
+the fixed pairing ``t_j = n j / (count - 1)``. The spline's speed is not uniform in t, so that
+pairing overstates the error on sharply turning segments: those still poorly fitted (paired
+max > ``refit_max`` or mean > ``refit_mean``) get ``rounds`` rounds of parameter correction
+(each p_j re-paired to its foot point on the decoded curve by Newton steps, end points pinned
+to t = 0 and t = n, parameters kept non-decreasing) followed by LM steps on the
+tangent-distance objective ``(n_j . e_j)^2 + (w_t t_j . e_j)^2`` (e_j = C(t_j) - p_j, n_j / t_j
+the unit normal / tangent at the foot point, w_t = 0.5), which lets points slide along the
+curve; the refit is kept only where it lowers the max distance. a_norm is kept in
+[-1 + margin, 1 - margin] so ``z = atanh(a_norm)`` is finite.
+
+Round-trip distance (:func:`round_trip_distances`, used by tests and the benchmark): the expert
+polyline resampled at 128 points evenly in arc length, the decoded spline at 256 parameters;
+d_e = each expert sample's distance to the decoded polyline, d_d = each decoded sample's
+distance to the expert polyline; ``mean = (mean d_e + mean d_d) / 2``,
+``max = max(max d_e, max d_d)`` (the discrete Hausdorff distance).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -39,6 +53,8 @@ class PolarActionSpace:
     theta_min: float = -math.pi / 2
     theta_max: float = math.pi / 2
     margin: float = 1e-4
+    refit_max: float = 0.025
+    refit_mean: float = 0.01
 
     def __post_init__(self) -> None:
         check(self.n >= 1, "n", f"must be >= 1, got {self.n}")
@@ -49,6 +65,8 @@ class PolarActionSpace:
             f"need -pi <= theta_min < theta_max <= pi, got [{self.theta_min}, {self.theta_max}]",
         )
         check(0 < self.margin < 0.5, "margin", f"must be in (0, 0.5), got {self.margin}")
+        check(self.refit_max > 0, "refit_max", f"must be > 0 m, got {self.refit_max}")
+        check(self.refit_mean > 0, "refit_mean", f"must be > 0 m, got {self.refit_mean}")
 
     @property
     def dim(self) -> int:
@@ -123,23 +141,134 @@ class PolarActionSpace:
         return np.clip(a_norm, -lim, lim)
 
     def encode(
-        self, segments, count: int = 32, iterations: int = 10, return_residual: bool = False
+        self,
+        segments,
+        count: int = 32,
+        iterations: int = 6,
+        return_residual: bool = False,
+        rounds: int = 5,
     ):
         """a_norm [B, 2n] best reproducing expert segments in F_s that start at the origin.
 
-        ``segments``: an array [B, M, 2] or a list of [M_i, 2] polylines (M_i >= 2). With
-        ``return_residual`` also returns (mean [B], max [B]) distances (m) between the decoded
-        and the expert points paired by parameter, and ``inside`` [B] (the start was inside
-        the manifold, see :meth:`from_points`).
+        ``segments``: an array [B, M, 2] or a list of [M_i, 2] polylines (M_i >= 2);
+        ``iterations`` LM steps with the fixed pairing, then ``rounds`` correction rounds for
+        the poorly fitted ones (module docstring). With ``return_residual`` also returns
+        (mean [B], max [B]) distances (m) and ``inside`` [B] (the start was inside the
+        manifold, see :meth:`from_points`). The distances are those of the expert samples to
+        their paired decoded points (an upper bound on both directions at the samples); for
+        refitted segments the max also covers 2 ``count`` decoded samples against the expert
+        polyline, since re-pairing leaves the curve between foot points unchecked.
         """
         target = resample_segments(segments, count)
         start = resample_segments(segments, self.n + 1)[:, 1:]
         a, inside = self.from_points(start)
         a = self.refine(a, target, iterations)
+        d = np.linalg.norm(self.path(a, count) - target, axis=-1)
+        mean, mx = d.mean(-1), d.max(-1)
+        poor = np.nonzero((mx > self.refit_max) | (mean > self.refit_mean))[0]
+        if rounds > 0 and len(poor):
+            a_p, mean_p, max_p = self._refit(a[poor], target[poor], rounds)
+            better = max_p < mx[poor]
+            sel = poor[better]
+            a[sel], mean[sel], mx[sel] = a_p[better], mean_p[better], max_p[better]
         if not return_residual:
             return a
-        d = np.linalg.norm(self.path(a, count) - target, axis=-1)
-        return a, d.mean(-1), d.max(-1), inside
+        return a, mean, mx, inside
+
+    def _refit(self, a: np.ndarray, target: np.ndarray, rounds: int):
+        """Parameter correction + tangent-distance LM on a subset: (a, mean, max) (m)."""
+        n = self.n
+        count = target.shape[1]
+        t = np.tile(np.linspace(0.0, n, count), (len(a), 1))
+        lam = np.full(len(a), 1e-3)
+        for _ in range(rounds):
+            t = self._project(a, target, t)
+            a, lam = self._tdm_steps(a, target, t, lam, steps=2, w_t=0.5)
+        t = self._project(a, target, t)
+        d = np.linalg.norm(_curve(n, self.decode(a), t)[0] - target, axis=-1)
+        # The curve between foot points is unchecked by d: decoded samples at 2 count
+        # parameters against the expert polyline's pieces near their foot-point index.
+        tau = np.linspace(0.0, n, 2 * count)
+        dense = np.matmul(self.weights(2 * count), self.decode(a))  # [B, 2 count, 2]
+        j = np.empty((len(a), len(tau)), np.int64)
+        for b in range(len(a)):
+            j[b] = np.searchsorted(t[b], tau)
+        back = np.full(j.shape, np.inf)
+        rows = np.arange(len(a))[:, None]
+        for off in (-2, -1, 0, 1):
+            k = np.clip(j + off, 0, count - 2)
+            p0, p1 = target[rows, k], target[rows, k + 1]
+            ab, q = p1 - p0, dense - p0
+            u = np.clip((q * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-18), 0.0, 1.0)
+            e = q - u[..., None] * ab
+            back = np.minimum(back, e[..., 0] ** 2 + e[..., 1] ** 2)
+        return a, d.mean(-1), np.maximum(d.max(-1), np.sqrt(back.max(-1)))
+
+    def _project(self, a: np.ndarray, target: np.ndarray, t: np.ndarray, newton: int = 2):
+        """Foot-point parameters [B, M] of target on the decoded curves (ends pinned)."""
+        n = self.n
+        ctrl = self.decode(a)
+        for _ in range(newton):
+            c, d1, d2 = _curve(n, ctrl, t)
+            e = c - target
+            f = (e * d1).sum(-1)
+            speed2 = (d1**2).sum(-1)
+            den = speed2 + (e * d2).sum(-1)
+            den = np.where(den > 1e-9, den, speed2 + 1e-9)
+            t = np.clip(t - f / den, 0.0, n)
+            t[:, 0], t[:, -1] = 0.0, n
+            t = np.maximum.accumulate(t, 1)
+        return t
+
+    def _tdm_steps(self, a, target, t, lam, steps: int, w_t: float):
+        """LM on the tangent-distance objective at fixed foot points t (batched)."""
+        n = self.n
+        b, m = t.shape
+        w = _basis(n, t)  # [B, M, n]
+        d1 = _curve(n, self.decode(a), t)[1]
+        tan = d1 / np.maximum(np.linalg.norm(d1, axis=-1, keepdims=True), 1e-12)
+        rot = np.stack([np.stack([-tan[..., 1], tan[..., 0]], -1), w_t * tan], -2)  # [B,M,2,2]
+        wf = np.concatenate([w, w], -1)
+        lim = 1.0 - self.margin
+        eye = np.eye(2 * n)
+
+        def residual(a_):
+            e = np.matmul(w, self.decode(a_)) - target
+            return np.matmul(rot, e[..., None])[..., 0]  # [B, M, 2]
+
+        res = residual(a)
+        cost = (res**2).sum((1, 2))
+        for _ in range(steps):
+            dp = self._dpoint(a)  # [B, 2n, 2]
+            jac = (np.matmul(rot, dp.transpose(0, 2, 1)[:, None]) * wf[:, :, None, :]).reshape(
+                b, 2 * m, 2 * n
+            )
+            jtj = np.matmul(jac.transpose(0, 2, 1), jac)
+            g = np.matmul(jac.transpose(0, 2, 1), res.reshape(b, 2 * m, 1))[..., 0]
+            diag = np.diagonal(jtj, axis1=1, axis2=2)
+            lhs = jtj + (lam[:, None] * (diag + 1e-6))[..., None] * eye
+            cand = np.clip(a + np.linalg.solve(lhs, -g[..., None])[..., 0], -lim, lim)
+            res_c = residual(cand)
+            cost_c = (res_c**2).sum((1, 2))
+            ok = cost_c < cost
+            a = np.where(ok[:, None], cand, a)
+            res = np.where(ok[:, None, None], res_c, res)
+            cost = np.where(ok, cost_c, cost)
+            lam = np.where(ok, lam * 0.3, lam * 4.0)
+        return a, lam
+
+    def _dpoint(self, a: np.ndarray) -> np.ndarray:
+        """dP_i / da_k [B, 2n, 2] for k over (r_1..r_n, theta_1..theta_n)."""
+        r, th = self.polar(a)
+        c, s = np.cos(th), np.sin(th)
+        half_th = 0.5 * (self.theta_max - self.theta_min)
+        return np.concatenate(
+            [
+                np.stack([c, s], -1) * (0.5 * self.r_bounds)[:, None],
+                np.stack([-s, c], -1) * (r * half_th)[..., None],
+            ],
+            1,
+        )
 
     def refine(self, a: np.ndarray, target: np.ndarray, iterations: int = 10) -> np.ndarray:
         """Projected Levenberg-Marquardt on ``|W P(a) - target|^2``, batched (a [B, 2n])."""
@@ -210,6 +339,57 @@ def _weights_cached(n: int, count: int) -> np.ndarray:
         spline = CubicSpline(t, np.eye(n + 1), bc_type="natural")
         _WEIGHTS[key] = spline(np.linspace(0.0, n, count))[:, 1:]
     return _WEIGHTS[key]
+
+
+@lru_cache(maxsize=16)
+def _coefficients(n: int) -> np.ndarray:
+    # Per-interval cubic coefficients [4, n, n] of the natural spline's basis (origin dropped).
+    t = np.arange(n + 1, dtype=np.float64)
+    return CubicSpline(t, np.eye(n + 1), bc_type="natural").c[:, :, 1:].copy()
+
+
+def _basis(n: int, t: np.ndarray) -> np.ndarray:
+    """Decoder weights [..., n] at parameters t [...] in [0, n]: C(t) = W(t) @ P."""
+    c = _coefficients(n).transpose(1, 2, 0)  # [interval, n, 4]
+    k = np.clip(np.floor(t).astype(np.int64), 0, n - 1)
+    u = (t - k)[..., None]
+    powers = np.stack([u**3, u**2, u, np.ones_like(u)], -1)  # [..., 1, 4]
+    return (c[k] * powers).sum(-1)
+
+
+def _curve(n: int, ctrl: np.ndarray, t: np.ndarray):
+    """Points, 1st and 2nd t-derivatives [B, M, 2] of ctrl [B, n, 2] at parameters t [B, M]."""
+    q = np.matmul(_coefficients(n).reshape(4 * n, n), ctrl).reshape(len(ctrl), 4, n, 2)
+    k = np.clip(np.floor(t).astype(np.int64), 0, n - 1)
+    u = (t - k)[..., None]
+    rows = np.arange(len(ctrl))[:, None]
+    c0, c1, c2, c3 = (q[rows, m, k] for m in range(4))  # per-interval cubic coefficients
+    pt = ((c0 * u + c1) * u + c2) * u + c3
+    return pt, (3.0 * c0 * u + 2.0 * c1) * u + c2, 6.0 * c0 * u + 2.0 * c1
+
+
+def _point_to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distances [B, M] of points p [B, M, 2] to polylines line [B, K, 2] (m)."""
+    a, b = line[:, None, :-1], line[:, None, 1:]
+    ab = b - a
+    q = p[:, :, None] - a
+    u = np.clip((q * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(q - u[..., None] * ab, axis=-1).min(-1)
+
+
+def round_trip_distances(
+    space: PolarActionSpace, a_norm: np.ndarray, segments
+) -> tuple[np.ndarray, np.ndarray]:
+    """(mean [B], max [B]) symmetric distances (m) of decode(a_norm) to expert segments.
+
+    Expert polylines resampled at 128 points evenly in arc length, decoded splines at 256
+    parameters; d_e = expert samples to the decoded polyline, d_d = decoded samples to the
+    expert polyline; mean = (mean d_e + mean d_d) / 2, max = max(max d_e, max d_d).
+    """
+    exp = resample_segments(segments, 128)
+    dec = space.path(np.asarray(a_norm, dtype=np.float64).reshape(len(exp), -1), 256)
+    d_e, d_d = _point_to_polyline(exp, dec), _point_to_polyline(dec, exp)
+    return 0.5 * (d_e.mean(-1) + d_d.mean(-1)), np.maximum(d_e.max(-1), d_d.max(-1))
 
 
 def resample_segments(segments, count: int) -> np.ndarray:

@@ -127,6 +127,8 @@ class CanonicalConfig:
     with a flag bit (too long: the segment is cut at the reach; outside the cone: the angles
     are clipped; poor fit: kept as fitted). The fit is poor when the mean / max distance
     between decoded and expert points exceeds ``fit_tol_mean`` / ``fit_tol_max`` (m).
+    ``fit_iterations`` / ``fit_rounds``: the encoder's LM steps and its re-pairing rounds for
+    poorly fitted segments (``PolarActionSpace.encode``).
     The robot heading at a pose is the path tangent: the direction of
     ``path(s + heading_delta) - path(s - heading_delta)`` (ends clamped to the path).
     """
@@ -140,6 +142,7 @@ class CanonicalConfig:
     action: PolarActionSpace = field(default_factory=_default_action)
     spline_count: int = 32
     fit_iterations: int = 6
+    fit_rounds: int = 5
     fit_tol_mean: float = 0.02
     fit_tol_max: float = 0.05
     rho_min: float = 0.8
@@ -162,6 +165,7 @@ class CanonicalConfig:
         check(
             self.fit_iterations >= 0, "fit_iterations", f"must be >= 0, got {self.fit_iterations}"
         )
+        check(self.fit_rounds >= 0, "fit_rounds", f"must be >= 0, got {self.fit_rounds}")
         check(self.fit_tol_mean > 0, "fit_tol_mean", f"must be > 0 m, got {self.fit_tol_mean}")
         check(self.fit_tol_max > 0, "fit_tol_max", f"must be > 0 m, got {self.fit_tol_max}")
         check(self.rho_min > 0, "rho_min", f"must be > 0 m, got {self.rho_min}")

@@ -145,7 +145,7 @@ def sample_pairs_batch(
         [c * seg_w[..., 0] + s_ * seg_w[..., 1], -s_ * seg_w[..., 0] + c * seg_w[..., 1]], -1
     )
     action, mean_err, max_err, inside = space.encode(
-        seg, cfg.spline_count, cfg.fit_iterations, return_residual=True
+        seg, cfg.spline_count, cfg.fit_iterations, return_residual=True, rounds=cfg.fit_rounds
     )
     flags = np.zeros(len(s0), np.uint8)
     flags[too_long] |= FLAG_TOO_LONG

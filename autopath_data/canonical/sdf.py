@@ -16,8 +16,10 @@ to the surface. A window with no occupied cell reads ``hi`` everywhere. Values a
 to the codec range [lo, hi]. Arrays are [N, ny, nx] float32 (row = y), cell centres as in
 :meth:`CanonicalConfig.cell_centres`.
 
-``map_sdf`` (mode ``map``, ablations): the world's SDF (``World.signed_distance``, bilinear
-on its grid) sampled at the cell centres placed in the world, clipped the same way.
+``map_sdf`` (mode ``map``, ablations): the world's SDF (``World.interpolate_sdf``: bilinear
+interpolation of the exact values at the world's grid nodes; fast, off by at most
+``resolution / sqrt(2)`` on medial ridges and in thin obstacles) sampled at the cell centres
+placed in the world, clipped the same way.
 """
 
 from __future__ import annotations
@@ -187,5 +189,5 @@ def frame_points(poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
 def map_sdf(world: World, poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
     """``map`` mode: the world SDF at the window cell centres, [N, ny, nx] float32 (m), clipped."""
     pts = frame_points(poses, psi, config)
-    d = world.signed_distance(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
+    d = world.interpolate_sdf(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
     return np.clip(d, config.codec.lo, config.codec.hi).astype(np.float32)

@@ -61,16 +61,24 @@ def decode_sdf_codes(
 ) -> torch.Tensor:
     """uint8 codes (any shape, any device) -> float32 metres ``lo + quantum * code``, one pass."""
     if out is None:
-        out = torch.empty(codes.shape, dtype=torch.float32, device=codes.device)
+        if codes.device.type == "cpu":  # numpy reuses freed big blocks: no page faults
+            out = torch.from_numpy(np.empty(tuple(codes.shape), dtype=np.float32))
+        else:
+            out = torch.empty(codes.shape, dtype=torch.float32, device=codes.device)
     lo = torch.tensor(float(codec["lo"]), dtype=torch.float32, device=codes.device)
     return torch.add(lo, codes, alpha=float(codec["quantum"]), out=out)
 
 
 def decode_batch(batch: dict[str, torch.Tensor], codec: dict[str, float]) -> dict[str, Any]:
     """Replace a batch's ``sdf_code`` (uint8, from ``decode_in_worker=False``) by ``sdf``."""
+    batch = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in batch.items()}
     codes = batch.pop("sdf_code", None)
     if codes is not None:
         batch = {"sdf": decode_sdf_codes(codes, codec), **batch}
+    return batch
+
+
+def _identity(batch: Any) -> Any:
     return batch
 
 
@@ -396,6 +404,8 @@ class AutoPathIterableDataset(IterableDataset):
     def _emit(self, rows: dict[str, np.ndarray]):
         t = to_tensors(rows, self.codec, self.zero_prev, rows["index"], self.decode_in_worker)
         if self.batch_size is not None:
+            if not self.decode_in_worker:  # small fields travel pickled, not as shm tensors
+                t = {k: (v if k == "sdf_code" else v.numpy()) for k, v in t.items()}
             yield t
         else:
             for j in range(len(t["index"])):
@@ -471,6 +481,7 @@ class AutoPathLoader:
             num_workers=num_workers,
             prefetch_factor=prefetch_factor if num_workers else None,
             persistent_workers=persistent_workers and num_workers > 0,
+            collate_fn=_identity,  # default_convert would turn the numpy fields into shm tensors
             **dataloader_kwargs,
         )
 
@@ -480,6 +491,7 @@ class AutoPathLoader:
     def __iter__(self):
         codec = self.dataset.codec
         for b in self.dataloader:
+            b = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in b.items()}
             if self.device is not None:
                 b = {k: v.to(self.device, non_blocking=True) for k, v in b.items()}
             yield decode_batch(b, codec)

@@ -252,7 +252,9 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
                 rejected["canonical"] += 1
                 continue
             rows = slice(first_row[m], first_row[m] + k)
-            kept_paths.append(_path_row(batch, q, int(solver_index[q]), w, ctx.path_points))
+            kept_paths.append(
+                _path_row(batch, q, int(solver_index[q]), w, ctx.path_points, starts[q], goals[q])
+            )
             kept_pairs.append({key: pairs[key][rows] for key in SAMPLE_KEYS})
             mix[r.solver.chain[int(solver_index[q])]] += 1
             round_kept += 1
@@ -277,15 +279,15 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
     }
 
 
-def _path_row(batch, q: int, solver_id: int, w: int, points: int) -> dict[str, Any]:
+def _path_row(batch, q: int, solver_id: int, w: int, points: int, start, goal) -> dict[str, Any]:
     from autopath_data.solvers.base import resample_by_count
 
     path = np.asarray(batch.paths[q], dtype=np.float64)
     return {
         "path": path,
         "points": resample_by_count(path, points),
-        "start": path[0],
-        "goal": path[-1],
+        "start": start,
+        "goal": goal,
         "cost": batch.cost[q],
         "length": batch.length[q],
         "min_clearance": batch.min_clearance[q],

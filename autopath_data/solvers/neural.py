@@ -28,14 +28,32 @@ import torch
 
 from autopath_data.config import check, to_dict
 from autopath_data.solvers.base import OK, PlanBatch, SpeedModel, path_length, resample_by_spacing
-from autopath_data.solvers.neural_model import GridSpeed, Sampler, TimeFieldNet, TrainResult, TrainSettings, train_field
+from autopath_data.solvers.neural_model import (
+    GridSpeed,
+    Sampler,
+    TimeFieldNet,
+    TrainResult,
+    TrainSettings,
+    train_field,
+)
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
 # Config fields that do not change the trained weights (left out of the cache key).
 _RUNTIME_FIELDS = {
-    "device", "threads", "cache_dir", "cache", "step", "meet", "max_step_m", "min_step_fraction",
-    "max_steps", "repair_vias", "repair_radius", "check_spacing", "batch_queries",
+    "device",
+    "threads",
+    "cache_dir",
+    "cache",
+    "step",
+    "meet",
+    "max_step_m",
+    "min_step_fraction",
+    "max_steps",
+    "repair_vias",
+    "repair_radius",
+    "check_spacing",
+    "batch_queries",
 }
 FORMAT_VERSION = 1
 
@@ -56,7 +74,8 @@ class NeuralConfig:
     sharpness ``smooth_beta``. Training: ``steps`` AdamW steps of ``batch`` pairs, ``lr`` with a
     cosine decay to ``lr * lr_final_factor``; ``viscosity`` gamma (P-NTFields), Laplacian step
     ``laplace_h`` (unit), both the Laplacian and the hinge on the first ``aux_fraction`` of
-    each batch (they cost extra forward passes); hinge weight and rollout length (unit, PC-Planner); progressive speed
+    each batch (they cost extra forward passes); hinge weight and rollout length (unit,
+    PC-Planner); progressive speed
     ``alpha`` from ``alpha_start`` to 1 over the first ``alpha_ramp`` fraction of training;
     ``band_fraction`` of starts in the speed band ``d - r in (0, d_max]``,
     ``near_goal_fraction`` of goals within ``near_goal_radius`` (unit) of the start, the rest
@@ -110,13 +129,32 @@ class NeuralConfig:
     cache_dir: str = ""
 
     def __post_init__(self) -> None:
-        pos_int = ("frequencies", "width", "layers", "steps", "batch", "epoch_steps", "max_steps",
-                   "batch_queries")
+        pos_int = (
+            "frequencies",
+            "width",
+            "layers",
+            "steps",
+            "batch",
+            "epoch_steps",
+            "max_steps",
+            "batch_queries",
+        )
         for name in pos_int:
             v = getattr(self, name)
             check(isinstance(v, int) and v >= 1, name, f"must be an integer >= 1, got {v!r}")
-        pos = ("fourier_scale", "smooth_beta", "lr", "laplace_h", "step", "max_step_m", "meet",
-               "repair_radius", "check_spacing", "near_goal_radius", "hinge_length")
+        pos = (
+            "fourier_scale",
+            "smooth_beta",
+            "lr",
+            "laplace_h",
+            "step",
+            "max_step_m",
+            "meet",
+            "repair_radius",
+            "check_spacing",
+            "near_goal_radius",
+            "hinge_length",
+        )
         for name in pos:
             v = getattr(self, name)
             check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
@@ -124,20 +162,43 @@ class NeuralConfig:
         for name in nonneg:
             v = getattr(self, name)
             check(v >= 0 and math.isfinite(v), name, f"must be a finite number >= 0, got {v!r}")
-        for name in ("band_fraction", "near_goal_fraction", "aux_fraction", "alpha_start", "lr_final_factor",
-                     "min_step_fraction", "reload_lr_factor"):
+        for name in (
+            "band_fraction",
+            "near_goal_fraction",
+            "aux_fraction",
+            "alpha_start",
+            "lr_final_factor",
+            "min_step_fraction",
+            "reload_lr_factor",
+        ):
             v = getattr(self, name)
             check(0.0 <= v <= 1.0, name, f"must be in [0, 1], got {v!r}")
-        check(0.0 < self.alpha_ramp <= 1.0, "alpha_ramp", f"must be in (0, 1], got {self.alpha_ramp!r}")
+        check(
+            0.0 < self.alpha_ramp <= 1.0,
+            "alpha_ramp",
+            f"must be in (0, 1], got {self.alpha_ramp!r}",
+        )
         check(self.reload_factor > 1.0, "reload_factor", f"must be > 1, got {self.reload_factor!r}")
-        check(self.activation in ("elu", "silu"), "activation",
-              f"must be 'elu' or 'silu', got {self.activation!r}")
-        check(self.device in ("auto", "cpu", "cuda"), "device",
-              f"must be 'auto', 'cpu' or 'cuda', got {self.device!r}")
-        check(all(isinstance(k, int) and k >= 1 for k in self.repair_vias), "repair_vias",
-              f"must be integers >= 1, got {self.repair_vias!r}")
-        check(isinstance(self.threads, int) and self.threads >= 0, "threads",
-              f"must be an integer >= 0 (0 = leave torch's setting), got {self.threads!r}")
+        check(
+            self.activation in ("elu", "silu"),
+            "activation",
+            f"must be 'elu' or 'silu', got {self.activation!r}",
+        )
+        check(
+            self.device in ("auto", "cpu", "cuda"),
+            "device",
+            f"must be 'auto', 'cpu' or 'cuda', got {self.device!r}",
+        )
+        check(
+            all(isinstance(k, int) and k >= 1 for k in self.repair_vias),
+            "repair_vias",
+            f"must be integers >= 1, got {self.repair_vias!r}",
+        )
+        check(
+            isinstance(self.threads, int) and self.threads >= 0,
+            "threads",
+            f"must be an integer >= 0 (0 = leave torch's setting), got {self.threads!r}",
+        )
         check(isinstance(self.speed, SpeedModel), "speed", "must be a SpeedModel")
 
     def training_key(self) -> str:
@@ -195,8 +256,14 @@ class NeuralTimeField:
 
     # ---------------------------------------------------------------- model
     def cache_path(self, world: World, footprint: Footprint) -> Path:
-        root = Path(self.config.cache_dir).expanduser() if self.config.cache_dir else default_cache_dir()
-        fp = hashlib.sha256(json.dumps(dataclasses.asdict(footprint), sort_keys=True).encode()).hexdigest()[:8]
+        root = (
+            Path(self.config.cache_dir).expanduser()
+            if self.config.cache_dir
+            else default_cache_dir()
+        )
+        fp = hashlib.sha256(
+            json.dumps(dataclasses.asdict(footprint), sort_keys=True).encode()
+        ).hexdigest()[:8]
         return root / f"{world.content_hash}-{fp}-{self.config.training_key()}.pt"
 
     def _seed(self, world: World, footprint: Footprint) -> int:
@@ -214,12 +281,13 @@ class NeuralTimeField:
         r = footprint.circumscribed_radius
         clear = world.sdf.astype(np.float64) - r
         sm = c.speed
-        speed_grid = np.clip(clear, sm.d_min, sm.d_max) / sm.d_max  # unit-box speed, 1 when free
+        speed_grid = sm.speed_grid(world, footprint) / sm.v_max  # unit-box speed, 1 when free
         clear_fn = GridSpeed(clear / scale, world.origin, world.resolution, scale, self.device)
         speed_fn = GridSpeed(speed_grid, world.origin, world.resolution, scale, self.device)
         seed = self._seed(world, footprint)
-        model = TimeFieldNet(c.frequencies, c.fourier_scale, c.width, c.layers, c.activation,
-                             c.smooth_beta, seed).to(self.device)
+        model = TimeFieldNet(
+            c.frequencies, c.fourier_scale, c.width, c.layers, c.activation, c.smooth_beta, seed
+        ).to(self.device)
         path = self.cache_path(world, footprint)
         trained = False
         if c.cache and path.exists():
@@ -232,18 +300,37 @@ class NeuralTimeField:
             if c.cache:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = path.with_suffix(f".tmp{os.getpid()}")
-                torch.save({"state": model.state_dict(), "train_seconds": result.seconds,
-                            "final_loss": result.final_loss, "losses": result.losses}, tmp)
+                torch.save(
+                    {
+                        "state": model.state_dict(),
+                        "train_seconds": result.seconds,
+                        "final_loss": result.final_loss,
+                        "losses": result.losses,
+                    },
+                    tmp,
+                )
                 os.replace(tmp, path)
         model.eval()
         for p in model.parameters():
             p.requires_grad_(False)
         margin = (r + 1e-6) / scale
-        ext = np.array([world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]]) / scale
+        ext = (
+            np.array([world.bounds[2] - world.bounds[0], world.bounds[3] - world.bounds[1]]) / scale
+        )
         box_lo = torch.full((2,), margin, dtype=torch.float32, device=self.device)
         box_hi = torch.as_tensor(ext - margin, dtype=torch.float32, device=self.device)
-        fld = _Field(model, lo, scale, clear_fn, speed_fn, result.seconds, trained, result.final_loss,
-                     box_lo, box_hi)
+        fld = _Field(
+            model,
+            lo,
+            scale,
+            clear_fn,
+            speed_fn,
+            result.seconds,
+            trained,
+            result.final_loss,
+            box_lo,
+            box_hi,
+        )
         self._fields[key] = fld
         return fld
 
@@ -263,12 +350,24 @@ class NeuralTimeField:
 
             raise WorldError("neural solver: the world has no free space for the footprint")
         s = TrainSettings(
-            steps=c.steps, batch=c.batch, lr=c.lr, weight_decay=c.weight_decay, viscosity=c.viscosity,
-            laplace_h=c.laplace_h, aux_fraction=c.aux_fraction, hinge_weight=c.hinge_weight, hinge_length=c.hinge_length,
-            alpha_start=c.alpha_start, alpha_ramp=c.alpha_ramp, band_fraction=c.band_fraction,
-            near_goal_fraction=c.near_goal_fraction, near_goal_radius=c.near_goal_radius,
-            epoch_steps=c.epoch_steps, reload_factor=c.reload_factor,
-            reload_lr_factor=c.reload_lr_factor, lr_final_factor=c.lr_final_factor,
+            steps=c.steps,
+            batch=c.batch,
+            lr=c.lr,
+            weight_decay=c.weight_decay,
+            viscosity=c.viscosity,
+            laplace_h=c.laplace_h,
+            aux_fraction=c.aux_fraction,
+            hinge_weight=c.hinge_weight,
+            hinge_length=c.hinge_length,
+            alpha_start=c.alpha_start,
+            alpha_ramp=c.alpha_ramp,
+            band_fraction=c.band_fraction,
+            near_goal_fraction=c.near_goal_fraction,
+            near_goal_radius=c.near_goal_radius,
+            epoch_steps=c.epoch_steps,
+            reload_factor=c.reload_factor,
+            reload_lr_factor=c.reload_lr_factor,
+            lr_final_factor=c.lr_final_factor,
             max_seconds=c.max_train_seconds,
         )
         model.train()
@@ -276,7 +375,7 @@ class NeuralTimeField:
 
     # ---------------------------------------------------------------- paths
     def _descend(self, fld: _Field, us: np.ndarray, ug: np.ndarray):
-        """Bidirectional descent from unit-box ends [N, 2]; returns (paths_u list, met [N], iters [N])."""
+        """Bidirectional descent from unit-box ends [N, 2] -> (unit paths, met [N], iters [N])."""
         c = self.config
         dev = self.device
         step = min(c.step, c.max_step_m / fld.scale)
@@ -322,7 +421,9 @@ class NeuralTimeField:
             it_all.append(np.where(m >= 0, m, last))
         return out_paths, np.concatenate(met_all), np.concatenate(it_all)
 
-    def _collision(self, world: World, footprint: Footprint, path: np.ndarray) -> tuple[float, int, np.ndarray]:
+    def _collision(
+        self, world: World, footprint: Footprint, path: np.ndarray
+    ) -> tuple[float, int, np.ndarray]:
         """(min clearance m, index of the first colliding sample or -1, samples) along a path."""
         p = resample_by_spacing(path, self.config.check_spacing)
         clr = footprint.clearance(world, _poses(p))
@@ -330,7 +431,9 @@ class NeuralTimeField:
         bad = np.nonzero((clr < 0) | ~inside)[0]
         return float(clr.min()), int(bad[0]) if len(bad) else -1, p
 
-    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch:
+    def plan(
+        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+    ) -> PlanBatch:
         """Plan N queries ``starts[N, 2]`` -> ``goals[N, 2]`` (m, world frame)."""
         t0 = time.perf_counter()
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -349,9 +452,13 @@ class NeuralTimeField:
             self._plan_into(world, footprint, fld, starts, goals, out)
         elapsed = time.perf_counter() - t1
         out.seconds[:] = elapsed / n
-        out.extra.update(train_seconds=fld.train_seconds, trained=fld.trained,
-                         final_loss=fld.final_loss, plan_seconds=elapsed,
-                         total_seconds=time.perf_counter() - t0)
+        out.extra.update(
+            train_seconds=fld.train_seconds,
+            trained=fld.trained,
+            final_loss=fld.final_loss,
+            plan_seconds=elapsed,
+            total_seconds=time.perf_counter() - t0,
+        )
         return out
 
     def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch) -> None:
@@ -366,7 +473,10 @@ class NeuralTimeField:
         for i in range(len(starts)):
             out.iterations[i] = iters[i]
             if bad_ends[i]:
-                out.status[i], out.reason[i] = "invalid_query", "start or goal is not free for the footprint"
+                out.status[i], out.reason[i] = (
+                    "invalid_query",
+                    "start or goal is not free for the footprint",
+                )
                 continue
             if not met[i]:
                 out.status[i] = "not_converged"
@@ -377,7 +487,9 @@ class NeuralTimeField:
             if first >= 0:
                 repair.append(i)
                 out.status[i] = "collision"
-                out.reason[i] = "the descended path collides and jump-point repair found no free path"
+                out.reason[i] = (
+                    "the descended path collides and jump-point repair found no free path"
+                )
                 continue
             self._accept(out, i, path, clr, world, footprint, sm)
         if repair and c.repair_vias:
@@ -408,9 +520,13 @@ class NeuralTimeField:
                 while last + 1 < len(p) and clr[last + 1] < 0:
                     last += 1
                 centre = 0.5 * (p[first] + p[last])
-                rad = max(c.repair_radius * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first])))
+                rad = max(
+                    c.repair_radius * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first]))
+                )
                 cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * rad
-                ok = world.in_bounds(cand, footprint.circumscribed_radius) & (footprint.clearance(world, cand) > c.speed.d_min)
+                ok = world.in_bounds(cand, footprint.circumscribed_radius) & (
+                    footprint.clearance(world, cand) > c.speed.d_min
+                )
                 cand = cand[ok][:k]
                 vias.append(cand)
                 owner += [i] * len(cand)

@@ -86,10 +86,18 @@ def _dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 class GridSpeed:
     """Bilinear lookup of a node grid ``[ny, nx]`` at unit-box points, on a torch device."""
 
-    def __init__(self, grid: np.ndarray, origin: tuple[float, float], res: float, scale: float,
-                 device: torch.device) -> None:
+    def __init__(
+        self,
+        grid: np.ndarray,
+        origin: tuple[float, float],
+        res: float,
+        scale: float,
+        device: torch.device,
+    ) -> None:
         ny, nx = grid.shape
-        self.grid = torch.as_tensor(np.ascontiguousarray(grid), dtype=torch.float32, device=device)[None, None]
+        self.grid = torch.as_tensor(np.ascontiguousarray(grid), dtype=torch.float32, device=device)[
+            None, None
+        ]
         # unit -> grid_sample's [-1, 1] over node centres (align_corners=True).
         self.ax = scale / (res * (nx - 1)) * 2.0
         self.ay = scale / (res * (ny - 1)) * 2.0
@@ -97,8 +105,9 @@ class GridSpeed:
 
     def __call__(self, u: torch.Tensor) -> torch.Tensor:
         g = torch.stack([u[:, 0] * self.ax - 1.0, u[:, 1] * self.ay - 1.0], -1)
-        out = nn.functional.grid_sample(self.grid, g[None, None], mode="bilinear",
-                                        padding_mode="border", align_corners=True)
+        out = nn.functional.grid_sample(
+            self.grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
+        )
         return out[0, 0, 0]
 
 
@@ -139,8 +148,16 @@ class Sampler:
     """Start/goal pairs for training: starts mostly in the speed band (the rest uniform over
     the box), goals uniform in free space or within a radius of the start."""
 
-    def __init__(self, clearance_u: np.ndarray, pts_u: np.ndarray, d_lo: float, d_hi: float,
-                 extent: tuple[float, float], device: torch.device, gen: torch.Generator) -> None:
+    def __init__(
+        self,
+        clearance_u: np.ndarray,
+        pts_u: np.ndarray,
+        d_lo: float,
+        d_hi: float,
+        extent: tuple[float, float],
+        device: torch.device,
+        gen: torch.Generator,
+    ) -> None:
         free = clearance_u > 0
         band = free & (clearance_u <= d_hi)
         self.free = torch.as_tensor(pts_u[free], dtype=torch.float32, device=device)
@@ -155,8 +172,9 @@ class Sampler:
         i = torch.randint(len(pool), (n,), generator=self.gen, device="cpu").to(self.device)
         return pool[i]
 
-    def draw(self, n: int, band_fraction: float, near_fraction: float, near_radius: float,
-             clearance_fn) -> tuple[torch.Tensor, torch.Tensor]:
+    def draw(
+        self, n: int, band_fraction: float, near_fraction: float, near_radius: float, clearance_fn
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         nb = int(round(n * band_fraction))
         # Non-band starts are uniform over the whole box, obstacles included, so the field
         # also learns the low speed inside obstacles (never a shortcut through them).
@@ -173,8 +191,14 @@ class Sampler:
         return us, ug
 
 
-def train_field(model: TimeFieldNet, sampler: Sampler, speed_fn, s: TrainSettings,
-                gen: torch.Generator, clearance_fn) -> TrainResult:
+def train_field(
+    model: TimeFieldNet,
+    sampler: Sampler,
+    speed_fn,
+    s: TrainSettings,
+    gen: torch.Generator,
+    clearance_fn,
+) -> TrainResult:
     """Fit ``model`` so that ``1 / |grad T|`` matches the target speed at both ends.
 
     ``speed_fn(u) -> [B]`` is the target speed in unit-box units (1 in free space).
@@ -198,11 +222,14 @@ def train_field(model: TimeFieldNet, sampler: Sampler, speed_fn, s: TrainSetting
         frac = it / max(s.steps - 1, 1)
         alpha = min(1.0, s.alpha_start + (1.0 - s.alpha_start) * frac / max(s.alpha_ramp, 1e-9))
         # Cosine decay of the learning rate towards lr * lr_final_factor.
-        cur_lr = lr * (s.lr_final_factor + (1 - s.lr_final_factor) * 0.5 * (1 + math.cos(math.pi * frac)))
+        cur_lr = lr * (
+            s.lr_final_factor + (1 - s.lr_final_factor) * 0.5 * (1 + math.cos(math.pi * frac))
+        )
         for g in opt.param_groups:
             g["lr"] = cur_lr
-        us, ug = sampler.draw(s.batch, s.band_fraction, s.near_goal_fraction, s.near_goal_radius,
-                              clearance_fn)
+        us, ug = sampler.draw(
+            s.batch, s.band_fraction, s.near_goal_fraction, s.near_goal_radius, clearance_fn
+        )
         n = len(us)
         na = max(1, int(round(n * s.aux_fraction)))  # pairs that also get viscosity + hinge
         ang = torch.rand(na, generator=gen).to(dev) * (2 * math.pi)
@@ -217,8 +244,9 @@ def train_field(model: TimeFieldNet, sampler: Sampler, speed_fn, s: TrainSetting
         T = _dist(us, ug) / tau0
         gs, gg = torch.autograd.grad(T.sum(), [us, ug], create_graph=True)
         fa_s, fa_g = fs[:na], fg[:na]
-        taus = model.tau_from_features(torch.cat([fsp, fsm, fa_s, fa_s], 0),
-                                       torch.cat([fa_g, fa_g, fgp, fgm], 0)).split(na)
+        taus = model.tau_from_features(
+            torch.cat([fsp, fsm, fa_s, fa_s], 0), torch.cat([fa_g, fa_g, fgp, fgm], 0)
+        ).split(na)
         t0a = tau0[:na]
         # 2 * second difference along a random unit direction: E[.] = Laplacian in 2D.
         zeros = torch.zeros(n - na, device=dev)
@@ -239,7 +267,8 @@ def train_field(model: TimeFieldNet, sampler: Sampler, speed_fn, s: TrainSetting
                 g_a = gs[:na]
                 dirn = g_a / torch.sqrt((g_a**2).sum(-1, keepdim=True) + 1e-12)
                 length = torch.rand(na, generator=gen).to(dev) * torch.clamp(
-                    _dist(a_s, a_g), max=s.hinge_length)
+                    _dist(a_s, a_g), max=s.hinge_length
+                )
                 w = a_s - length[:, None] * dirn
             fw = model.encode(w)
             ta = T[:na]
@@ -267,4 +296,6 @@ def train_field(model: TimeFieldNet, sampler: Sampler, speed_fn, s: TrainSetting
                 saved = (copy.deepcopy(model.state_dict()), copy.deepcopy(opt.state_dict()))
         if s.max_seconds > 0 and time.perf_counter() - t0 > s.max_seconds:
             break
-    return TrainResult(time.perf_counter() - t0, losses[-1] if losses else math.nan, losses, reloads)
+    return TrainResult(
+        time.perf_counter() - t0, losses[-1] if losses else math.nan, losses, reloads
+    )
