@@ -125,7 +125,7 @@ def test_path_metrics_match_reference(points) -> None:
     if length[0] > 0.05:
         assert cost[0] == pytest.approx(sm.path_cost(w, DISC, p, spacing=0.005), rel=0.01)
     dense = np.concatenate([np.linspace(a, b, 200) for a, b in zip(p[:-1], p[1:], strict=True)])
-    assert clear[0] <= DISC.clearance(w, dense).min() + 1e-3
+    assert clear[0] <= DISC.clearance(w, dense, exact=False).min() + 1e-3  # bilinear grid
 
 
 def test_barn_uniform_no_longer_than_reference() -> None:

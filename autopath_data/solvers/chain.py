@@ -142,7 +142,11 @@ class SolverChain:
                 checks.append(chk)
                 solver_index[q] = k
             if good_q:
-                cost, length, clear = path_metrics(world, footprint, self.speed, good_p)
+                fcl_clear = [getattr(c, "min_clearance", None) for c in checks]
+                need_sdf = not all(c is not None and np.isfinite(c) for c in fcl_clear)
+                cost, length, clear = path_metrics(
+                    world, footprint, self.speed, good_p, clearance=need_sdf
+                )
                 for j, q in enumerate(good_q):
                     m = int(np.nonzero(remaining == q)[0][0])
                     out.paths[q] = good_p[j]

@@ -106,12 +106,14 @@ def path_metrics(
     speed: SpeedModel,
     paths: list[np.ndarray],
     spacing: float = 0.01,
+    clearance: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Travel time (s), length (m) and minimum clearance (m) of each path, vectorised.
 
     Each segment is split into pieces of at most ``spacing`` m; the cost is the midpoint rule
-    of ds / S, the clearance the footprint's clearance at the piece ends (heading = segment
-    direction for a box).
+    of ds / S, the clearance the footprint's clearance on the bilinear SDF grid at the piece
+    ends (heading = segment direction for a box); NaN when ``clearance`` is False (callers
+    that have an exact fcl clearance skip it).
     """
     n = len(paths)
     cost = np.full(n, np.inf)
@@ -136,15 +138,17 @@ def path_metrics(
     kk = np.asarray(keep)
     cost[kk] = np.bincount(owner, weights=per_seg, minlength=len(keep))
     length[kk] = np.bincount(owner, weights=ds, minlength=len(keep))
+    if not clearance:
+        return cost, length, clear
     # Clearance at the piece ends (the midpoints shifted by half a piece, plus the last point).
     ends = np.concatenate([a[rep] + seg[rep] * (t - 0.5 / m[rep])[:, None], b])
     end_owner = np.concatenate([owner[rep], owner])
     if footprint.kind == "disc":
-        c = footprint.clearance(world, ends)
+        c = footprint.clearance(world, ends, exact=False)
     else:
         yaw = np.arctan2(seg[:, 1], seg[:, 0])
         yaw = np.concatenate([yaw[rep], yaw])
-        c = footprint.clearance(world, np.concatenate([ends, yaw[:, None]], 1))
+        c = footprint.clearance(world, np.concatenate([ends, yaw[:, None]], 1), exact=False)
     out = np.full(len(keep), np.inf)
     np.minimum.at(out, end_owner, c)
     clear[kk] = out

@@ -67,18 +67,20 @@ class Footprint:
         y = poses[:, 1:2] + s * local[None, :, 0] + c * local[None, :, 1]
         return np.stack([x, y], -1)
 
-    def clearance(self, world: World, poses: np.ndarray) -> np.ndarray:
+    def clearance(self, world: World, poses: np.ndarray, exact: bool = True) -> np.ndarray:
         """Signed clearance [N] (m) of the footprint at poses, from the world's SDF grid.
 
         Disc: SDF(centre) - radius. Box: the minimum SDF over its outline samples (negative
         when the outline cuts an obstacle; a box fully containing a small obstacle is caught
-        by the fcl check, not here).
+        by the fcl check, not here). ``exact=False`` uses the bilinear grid
+        (``World.interpolate_sdf``): several times faster, within ``resolution / sqrt(2)``.
         """
+        sdf = world.signed_distance if exact else world.interpolate_sdf
         poses = np.asarray(poses, dtype=np.float64)
         if self.kind == "disc":
-            return world.signed_distance(poses[:, :2]) - self.radius
+            return sdf(poses[:, :2]) - self.radius
         pts = self.sample_points(poses, spacing=min(0.02, world.resolution))
-        d = world.signed_distance(pts.reshape(-1, 2)).reshape(pts.shape[:2])
+        d = sdf(pts.reshape(-1, 2)).reshape(pts.shape[:2])
         return d.min(axis=1)
 
     def is_free(self, world: World, poses: np.ndarray, margin: float = 0.0) -> np.ndarray:
