@@ -24,14 +24,23 @@ from autopath_data.worlds.world import World
 @dataclass(frozen=True)
 class QueryConfig:
     """Query constraints: ``min_clearance`` (m) at both ends, start-goal distance in
-    [``min_distance``, ``max_distance``] m, at most ``max_tries`` vectorised draw rounds."""
+    [``min_distance``, ``max_distance``] m, at most ``max_tries`` vectorised draw rounds.
+    ``component_margin`` (m): both ends must lie in one component of the free space with this
+    much clearance beyond the footprint (set it to the expert solver's safety margin, so
+    that no query needs a passage the expert may not use)."""
 
     min_clearance: float = 0.05
     min_distance: float = 1.0
     max_distance: float = math.inf
     max_tries: int = 50
+    component_margin: float = 0.0
 
     def __post_init__(self) -> None:
+        check(
+            math.isfinite(self.component_margin) and self.component_margin >= 0,
+            "component_margin",
+            f"must be >= 0 m, got {self.component_margin}",
+        )
         check(
             math.isfinite(self.min_clearance) and self.min_clearance >= 0,
             "min_clearance",
@@ -69,7 +78,9 @@ class _Sampler:
         x0, y0, x1, y1 = world.bounds
         self.lo = np.array([x0 + self.r, y0 + self.r])
         self.hi = np.array([x1 - self.r, y1 - self.r])
-        self.labels = footprint.free_components(world) if labels is None else np.asarray(labels)
+        if labels is None:
+            labels = footprint.free_components(world, margin=config.component_margin)
+        self.labels = np.asarray(labels)
         if self.labels.shape != world.shape:
             raise WorldError(
                 f"labels must have the world's grid shape {world.shape}, got {self.labels.shape}"

@@ -128,7 +128,7 @@ class UnitContext:
             ws = self.recipe.world
             self._worlds.clear()  # units of one world are contiguous: keep only the latest
             world = make_world(ws.family, ws.params, self.world_seed(w), ws.resolution)
-            labels = self.footprint.free_components(world)
+            labels = self.footprint.free_components(world, margin=self.queries.component_margin)
             self._worlds[w] = (world, self._chain(world), labels)
         return self._worlds[w]
 
