@@ -40,7 +40,9 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
                 return _coerce(value, arg, field)
             except ConfigError as e:
                 errors.append(str(e))
-        raise ConfigError(field, f"expected {' or '.join(_type_name(a) for a in args)}, got {value!r}")
+        raise ConfigError(
+            field, f"expected {' or '.join(_type_name(a) for a in args)}, got {value!r}"
+        )
     if origin is typing.Literal:
         if value not in args:
             raise ConfigError(field, f"must be one of {list(args)}, got {value!r}")
@@ -57,7 +59,10 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise ConfigError(field, f"expected {len(args)} items, got {len(value)}")
-            items = [_coerce(v, a, f"{field}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True))]
+            items = [
+                _coerce(v, a, f"{field}[{i}]")
+                for i, (v, a) in enumerate(zip(value, args, strict=True))
+            ]
         else:
             inner = args[0] if args else Any
             items = [_coerce(v, inner, f"{field}[{i}]") for i, v in enumerate(value)]

@@ -45,14 +45,20 @@ class SpeedModel:
     def speed(self, world: World, footprint: Footprint, points: np.ndarray) -> np.ndarray:
         """Speed [N] (m/s) at world points [N, 2], from the bilinearly interpolated SDF grid
         (the same field the grid solvers see)."""
-        return self.speed_from_distance(world.interpolate_sdf(points), footprint.circumscribed_radius)
+        return self.speed_from_distance(
+            world.interpolate_sdf(points), footprint.circumscribed_radius
+        )
 
     def speed_grid(self, world: World, footprint: Footprint) -> np.ndarray:
         """Speed on the world's grid nodes [ny, nx] (m/s)."""
-        return self.speed_from_distance(world.sdf.astype(np.float64), footprint.circumscribed_radius)
+        return self.speed_from_distance(
+            world.sdf.astype(np.float64), footprint.circumscribed_radius
+        )
 
-    def path_cost(self, world: World, footprint: Footprint, path: np.ndarray, spacing: float = 0.01) -> float:
-        """Travel time (s) of a path: the integral of ds / S, by the midpoint rule at ``spacing`` m."""
+    def path_cost(
+        self, world: World, footprint: Footprint, path: np.ndarray, spacing: float = 0.01
+    ) -> float:
+        """Travel time (s) of a path: the integral of ds / S (midpoint rule, ``spacing`` m)."""
         p = resample_by_spacing(path, spacing)
         if len(p) < 2:
             return 0.0
@@ -151,4 +157,6 @@ class Solver(Protocol):
 
     name: str
 
-    def plan(self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint) -> PlanBatch: ...
+    def plan(
+        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+    ) -> PlanBatch: ...

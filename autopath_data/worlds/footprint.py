@@ -37,7 +37,9 @@ class Footprint:
     @property
     def circumscribed_radius(self) -> float:
         """Radius (m) of the smallest centred disc containing the footprint."""
-        return self.radius if self.kind == "disc" else 0.5 * float(np.hypot(self.length, self.width))
+        return (
+            self.radius if self.kind == "disc" else 0.5 * float(np.hypot(self.length, self.width))
+        )
 
     @property
     def inscribed_radius(self) -> float:
@@ -57,10 +59,14 @@ class Footprint:
         nw = max(int(np.ceil(self.width / spacing)), 1)
         tl = np.linspace(-hl, hl, nl + 1)
         tw = np.linspace(-hw, hw, nw + 1)
-        local = np.concatenate([
-            np.stack([tl, np.full_like(tl, -hw)], 1), np.stack([tl, np.full_like(tl, hw)], 1),
-            np.stack([np.full_like(tw, -hl), tw], 1), np.stack([np.full_like(tw, hl), tw], 1),
-        ])
+        local = np.concatenate(
+            [
+                np.stack([tl, np.full_like(tl, -hw)], 1),
+                np.stack([tl, np.full_like(tl, hw)], 1),
+                np.stack([np.full_like(tw, -hl), tw], 1),
+                np.stack([np.full_like(tw, hl), tw], 1),
+            ]
+        )
         yaw = (poses[:, 2] if poses.shape[1] > 2 else np.zeros(len(poses))) + self.yaw
         c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
         x = poses[:, 0:1] + c * local[None, :, 0] - s * local[None, :, 1]
@@ -84,7 +90,7 @@ class Footprint:
         return d.min(axis=1)
 
     def is_free(self, world: World, poses: np.ndarray, margin: float = 0.0) -> np.ndarray:
-        """True [N] where the footprint at each pose is inside the bounds and clear by ``margin`` m."""
+        """True [N] where the footprint at each pose is in the bounds and clear by ``margin`` m."""
         poses = np.asarray(poses, dtype=np.float64)
         if self.kind == "disc":
             inside = world.in_bounds(poses[:, :2], margin=self.radius)
@@ -94,7 +100,7 @@ class Footprint:
         return inside & (self.clearance(world, poses) >= margin)
 
     def free_grid(self, world: World, margin: float = 0.0) -> np.ndarray:
-        """Bool grid [ny, nx]: nodes where the footprint fits at any yaw (conservative for a box)."""
+        """Bool grid [ny, nx]: nodes where the footprint fits at any yaw (conservative, box)."""
         return world.sdf >= self.circumscribed_radius + margin
 
     def free_components(self, world: World, margin: float = 0.0) -> np.ndarray:
@@ -102,11 +108,17 @@ class Footprint:
         labels, _ = ndimage.label(self.free_grid(world, margin))
         return labels.astype(np.int32)
 
-    def component_of(self, world: World, points: np.ndarray, labels: np.ndarray | None = None) -> np.ndarray:
+    def component_of(
+        self, world: World, points: np.ndarray, labels: np.ndarray | None = None
+    ) -> np.ndarray:
         """Component label [N] of the grid node nearest to each point [N, 2] (0 = not free)."""
         if labels is None:
             labels = self.free_components(world)
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        i = np.clip(np.rint((p[:, 0] - world.bounds[0]) / world.resolution).astype(int), 0, world.nx - 1)
-        j = np.clip(np.rint((p[:, 1] - world.bounds[1]) / world.resolution).astype(int), 0, world.ny - 1)
+        i = np.clip(
+            np.rint((p[:, 0] - world.bounds[0]) / world.resolution).astype(int), 0, world.nx - 1
+        )
+        j = np.clip(
+            np.rint((p[:, 1] - world.bounds[1]) / world.resolution).astype(int), 0, world.ny - 1
+        )
         return labels[j, i]

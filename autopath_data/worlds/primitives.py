@@ -65,7 +65,12 @@ def box_corners(b: np.ndarray) -> np.ndarray:
     b = np.atleast_2d(np.asarray(b, dtype=np.float64))
     hl, hw = 0.5 * b[:, 2], 0.5 * b[:, 3]
     local = np.stack(
-        [np.stack([hl, -hw], -1), np.stack([hl, hw], -1), np.stack([-hl, hw], -1), np.stack([-hl, -hw], -1)],
+        [
+            np.stack([hl, -hw], -1),
+            np.stack([hl, hw], -1),
+            np.stack([-hl, hw], -1),
+            np.stack([-hl, -hw], -1),
+        ],
         axis=1,
     )
     c, s = np.cos(b[:, 4])[:, None], np.sin(b[:, 4])[:, None]

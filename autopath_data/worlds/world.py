@@ -3,11 +3,13 @@
 Frames and units: the world frame, metres. Grids are sampled at *nodes*
 ``x_i = xmin + i * resolution`` (i = 0 .. nx-1), ``y_j = ymin + j * resolution``, and stored
 row-major as ``grid[j, i]`` (row = y). The SDF is positive in free space and negative inside
-obstacles. Outside the obstacles it is the distance to the nearest primitive. Inside, it is minus the depth into the deepest
-single primitive (exact for non-overlapping primitives, a lower bound on depth otherwise).
-Within ``exact_band`` (0.5 m) of a primitive every node holds the exact minimum over the
-primitives; farther out, the nearest of the 4 nearest circle centres and of every box and
-polygon (or, in worlds with very many, of the candidates of the 3 x 3 nearest band nodes).
+obstacles. Outside the obstacles it is the distance to the nearest primitive. Inside, it is
+minus the depth into the deepest single primitive (exact for non-overlapping primitives, a
+lower bound on depth otherwise). Within ``exact_band`` (0.5 m) of a primitive every node
+holds the exact minimum over the primitives; farther out, the nearest of the 4 nearest circle
+centres and of every box and polygon (in worlds with very many boxes: of the candidates of
+the 3 x 3 nearest band nodes). Each node also records its nearest primitive, so that point
+queries (``signed_distance``) are evaluated exactly against a handful of candidates.
 The bounds are not obstacles: families that want walls add them as boxes.
 """
 
@@ -34,7 +36,9 @@ def _as2d(a: Any, cols: int) -> np.ndarray:
         return np.zeros((0, cols), dtype=np.float64)
     arr = arr.reshape(-1, cols)
     if not np.all(np.isfinite(arr)):
-        raise WorldError(f"primitive parameters must be finite (got {arr.shape[0]} rows with NaN/Inf)")
+        raise WorldError(
+            f"primitive parameters must be finite (got {arr.shape[0]} rows with NaN/Inf)"
+        )
     return arr
 
 
@@ -59,7 +63,9 @@ class World:
     def __post_init__(self) -> None:
         xmin, ymin, xmax, ymax = (float(v) for v in self.bounds)
         if not (np.isfinite([xmin, ymin, xmax, ymax]).all() and xmax > xmin and ymax > ymin):
-            raise WorldError(f"bounds must be finite with xmax > xmin and ymax > ymin, got {self.bounds}")
+            raise WorldError(
+                f"bounds must be finite with xmax > xmin and ymax > ymin, got {self.bounds}"
+            )
         if not (self.resolution > 0):
             raise WorldError(f"resolution must be > 0 m, got {self.resolution}")
         self.bounds = (xmin, ymin, xmax, ymax)
@@ -97,7 +103,11 @@ class World:
         out = []
         c = self.circles
         if len(c):
-            out.append(np.stack([c[:, 0] - c[:, 2], c[:, 1] - c[:, 2], c[:, 0] + c[:, 2], c[:, 1] + c[:, 2]], 1))
+            out.append(
+                np.stack(
+                    [c[:, 0] - c[:, 2], c[:, 1] - c[:, 2], c[:, 0] + c[:, 2], c[:, 1] + c[:, 2]], 1
+                )
+            )
         if len(self.boxes):
             cs = box_corners(self.boxes)
             out.append(np.concatenate([cs.min(1), cs.max(1)], 1))
@@ -140,7 +150,9 @@ class World:
             dx, dy = dx0 - bx, dy0 - by
             lx = np.abs(c * dx + s * dy) - 0.5 * bl
             ly = np.abs(-s * dx + c * dy) - 0.5 * bw
-            return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(np.maximum(lx, ly), 0.0)
+            return np.hypot(np.maximum(lx, 0.0), np.maximum(ly, 0.0)) + np.minimum(
+                np.maximum(lx, ly), 0.0
+            )
         gx, gy = np.meshgrid(xs, ys)
         pts = np.stack([gx.ravel(), gy.ravel()], 1)
         return polygon_sdf(pts, self.polygons[k - nc - nb]).reshape(gx.shape)
@@ -187,7 +199,9 @@ class World:
             elif n_other:
                 # Many: the nearest primitives of the 3 x 3 band nodes nearest to this node;
                 # one of them is the nearest unless two are equidistant to within a cell.
-                idx = ndimage.distance_transform_edt(~band, return_distances=False, return_indices=True)
+                idx = ndimage.distance_transform_edt(
+                    ~band, return_distances=False, return_indices=True
+                )
                 cand = np.pad(label[idx[0], idx[1]], 1, mode="edge")
                 for dj in (0, 1, 2):
                     for di in (0, 1, 2):
@@ -201,7 +215,7 @@ class World:
                 # their nearest centres; radii differ little within a world.
                 dist, kk = cKDTree(self.circles[:, :2]).query(pts, k=min(4, nc))
                 kk = kk.reshape(len(pts), -1)
-                dk = (dist.reshape(len(pts), -1) - self.circles[kk, 2])
+                dk = dist.reshape(len(pts), -1) - self.circles[kk, 2]
                 arg = dk.argmin(1)
                 dk = dk[np.arange(len(pts)), arg]
                 better = dk < d
@@ -217,7 +231,12 @@ class World:
         """True where points [N, 2] lie inside the bounds shrunk by ``margin`` m."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         x0, y0, x1, y1 = self.bounds
-        return (p[:, 0] >= x0 + margin) & (p[:, 0] <= x1 - margin) & (p[:, 1] >= y0 + margin) & (p[:, 1] <= y1 - margin)
+        return (
+            (p[:, 0] >= x0 + margin)
+            & (p[:, 0] <= x1 - margin)
+            & (p[:, 1] >= y0 + margin)
+            & (p[:, 1] <= y1 - margin)
+        )
 
     def _cell(self, points: np.ndarray):
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
@@ -265,14 +284,17 @@ class World:
         return np.stack([gx, gy], 1)
 
     def exact_signed_distance(self, points: np.ndarray, chunk: int = 4096) -> np.ndarray:
-        """Exact SDF [N] (m) to the union of primitives, by brute force (for checks, not hot paths)."""
+        """Exact SDF [N] (m) to the union of primitives by brute force (for checks only)."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         out = np.full(len(p), np.inf)
         for s in range(0, len(p), chunk):
             q = p[s : s + chunk]
             best = np.full(len(q), np.inf)
             if len(self.circles):
-                d = np.hypot(q[:, None, 0] - self.circles[None, :, 0], q[:, None, 1] - self.circles[None, :, 1])
+                d = np.hypot(
+                    q[:, None, 0] - self.circles[None, :, 0],
+                    q[:, None, 1] - self.circles[None, :, 1],
+                )
                 best = np.minimum(best, (d - self.circles[None, :, 2]).min(1))
             for b in self.boxes:
                 best = np.minimum(best, box_sdf(q, b))
@@ -303,16 +325,25 @@ class World:
         }
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray], family: str = "custom", seed: int = 0,
-                    params: dict[str, Any] | None = None) -> World:
+    def from_arrays(
+        cls,
+        arrays: dict[str, np.ndarray],
+        family: str = "custom",
+        seed: int = 0,
+        params: dict[str, Any] | None = None,
+    ) -> World:
         off = np.asarray(arrays["polygon_offsets"], dtype=np.int64)
         verts = np.asarray(arrays["polygon_vertices"], dtype=np.float64).reshape(-1, 2)
         polys = [verts[off[i] : off[i + 1]] for i in range(len(off) - 1)]
         return cls(
             bounds=tuple(np.asarray(arrays["bounds"], dtype=np.float64).tolist()),
-            circles=arrays["circles"], boxes=arrays["boxes"], polygons=polys,
+            circles=arrays["circles"],
+            boxes=arrays["boxes"],
+            polygons=polys,
             resolution=float(np.asarray(arrays["resolution"]).reshape(-1)[0]),
-            family=family, seed=seed, params=dict(params or {}),
+            family=family,
+            seed=seed,
+            params=dict(params or {}),
         )
 
     @property
@@ -321,15 +352,26 @@ class World:
         h = hashlib.sha256()
         for k, v in self.to_arrays().items():
             h.update(k.encode())
-            h.update(np.ascontiguousarray(v, dtype=np.float64 if v.dtype.kind == "f" else np.int64).tobytes())
+            h.update(
+                np.ascontiguousarray(
+                    v, dtype=np.float64 if v.dtype.kind == "f" else np.int64
+                ).tobytes()
+            )
         return h.hexdigest()[:16]
 
     def describe(self) -> dict[str, Any]:
         return {
-            "family": self.family, "seed": self.seed, "params": self.params,
-            "bounds": list(self.bounds), "resolution": self.resolution, "shape": [self.ny, self.nx],
-            "circles": len(self.circles), "boxes": len(self.boxes), "polygons": len(self.polygons),
-            "free_fraction": round(self.free_fraction(), 4), "hash": self.content_hash,
+            "family": self.family,
+            "seed": self.seed,
+            "params": self.params,
+            "bounds": list(self.bounds),
+            "resolution": self.resolution,
+            "shape": [self.ny, self.nx],
+            "circles": len(self.circles),
+            "boxes": len(self.boxes),
+            "polygons": len(self.polygons),
+            "free_fraction": round(self.free_fraction(), 4),
+            "hash": self.content_hash,
         }
 
     def __repr__(self) -> str:
