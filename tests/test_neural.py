@@ -135,3 +135,23 @@ def test_config_validation_names_the_field(mapping, field):
 def test_mismatched_query_shapes_raise(tmp_path):
     with pytest.raises(ConfigError, match="goals"):
         _solver(tmp_path).plan(World((0, 0, 1, 1)), np.zeros((2, 2)), np.zeros((3, 2)), FP)
+
+
+def test_descent_is_clamped_out_of_obstacles(tmp_path):
+    # A barely trained field points straight through the disc; the SDF clamp keeps every
+    # descended point at least clamp_margin_m clear of it (up to the grid's interpolation).
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    solver = _solver(tmp_path, steps=2, clamp_margin_m=0.03, repair_vias=())
+    fld = solver.field(world, FP)
+    starts = np.array([[0.2, 1.02], [1.0, 0.2]])
+    goals = np.array([[1.8, 0.98], [1.03, 1.8]])
+    paths, _, _ = solver._descend(fld, (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale)
+    for p in paths:
+        pts = p * fld.scale + fld.lo
+        clr = world.interpolate_sdf(pts) - FP.radius
+        assert clr.min() > 0.03 - 0.01
+    unclamped = _solver(tmp_path, steps=2, clamp_margin_m=0.0, repair_vias=())
+    paths, _, _ = unclamped._descend(
+        unclamped.field(world, FP), (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
+    )
+    assert min((world.interpolate_sdf(p * fld.scale + fld.lo) - FP.radius).min() for p in paths) < 0

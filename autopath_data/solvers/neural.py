@@ -54,6 +54,7 @@ _RUNTIME_FIELDS = {
     "repair_radius",
     "check_spacing",
     "batch_queries",
+    "clamp_margin_m",
 }
 FORMAT_VERSION = 1
 
@@ -121,6 +122,7 @@ class NeuralConfig:
     repair_vias: tuple[int, ...] = (5, 10, 15)
     repair_radius: float = 0.1
     check_spacing: float = 0.02
+    clamp_margin_m: float = 0.02
     batch_queries: int = 8192
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -158,7 +160,13 @@ class NeuralConfig:
         for name in pos:
             v = getattr(self, name)
             check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
-        nonneg = ("weight_decay", "viscosity", "hinge_weight", "max_train_seconds")
+        nonneg = (
+            "weight_decay",
+            "viscosity",
+            "hinge_weight",
+            "max_train_seconds",
+            "clamp_margin_m",
+        )
         for name in nonneg:
             v = getattr(self, name)
             check(v >= 0 and math.isfinite(v), name, f"must be a finite number >= 0, got {v!r}")
@@ -234,6 +242,7 @@ class _Field:
     train_seconds: float
     trained: bool
     final_loss: float
+    res: float  # SDF grid spacing (m)
     box_lo: torch.Tensor  # unit-box limits of the footprint centre (inside the bounds by r)
     box_hi: torch.Tensor
 
@@ -328,6 +337,7 @@ class NeuralTimeField:
             result.seconds,
             trained,
             result.final_loss,
+            float(world.resolution),
             box_lo,
             box_hi,
         )
@@ -380,6 +390,8 @@ class NeuralTimeField:
         dev = self.device
         step = min(c.step, c.max_step_m / fld.scale)
         meet = c.meet * step
+        margin = c.clamp_margin_m / fld.scale
+        fd = fld.res / fld.scale
         out_paths: list[np.ndarray] = []
         met_all, it_all = [], []
         for s0 in range(0, len(us), c.batch_queries):
@@ -401,8 +413,8 @@ class NeuralTimeField:
                 with torch.enable_grad():
                     t = fld.model.time(xa, xb)
                     ga, gb = torch.autograd.grad(t.sum(), [xa, xb])
-                na = _move(xa.detach(), ga, fld, step, c.min_step_fraction)
-                nb = _move(xb.detach(), gb, fld, step, c.min_step_fraction)
+                na = _move(xa.detach(), ga, fld, step, c.min_step_fraction, margin, fd)
+                nb = _move(xb.detach(), gb, fld, step, c.min_step_fraction, margin, fd)
                 a = a.index_put((idx,), na)
                 b = b.index_put((idx,), nb)
                 ha.append(a.clone())
@@ -478,20 +490,26 @@ class NeuralTimeField:
                     "start or goal is not free for the footprint",
                 )
                 continue
-            if not met[i]:
-                out.status[i] = "not_converged"
-                out.reason[i] = f"the two ends did not meet within {c.max_steps} steps"
-                continue
             path = _to_world(paths_u[i], fld, starts[i], goals[i])
             clr, first, _ = self._collision(world, footprint, path)
             if first >= 0:
                 repair.append(i)
-                out.status[i] = "collision"
-                out.reason[i] = (
-                    "the descended path collides and jump-point repair found no free path"
-                )
+                if met[i]:
+                    out.status[i] = "collision"
+                    out.reason[i] = (
+                        "the descended path collides and jump-point repair found no free path"
+                    )
+                else:
+                    out.status[i] = "not_converged"
+                    out.reason[i] = (
+                        f"the two ends did not meet within {c.max_steps} steps and "
+                        "jump-point repair found no free path"
+                    )
                 continue
             self._accept(out, i, path, clr, world, footprint, sm)
+            if not met[i]:
+                # Stalled ends that see each other: the straight join is free, keep it.
+                out.reason[i] = "the stalled ends are joined by a free straight segment"
         if repair and c.repair_vias:
             self._repair(world, footprint, fld, starts, goals, paths_u, repair, out)
 
@@ -562,15 +580,45 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((x**2).sum(-1))
 
 
-def _move(x: torch.Tensor, g: torch.Tensor, fld: _Field, step: float, floor: float) -> torch.Tensor:
+def _move(
+    x: torch.Tensor,
+    g: torch.Tensor,
+    fld: _Field,
+    step: float,
+    floor: float,
+    margin: float,
+    fd: float,
+) -> torch.Tensor:
     """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step],
-    kept inside the bounds shrunk by the footprint radius."""
+    kept inside the bounds shrunk by the footprint radius and pushed out of obstacles to a
+    clearance of ``margin`` (unit) along the SDF gradient (finite differences of step ``fd``)."""
     s = fld.speed(x)
     d = (s * s)[:, None] * g
     ln = _norm(d)
     target = ln.clamp(min=floor, max=1.0) * step
     nx = x - d * (target / ln.clamp_min(1e-12))[:, None]
-    return torch.maximum(torch.minimum(nx, fld.box_hi), fld.box_lo)
+    nx = torch.maximum(torch.minimum(nx, fld.box_hi), fld.box_lo)
+    if margin <= 0:
+        return nx
+    for _ in range(3):
+        c = fld.clearance(nx)
+        low = c < margin
+        if not bool(low.any()):
+            break
+        ex = torch.tensor([fd, 0.0], device=x.device)
+        ey = torch.tensor([0.0, fd], device=x.device)
+        grad = torch.stack(
+            [
+                fld.clearance(nx + ex) - fld.clearance(nx - ex),
+                fld.clearance(nx + ey) - fld.clearance(nx - ey),
+            ],
+            -1,
+        ) / (2 * fd)
+        gn = _norm(grad).clamp_min(0.5)
+        push = torch.where(low, (margin - c) / (gn * gn), torch.zeros_like(c))
+        nx = nx + push[:, None] * grad
+        nx = torch.maximum(torch.minimum(nx, fld.box_hi), fld.box_lo)
+    return nx
 
 
 def _poses(p: np.ndarray) -> np.ndarray:
