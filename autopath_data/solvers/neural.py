@@ -27,7 +27,14 @@ import numpy as np
 import torch
 
 from autopath_data.config import check, to_dict
-from autopath_data.solvers.base import OK, PlanBatch, SpeedModel, path_length, resample_by_spacing
+from autopath_data.solvers.base import (
+    OK,
+    PlanBatch,
+    SpeedModel,
+    path_length,
+    resample_by_count,
+    resample_by_spacing,
+)
 from autopath_data.solvers.neural_model import (
     GridSpeed,
     Sampler,
@@ -55,6 +62,9 @@ _RUNTIME_FIELDS = {
     "check_spacing",
     "batch_queries",
     "clamp_margin_m",
+    "relax_iters",
+    "relax_points",
+    "relax_lr",
 }
 FORMAT_VERSION = 1
 
@@ -123,6 +133,9 @@ class NeuralConfig:
     repair_radius: float = 0.1
     check_spacing: float = 0.02
     clamp_margin_m: float = 0.02
+    relax_iters: int = 150
+    relax_points: int = 96
+    relax_lr: float = 0.002
     batch_queries: int = 8192
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
@@ -160,7 +173,18 @@ class NeuralConfig:
         for name in pos:
             v = getattr(self, name)
             check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
+        check(
+            isinstance(self.relax_iters, int) and self.relax_iters >= 0,
+            "relax_iters",
+            f"must be an integer >= 0, got {self.relax_iters!r}",
+        )
+        check(
+            isinstance(self.relax_points, int) and self.relax_points >= 3,
+            "relax_points",
+            f"must be an integer >= 3, got {self.relax_points!r}",
+        )
         nonneg = (
+            "relax_lr",
             "weight_decay",
             "viscosity",
             "hinge_weight",
@@ -512,6 +536,52 @@ class NeuralTimeField:
                 out.reason[i] = "the stalled ends are joined by a free straight segment"
         if repair and c.repair_vias:
             self._repair(world, footprint, fld, starts, goals, paths_u, repair, out)
+        if c.relax_iters:
+            self._relax(world, footprint, fld, out)
+
+    def _relax(self, world, footprint, fld: _Field, out: PlanBatch) -> None:
+        """Lower the travel time of accepted paths by gradient steps on their resampled interior
+        points (ends fixed; the cost ``sum |dq| / S`` with ``S`` bilinear on the SDF grid, three
+        samples per segment, plus a small even-spacing term). A relaxed path replaces the
+        original only when it passes the collision check and its exact cost is lower."""
+        c = self.config
+        idx = [i for i in range(len(out.status)) if out.status[i] == OK and len(out.paths[i]) > 1]
+        if not idx:
+            return
+        k = c.relax_points
+        pts = np.stack([resample_by_count(out.paths[i], k) for i in idx])
+        q0 = torch.as_tensor((pts - fld.lo) / fld.scale, dtype=torch.float32, device=self.device)
+        x = q0[:, 1:-1].clone().requires_grad_(True)
+        opt = torch.optim.Adam([x], lr=c.relax_lr)
+        w = torch.tensor([1 / 6, 1 / 2, 5 / 6], device=self.device)
+        n = len(idx)
+        with torch.enable_grad():
+            for _ in range(c.relax_iters):
+                q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1)
+                d = q[:, 1:] - q[:, :-1]
+                ln = torch.sqrt((d**2).sum(-1) + 1e-12)
+                smp = q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]
+                sp = fld.speed(smp.reshape(-1, 2)).reshape(n, k - 1, 3)
+                cost = (ln / 3 * (1 / sp).sum(-1)).sum(1)
+                spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (k / ln.sum(1).detach())
+                opt.zero_grad(set_to_none=True)
+                (cost + spread).sum().backward()
+                opt.step()
+                with torch.no_grad():
+                    x.copy_(torch.maximum(torch.minimum(x, fld.box_hi), fld.box_lo))
+        q = torch.cat([q0[:, :1], x.detach(), q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
+        for j, i in enumerate(idx):
+            path = q[j] * fld.scale + fld.lo
+            path[0], path[-1] = out.paths[i][0], out.paths[i][-1]
+            clr, first, _ = self._collision(world, footprint, path)
+            if first >= 0:
+                continue
+            cost = c.speed.path_cost(world, footprint, path)
+            if cost < out.cost[i]:
+                out.paths[i] = path
+                out.cost[i] = cost
+                out.length[i] = path_length(path)
+                out.min_clearance[i] = clr
 
     def _accept(self, out, i, path, clr, world, footprint, sm) -> None:
         out.paths[i] = path
