@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -285,15 +283,17 @@ def test_barn_all_300_worlds_load():
     assert w.in_bounds(pts, margin=1.0).all() and (w.signed_distance(pts) > 1.0).all()
 
 
-def _barn_sdf_clearance(indices):
+def _barn_sdf_clearance(indices, resolution=0.04):
     for i in indices:
-        w = make_world("barn", {}, i)
+        w = make_world("barn", {}, i, resolution)
         path = barn.barn_reference_path(i)
         t = np.linspace(0, 1, 8, endpoint=False)
         q = (path[:-1, None] * (1 - t)[None, :, None] + path[1:, None] * t[None, :, None]).reshape(
             -1, 2
         )
-        assert (DISC.clearance(w, q) >= -0.005).all(), i  # 0.2 m disc, SDF (bilinear) tolerance
+        # 0.2 m disc: BARN's paths keep >= 0.225 m from every cylinder surface, so >= 0.025 m
+        # of disc clearance; `signed_distance` is exact to a small fraction of a cell.
+        assert (DISC.clearance(w, q) >= 0.02).all(), i
         assert DISC.is_free(w, path).all()
 
 
@@ -301,9 +301,9 @@ def test_barn_reference_paths_clear_under_sdf_test_worlds():
     _barn_sdf_clearance(barn.BARN_TEST_WORLDS)
 
 
-@pytest.mark.skipif(not os.environ.get("AUTOPATH_FULL"), reason="set AUTOPATH_FULL=1 (~15 s)")
 def test_barn_reference_paths_clear_under_sdf_all():
-    _barn_sdf_clearance(range(barn.BARN_N_WORLDS))
+    # All 300 (the acceptance); a coarser grid keeps it fast, the queries stay exact.
+    _barn_sdf_clearance(range(barn.BARN_N_WORLDS), resolution=0.1)
 
 
 def test_barn_reference_path_formula_and_constants():
