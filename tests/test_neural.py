@@ -105,11 +105,30 @@ def test_threads_option_is_scoped(tmp_path):
 
 def test_bad_queries_and_unconverged_are_reported(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
-    solver = _solver(tmp_path, steps=5, max_steps=2)
-    b = solver.plan(world, [[1.0, 1.0], [0.2, 0.2]], [[1.8, 1.8], [1.8, 0.2]], FP)
+    solver = _solver(tmp_path, steps=5, max_steps=2, repair_vias=(), relax_iters=0)
+    b = solver.plan(
+        world, [[1.0, 1.0], [0.2, 1.0], [0.2, 0.2]], [[1.8, 1.8], [1.8, 1.0], [1.8, 0.2]], FP
+    )
     assert b.status[0] == "invalid_query"
     assert b.status[1] == "not_converged" and "2 steps" in b.reason[1]
     assert len(b.paths[1]) == 0 and np.isinf(b.cost[1])
+    # Stalled ends that see each other are joined by the free straight segment.
+    assert b.status[2] == "ok" and "straight" in b.reason[2]
+    assert world.exact_signed_distance(b.paths[2]).min() > FP.radius
+
+
+def test_relaxation_lowers_cost_and_stays_free(tmp_path):
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    starts = np.array([[0.2, 1.05], [1.0, 0.2], [0.3, 0.3]])
+    goals = np.array([[1.8, 0.95], [1.05, 1.8], [1.7, 1.7]])
+    raw = _solver(tmp_path, steps=150, relax_iters=0).plan(world, starts, goals, FP)
+    relaxed = _solver(tmp_path, steps=150).plan(world, starts, goals, FP)
+    assert raw.ok.all() and relaxed.ok.all()
+    assert (relaxed.cost <= raw.cost + 1e-9).all()
+    assert relaxed.cost.sum() < raw.cost.sum()
+    for p in relaxed.paths:
+        assert world.exact_signed_distance(p).min() > FP.radius
+        assert np.linalg.norm(p - [1.0, 1.0], axis=1).min() > 0.3
 
 
 @pytest.mark.parametrize(
@@ -124,6 +143,8 @@ def test_bad_queries_and_unconverged_are_reported(tmp_path):
         ({"speed": {"d_max": 0.01}}, "solver.speed.d_max"),
         ({"bogus": 1}, "solver.bogus"),
         ({"threads": -1}, "solver.threads"),
+        ({"relax_points": 2}, "solver.relax_points"),
+        ({"clamp_margin_m": -0.1}, "solver.clamp_margin_m"),
     ],
 )
 def test_config_validation_names_the_field(mapping, field):

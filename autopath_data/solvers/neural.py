@@ -537,32 +537,39 @@ class NeuralTimeField:
         if repair and c.repair_vias:
             self._repair(world, footprint, fld, starts, goals, paths_u, repair, out)
         if c.relax_iters:
-            self._relax(world, footprint, fld, out)
+            failed = {i: _to_world(paths_u[i], fld, starts[i], goals[i]) for i in repair}
+            self._relax(world, footprint, fld, out, failed)
 
-    def _relax(self, world, footprint, fld: _Field, out: PlanBatch) -> None:
+    def _relax(self, world, footprint, fld: _Field, out: PlanBatch, failed: dict) -> None:
         """Lower the travel time of accepted paths by gradient steps on their resampled interior
         points (ends fixed; the cost ``sum |dq| / S`` with ``S`` bilinear on the SDF grid, three
-        samples per segment, plus a small even-spacing term). A relaxed path replaces the
-        original only when it passes the collision check and its exact cost is lower."""
+        samples per segment, a small even-spacing term, and a penetration penalty below
+        ``clamp_margin_m`` that pushes colliding stretches out of obstacles). A relaxed path
+        replaces an accepted one only when it is collision-free and its exact cost is lower;
+        ``failed`` ({index: colliding path}) are repaired this way when they come out free."""
         c = self.config
         idx = [i for i in range(len(out.status)) if out.status[i] == OK and len(out.paths[i]) > 1]
+        idx += [i for i in failed if out.status[i] != OK]
         if not idx:
             return
         k = c.relax_points
-        pts = np.stack([resample_by_count(out.paths[i], k) for i in idx])
+        src = [out.paths[i] if out.status[i] == OK else failed[i] for i in idx]
+        pts = np.stack([resample_by_count(p, k) for p in src])
         q0 = torch.as_tensor((pts - fld.lo) / fld.scale, dtype=torch.float32, device=self.device)
         x = q0[:, 1:-1].clone().requires_grad_(True)
         opt = torch.optim.Adam([x], lr=c.relax_lr)
         w = torch.tensor([1 / 6, 1 / 2, 5 / 6], device=self.device)
         n = len(idx)
+        m_u = c.clamp_margin_m / fld.scale
+        pen = 100.0 * fld.scale / c.speed.d_max  # extra slowness per unit of penetration
         with torch.enable_grad():
             for _ in range(c.relax_iters):
                 q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1)
                 d = q[:, 1:] - q[:, :-1]
                 ln = torch.sqrt((d**2).sum(-1) + 1e-12)
-                smp = q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]
-                sp = fld.speed(smp.reshape(-1, 2)).reshape(n, k - 1, 3)
-                cost = (ln / 3 * (1 / sp).sum(-1)).sum(1)
+                smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
+                slow = 1 / fld.speed(smp) + pen * torch.relu(m_u - fld.clearance(smp))
+                cost = (ln / 3 * slow.reshape(n, k - 1, 3).sum(-1)).sum(1)
                 spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (k / ln.sum(1).detach())
                 opt.zero_grad(set_to_none=True)
                 (cost + spread).sum().backward()
@@ -572,12 +579,15 @@ class NeuralTimeField:
         q = torch.cat([q0[:, :1], x.detach(), q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
         for j, i in enumerate(idx):
             path = q[j] * fld.scale + fld.lo
-            path[0], path[-1] = out.paths[i][0], out.paths[i][-1]
+            path[0], path[-1] = src[j][0], src[j][-1]
             clr, first, _ = self._collision(world, footprint, path)
             if first >= 0:
                 continue
             cost = c.speed.path_cost(world, footprint, path)
-            if cost < out.cost[i]:
+            if out.status[i] != OK:
+                self._accept(out, i, path, clr, world, footprint, c.speed)
+                out.reason[i] = "repaired by relaxing the colliding path"
+            elif cost < out.cost[i]:
                 out.paths[i] = path
                 out.cost[i] = cost
                 out.length[i] = path_length(path)

@@ -599,7 +599,9 @@ def train_stage1(
             if bar is not None:
                 bar.update(1)
                 if step % 10 == 0 or step == total:  # float() syncs a GPU: not every step
-                    bar.set_postfix(loss=f"{float(loss):.3f}", nll_z=f"{float(info['nll_z']):.3f}")
+                    bar.set_postfix(
+                        loss=f"{float(loss.detach()):.3f}", nll_z=f"{float(info['nll_z']):.3f}"
+                    )
             at_epoch_end = step == epoch * per_epoch
             if (cfg.eval_every and step % cfg.eval_every == 0) or (
                 not cfg.eval_every and at_epoch_end
