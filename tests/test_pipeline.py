@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from autopath_data.pipeline.cli import main
 from autopath_data.pipeline.runner import RunOptions, run
@@ -327,3 +329,62 @@ def test_schedule_interleaves_worlds_and_keeps_every_unit():
     order = schedule(plan, [u for u in range(plan.n_shards) if u != 4])
     assert sorted(order) == [0, 1, 2, 3, 5, 6, 7, 8, 9]
     assert [plan.world_of_unit(u) for u in order[:4]] == [0, 1, 2, 3]  # one per world first
+
+
+def test_every_stored_polyline_is_collision_free(reference):
+    """The stored fixed-count points (not only the finer validated path) pass fcl."""
+    import autopath_data
+    from autopath_data.worlds.collision import PathValidator
+    from autopath_data.worlds.footprint import Footprint
+
+    ds = autopath_data.open_dataset(str(reference))
+    g = zarr.open_group(str(reference), mode="r")
+    points = g["paths/points"][...].astype(np.float64)
+    worlds = g["paths/world_index"][...]
+    for w in np.unique(worlds):
+        validator = PathValidator(ds.world(int(w)), Footprint(), clearance=False)
+        for i in np.nonzero(worlds == w)[0]:
+            ok, why, _ = validator.validate(points[i], points[i][0], points[i][-1])
+            assert ok, (i, why)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 40), count=st.integers(2, 20))
+def test_chord_deviation_bounds_the_resampled_polyline(seed, n, count):
+    from autopath_data.pipeline.unit import chord_deviation
+    from autopath_data.solvers.base import resample_by_count
+
+    rng = np.random.default_rng(seed)
+    path = np.cumsum(rng.normal(size=(n, 2)), axis=0)
+    pts = resample_by_count(path, count)
+    dev = chord_deviation(path, pts)
+    t = np.linspace(0.0, 1.0, 25)
+    dense = (pts[:-1, None] * (1 - t)[None, :, None] + pts[1:, None] * t[None, :, None]).reshape(
+        -1, 2
+    )
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    w = dense[:, None, :] - a[None]
+    u = np.clip((w * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-300)[None], 0, 1)
+    dist = np.linalg.norm(w - u[..., None] * ab[None], axis=-1).min(1)
+    assert dist.max() <= dev + 1e-9
+
+
+def test_a_corner_cutting_resampling_is_caught():
+    from autopath_data.pipeline.unit import _stored_points_valid
+    from autopath_data.solvers.base import resample_by_count
+    from autopath_data.worlds.collision import PathValidator
+    from autopath_data.worlds.footprint import Footprint
+    from autopath_data.worlds.world import World
+
+    world = World((0.0, 0.0, 6.0, 6.0), circles=[[3.0, 3.0, 1.0]])
+    a = np.linspace(np.pi, 0.0, 200)  # half-way round, 0.21 m from the surface (r = 0.2)
+    path = np.stack([3 + 1.21 * np.cos(a), 3 + 1.21 * np.sin(a)], 1)
+    validator = PathValidator(world, Footprint(radius=0.2))
+    ok, _, chk = validator.validate(path, path[0], path[-1])
+    assert ok and 0.0 < chk.min_clearance < 0.02
+    for count, expected in ((5, False), (64, True)):
+        pts = resample_by_count(path, count)
+        row = {"path": path, "points": pts, "start": path[0], "goal": path[-1]}
+        row["min_clearance"] = chk.min_clearance
+        assert _stored_points_valid(validator, row) is expected, count

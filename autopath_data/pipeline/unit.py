@@ -252,9 +252,13 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
                 rejected["canonical"] += 1
                 continue
             rows = slice(first_row[m], first_row[m] + k)
-            kept_paths.append(
-                _path_row(batch, q, int(solver_index[q]), w, ctx.path_points, starts[q], goals[q])
-            )
+            row = _path_row(batch, q, int(solver_index[q]), w, ctx.path_points, starts[q], goals[q])
+            with timer("validate"):
+                stored_ok = _stored_points_valid(chain.validator, row)
+            if not stored_ok:  # the fixed-count resampling cut a corner into an obstacle
+                rejected["stored_resample_collides"] += 1
+                continue
+            kept_paths.append(row)
             kept_pairs.append({key: pairs[key][rows] for key in SAMPLE_KEYS})
             mix[r.solver.chain[int(solver_index[q])]] += 1
             round_kept += 1
@@ -294,6 +298,36 @@ def _path_row(batch, q: int, solver_id: int, w: int, points: int, start, goal) -
         "solver_id": solver_id,
         "world_index": w,
     }
+
+
+def chord_deviation(path: np.ndarray, points: np.ndarray) -> float:
+    """Largest distance (m) of a polyline's vertices from the chords of its resampling.
+
+    ``points`` lie on ``path`` at increasing arc length (``resample_by_count``). Every point of
+    the resampled polyline is then within this distance of ``path`` (each chord's normal line
+    through a chord point meets the sub-path it replaces), so a path validated with clearance
+    c keeps its resampling collision-free whenever the deviation is below c.
+    """
+    from autopath_data.solvers.base import arclength
+
+    path = np.asarray(path, dtype=np.float64)
+    s = arclength(path)
+    t = np.linspace(0.0, s[-1], len(points))
+    k = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(points) - 2)
+    a, b = points[k], points[k + 1]
+    ab = b - a
+    u = np.clip(((path - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
+    return float(np.linalg.norm(path - (a + u[:, None] * ab), axis=1).max())
+
+
+def _stored_points_valid(validator, row: dict[str, Any]) -> bool:
+    """True when the stored fixed-count polyline is as collision-free as the validated path:
+    by the chord-deviation bound, or else by the same fcl validation."""
+    clearance = float(row["min_clearance"])
+    if np.isfinite(clearance) and chord_deviation(row["path"], row["points"]) < clearance:
+        return True
+    ok, _, _ = validator.validate(row["points"], row["start"], row["goal"])
+    return bool(ok)
 
 
 def _assemble(paths: list[dict], pairs: list[dict], offset: int, w: int, k: int):

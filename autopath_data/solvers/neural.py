@@ -95,19 +95,22 @@ class NeuralConfig:
     Paths: ``step`` (unit, capped at ``max_step_m``, at least ``min_step_fraction`` of it per
     iteration), ends meet within ``meet`` steps, ``max_steps`` iterations; jump-point repair
     with ``repair_vias`` via points within ``repair_radius`` (unit) of the first collision;
-    collision checks on the SDF every ``check_spacing`` m.
+    collision checks on the SDF every ``check_spacing`` m; descended points are pushed out of
+    obstacles to a clearance of ``clamp_margin_m`` (0 = off). Relaxation: ``relax_iters`` Adam
+    steps (``relax_lr``, unit) on the travel time of each path resampled to ``relax_points``
+    points (0 iterations = off).
     """
 
     speed: SpeedModel = field(default_factory=SpeedModel)
     frequencies: int = 128
-    fourier_scale: float = 0.5
+    fourier_scale: float = 8.0
     width: int = 128
     layers: int = 3
     activation: Literal["elu", "silu"] = "elu"
     smooth_beta: float = 10.0
-    steps: int = 600
-    batch: int = 2048
-    lr: float = 2e-3
+    steps: int = 300
+    batch: int = 1024
+    lr: float = 3e-3
     lr_final_factor: float = 0.1
     weight_decay: float = 0.1
     viscosity: float = 0.001
