@@ -37,6 +37,7 @@ import numpy as np
 from autopath_data.config import check
 from autopath_data.errors import ConfigError
 from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.primitives import ear_clip
 from autopath_data.worlds.world import World
 
 _S2 = math.sqrt(0.5)
@@ -111,35 +112,7 @@ def triangulate(poly: np.ndarray) -> list[np.ndarray]:
     p = np.asarray(poly, dtype=np.float64)
     if _signed_area(p) < 0:
         p = p[::-1]
-    idx = list(range(len(p)))
-    tris: list[np.ndarray] = []
-
-    def cross(a, b, c):
-        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-
-    guard = 0
-    while len(idx) > 3 and guard < 10 * len(p) ** 2:
-        guard += 1
-        n = len(idx)
-        for k in range(n):
-            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % n]
-            a, b, c = p[i0], p[i1], p[i2]
-            if cross(a, b, c) <= 1e-15:
-                continue
-            if any(
-                cross(a, b, p[j]) >= 0 and cross(b, c, p[j]) >= 0 and cross(c, a, p[j]) >= 0
-                for j in idx
-                if j not in (i0, i1, i2)
-            ):
-                continue
-            tris.append(np.stack([a, b, c]))
-            idx.pop(k)
-            break
-        else:  # degenerate (collinear) remainder: drop a flat vertex
-            idx.pop(0)
-    if len(idx) == 3 and abs(cross(*p[idx])) > 1e-15:
-        tris.append(p[idx])
-    return tris
+    return [p[t] for t in ear_clip(p) if abs(_signed_area(p[t])) > 1e-15]
 
 
 class FclScene:

@@ -14,7 +14,7 @@ import trimesh
 import yaml
 
 from autopath_data.errors import ConfigError
-from autopath_data.worlds.primitives import box_corners
+from autopath_data.worlds.primitives import box_corners, ear_clip
 from autopath_data.worlds.rosmap import write_pgm
 from autopath_data.worlds.world import World
 
@@ -42,42 +42,6 @@ def _prisms(rings: np.ndarray, height: float) -> tuple[np.ndarray, np.ndarray]:
     return verts.reshape(-1, 3), faces.reshape(-1, 3)
 
 
-def _ear_clip(poly: np.ndarray) -> np.ndarray:
-    """Triangles [M-2, 3] (vertex indices) of a simple polygon [M, 2], CCW or CW."""
-    area2 = np.sum(poly[:, 0] * np.roll(poly[:, 1], -1) - np.roll(poly[:, 0], -1) * poly[:, 1])
-    idx = list(range(len(poly))) if area2 > 0 else list(range(len(poly)))[::-1]
-    tris = []
-
-    def cross(a, b, c):
-        return (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
-
-    guard = 0
-    while len(idx) > 3 and guard < 10 * len(poly) ** 2:
-        guard += 1
-        n = len(idx)
-        for m in range(n):
-            a, b, c = idx[m - 1], idx[m], idx[(m + 1) % n]
-            pa, pb, pc = poly[a], poly[b], poly[c]
-            if cross(pa, pb, pc) <= 1e-15:
-                continue
-            inside = any(
-                cross(pa, pb, poly[q]) >= 0
-                and cross(pb, pc, poly[q]) >= 0
-                and cross(pc, pa, poly[q]) >= 0
-                for q in idx
-                if q not in (a, b, c)
-            )
-            if not inside:
-                tris.append((a, b, c))
-                idx.pop(m)
-                break
-        else:  # degenerate (collinear) remainder: fan it
-            break
-    for m in range(1, len(idx) - 1):
-        tris.append((idx[0], idx[m], idx[m + 1]))
-    return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
-
-
 def world_mesh(world: World, height: float = 1.0, sections: int = 32) -> trimesh.Trimesh:
     """One triangle mesh of every obstacle extruded from z = 0 to ``height`` m."""
     if not height > 0:
@@ -98,7 +62,7 @@ def world_mesh(world: World, height: float = 1.0, sections: int = 32) -> trimesh
     if len(world.boxes):
         add(*_prisms(box_corners(world.boxes), height))
     for poly in world.polygons:
-        m = trimesh.creation.extrude_triangulation(poly, _ear_clip(poly), height)
+        m = trimesh.creation.extrude_triangulation(poly, ear_clip(poly), height)
         add(np.asarray(m.vertices), np.asarray(m.faces))
     if not parts_v:
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64))
