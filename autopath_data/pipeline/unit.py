@@ -24,20 +24,12 @@ from typing import Any
 
 import numpy as np
 
+from autopath_data.dataset.schema import SAMPLE_FIELDS
 from autopath_data.errors import WorldError
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
 # Pair fields the unit stores (path_index / world_index are set from the unit's plan).
-SAMPLE_KEYS = (
-    "sdf",
-    "rho",
-    "prev_action",
-    "action",
-    "pose",
-    "frame_yaw",
-    "local_goal",
-    "arclength",
-)
+SAMPLE_KEYS = tuple(f for f in SAMPLE_FIELDS if f not in ("path_index", "world_index"))
 CANONICAL_REASONS = ("path_too_short", "degenerate", "too_long", "outside_cone", "fit_error")
 
 
