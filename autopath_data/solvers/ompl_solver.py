@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 
@@ -26,7 +26,7 @@ from autopath_data.worlds.world import World
 NAME = "ompl"
 # PRM / PRMstar / LazyPRM grow their roadmap in a second thread that calls the Python
 # validity checker and deadlock on the GIL; FMT / BFMT need a sample count, not a time budget.
-PLANNERS = (
+PlannerName = Literal[
     "RRTConnect",
     "RRT",
     "RRTstar",
@@ -35,7 +35,8 @@ PLANNERS = (
     "SORRTstar",
     "AORRTC",
     "KPIECE1",
-)
+]
+PLANNERS = get_args(PlannerName)
 _SEEDED: list[int] = []
 
 
@@ -45,16 +46,7 @@ class OmplConfig:
     check step as a fraction of the space extent, capped at half a grid cell. ``seed``: OMPL's
     global RNG seed, applied once per process (OMPL allows no reseeding)."""
 
-    planner: Literal[
-        "RRTConnect",
-        "RRT",
-        "RRTstar",
-        "InformedRRTstar",
-        "BITstar",
-        "SORRTstar",
-        "AORRTC",
-        "KPIECE1",
-    ] = "RRTConnect"
+    planner: PlannerName = "RRTConnect"
     objective: Literal["travel_time", "length_clearance"] = "travel_time"
     time_budget: float = 1.0
     simplify: bool = True
