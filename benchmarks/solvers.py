@@ -2,14 +2,18 @@
 
 For each family (held-out seeds 10_000 + i, H1's ``make_world``) and for BARN worlds (index i),
 ``--queries`` queries per world (``sample_queries``, seed = world seed), every solver plans
-them; each path is validated by fcl (``PathValidator``) *before any fallback*. Reported per
+them (ends in one free component with ``--component-margin`` beyond the footprint, as the
+recipes sample them); each path is validated by fcl (``PathValidator``) *before any
+fallback*. Reported per
 solver and family: valid rate, cost / FMM optimum (median, p95, valid paths only), length (m),
 min clearance (m), turning (deg/m), paths/s (planning only) and training seconds per world
-(neural; the stored figure when the weights come from the cache). Footprint: 0.2 m disc.
+(neural; the stored figure when the weights come from the cache). Then the real
+``SolverChain`` in ``--chain`` order runs over the same results (no second planning) and every
+path it would store is re-checked by a fresh fcl validator. Footprint: 0.2 m disc.
 
     .venv/bin/python benchmarks/solvers.py --worlds-per-family 20 --queries 50 \
         --families random_dense,rects,cellular,rooms,barn --solvers neural,fmm,ompl \
-        --out results.json
+        --chain neural,ompl --out results.json
 """
 
 from __future__ import annotations
@@ -21,8 +25,9 @@ import time
 
 import numpy as np
 
-from autopath_data.queries import sample_queries
-from autopath_data.solvers.base import turning_per_metre
+from autopath_data.queries import QueryConfig, sample_queries
+from autopath_data.solvers.base import PlanBatch, turning_per_metre
+from autopath_data.solvers.chain import SolverChain
 from autopath_data.solvers.fmm import FmmSolver
 from autopath_data.solvers.registry import make_solver
 from autopath_data.worlds.collision import PathValidator
@@ -37,25 +42,50 @@ def world_for(family: str, i: int):
     return make_world(family, {}, i if family == "barn" else 10_000 + i)
 
 
+class _Replay:
+    """A solver that answers with rows of a batch already planned for the same queries, so the
+    real ``SolverChain`` (its fcl validation and fallback) runs without planning twice."""
+
+    def __init__(self, name: str, batch: PlanBatch, starts: np.ndarray, goals: np.ndarray):
+        self.name = name
+        self.batch = batch
+        pairs = zip(starts, goals, strict=True)
+        self.row = {(a.tobytes(), b.tobytes()): k for k, (a, b) in enumerate(pairs)}
+
+    def plan(self, world, starts, goals, footprint) -> PlanBatch:
+        src = self.batch
+        out = PlanBatch.empty(self.name, len(starts))
+        for m, (a, b) in enumerate(zip(starts, goals, strict=True)):
+            k = self.row[(a.tobytes(), b.tobytes())]
+            out.paths[m], out.status[m], out.reason[m] = src.paths[k], src.status[k], src.reason[k]
+            for name in ("cost", "length", "min_clearance", "iterations", "seconds"):
+                getattr(out, name)[m] = getattr(src, name)[k]
+        return out
+
+
 def run(args) -> dict:
     fp = Footprint(radius=args.radius)
+    qcfg = QueryConfig(component_margin=args.component_margin)
     fmm = FmmSolver()
     solvers = {}
     for name in args.solvers:
         cfg = json.loads(args.neural_config) if name == "neural" and args.neural_config else {}
         solvers[name] = make_solver(name, cfg)
     rows: dict[str, dict[str, list]] = {}
+    chains: dict[str, dict] = {}
     for family in args.families:
-        for i in range(args.worlds_per_family):
+        for i in range(args.first, args.first + args.worlds_per_family):
             world = world_for(family, i)
             rng = np.random.default_rng(world.seed)
-            starts, goals = sample_queries(world, fp, args.queries, rng)
+            starts, goals = sample_queries(world, fp, args.queries, rng, qcfg)
             opt = fmm.optimal_cost(world, starts, goals, fp)
             validator = PathValidator(world, fp)
+            batches = {}
             for name, solver in solvers.items():
                 t0 = time.perf_counter()
                 batch = solver.plan(world, starts, goals, fp)
                 wall = time.perf_counter() - t0
+                batches[name] = batch
                 # Training time of the world's model (also when its weights came from the cache).
                 train = float(batch.extra.get("train_seconds", 0.0))
                 fresh = bool(batch.extra.get("trained", True))
@@ -98,7 +128,19 @@ def run(args) -> dict:
                     file=sys.stderr,
                     flush=True,
                 )
+            if args.chain:
+                _chain_row(chains, family, world, fp, starts, goals, batches, args.chain)
     summary = {}
+    for key, c in chains.items():
+        summary[key] = {
+            "queries": c["queries"],
+            "unreachable": c["unreachable"],
+            "solved_rate": c["solved"] / max(c["queries"] - c["unreachable"], 1),
+            "stored_valid_rate": c["stored_valid"] / max(c["solved"], 1),
+            "by_solver": c["by_solver"],
+            "worlds": c["worlds"],
+            "worlds_complete": c["worlds_complete"],
+        }
     for key, r in rows.items():
         ratio = np.asarray(r["ratio"])
         summary[key] = {
@@ -115,6 +157,53 @@ def run(args) -> dict:
     return summary
 
 
+def _chain_row(chains, family, world, fp, starts, goals, batches, order) -> None:
+    """Run the real SolverChain over the solvers' batches (``order``) and re-check every path
+    it would store with a fresh fcl validator."""
+    chain = SolverChain([_Replay(n, batches[n], starts, goals) for n in order])
+    out = chain.plan(world, starts, goals, fp)
+    check = PathValidator(world, fp)
+    c = chains.setdefault(
+        f"chain({'>'.join(order)})|{family}",
+        {"queries": 0, "unreachable": 0, "solved": 0, "stored_valid": 0, "by_solver": {}},
+    )
+    c["queries"] += len(starts)
+    unreachable = int(np.sum(out.status == "unreachable"))
+    c["unreachable"] += unreachable
+    solved = valid = 0
+    for k in np.nonzero(out.ok)[0]:
+        solved += 1
+        valid += bool(check.validate(out.paths[k], starts[k], goals[k])[0])
+    c["solved"] += solved
+    c["stored_valid"] += valid
+    c["worlds"] = c.get("worlds", 0) + 1
+    # Worlds where every stored path is valid and every reachable query got one.
+    c["worlds_complete"] = c.get("worlds_complete", 0) + int(
+        valid == solved == len(starts) - unreachable
+    )
+    for k, name in enumerate(order):
+        share = int(np.sum(out.extra["solver_index"] == k))
+        c["by_solver"][name] = c["by_solver"].get(name, 0) + share
+
+
+def chain_table(summary: dict) -> str:
+    lines = [
+        "| chain | family | queries | unreachable | solved | stored paths valid (fcl) "
+        "| worlds all solved + valid | by solver |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, s in summary.items():
+        if "solved_rate" not in s:
+            continue
+        name, family = key.split("|")
+        by = ", ".join(f"{n} {v}" for n, v in s["by_solver"].items())
+        lines.append(
+            f"| {name} | {family} | {s['queries']} | {s['unreachable']} | {s['solved_rate']:.1%} "
+            f"| {s['stored_valid_rate']:.1%} | {s['worlds_complete']}/{s['worlds']} | {by} |"
+        )
+    return "\n".join(lines)
+
+
 def table(summary: dict) -> str:
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
@@ -125,6 +214,8 @@ def table(summary: dict) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, s in summary.items():
+        if "valid_rate" not in s:
+            continue
         name, family = key.split("|")
         lines.append(
             f"| {name} | {family} | {s['queries']} | {s['valid_rate']:.1%} | "
@@ -136,6 +227,39 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def throughput(args) -> int:
+    """Planning paths/s of each solver on one big batch (the neural field trained or cached
+    first, so its training is not counted)."""
+    fp = Footprint(radius=args.radius)
+    qcfg = QueryConfig(component_margin=args.component_margin)
+    print("| solver | family | queries | valid | plan s | paths/s |")
+    print("|---|---|---|---|---|---|")
+    for family in args.families:
+        world = world_for(family, args.first)
+        starts, goals = sample_queries(
+            world, fp, args.throughput, np.random.default_rng(world.seed), qcfg
+        )
+        validator = PathValidator(world, fp)
+        for name in args.solvers:
+            cfg = json.loads(args.neural_config) if name == "neural" and args.neural_config else {}
+            solver = make_solver(name, cfg)
+            if name == "neural":
+                solver.field(world, fp)
+            t0 = time.perf_counter()
+            b = solver.plan(world, starts, goals, fp)
+            dt = time.perf_counter() - t0
+            ok = [
+                b.status[k] == "ok" and validator.validate(b.paths[k], starts[k], goals[k])[0]
+                for k in range(len(starts))
+            ]
+            print(
+                f"| {name} | {family} | {len(starts)} | {np.mean(ok):.1%} | {dt:.1f} | "
+                f"{len(starts) / dt:.1f} |",
+                flush=True,
+            )
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--worlds-per-family", type=int, default=20)
@@ -144,13 +268,49 @@ def main(argv=None) -> int:
     ap.add_argument("--solvers", type=lambda s: s.split(","), default=["neural", "fmm", "ompl"])
     ap.add_argument("--radius", type=float, default=0.2, help="disc footprint radius (m)")
     ap.add_argument("--neural-config", default="", help="JSON table of NeuralConfig overrides")
+    ap.add_argument(
+        "--component-margin",
+        type=float,
+        default=0.02,
+        help="queries' ends share a free component with this clearance beyond the footprint "
+        "(m; the recipes' queries.component_margin)",
+    )
+    ap.add_argument(
+        "--chain",
+        type=lambda s: s.split(",") if s else [],
+        default=["neural", "ompl"],
+        help="solver order for the chain rows (from --solvers; '' = no chain rows)",
+    )
+    ap.add_argument("--first", type=int, default=0, help="first world index")
+    ap.add_argument(
+        "--throughput",
+        type=int,
+        default=0,
+        help="instead: plan this many queries at once on world --first of each family and "
+        "report planning paths/s per solver",
+    )
+    ap.add_argument(
+        "--merge", nargs="+", default=[], help="instead: print the tables of these --out files"
+    )
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
-    summary = run(args)
+    args.chain = [n for n in args.chain if n in args.solvers]
+    if args.merge:
+        summary = {}
+        for path in args.merge:
+            with open(path) as fh:
+                summary.update(json.load(fh)["summary"])
+    elif args.throughput:
+        return throughput(args)
+    else:
+        summary = run(args)
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"args": vars(args), "summary": summary}, fh, indent=2)
     print(table(summary))
+    if args.chain:
+        print()
+        print(chain_table(summary))
     return 0
 
 

@@ -145,6 +145,9 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
         ({"threads": -1}, "solver.threads"),
         ({"relax_points": 2}, "solver.relax_points"),
         ({"clamp_margin_m": -0.1}, "solver.clamp_margin_m"),
+        ({"stall_steps": -1}, "solver.stall_steps"),
+        ({"repair_depth": -1}, "solver.repair_depth"),
+        ({"repair_growth": 0.5}, "solver.repair_growth"),
     ],
 )
 def test_config_validation_names_the_field(mapping, field):
@@ -176,3 +179,53 @@ def test_descent_is_clamped_out_of_obstacles(tmp_path):
         unclamped.field(world, FP), (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
     )
     assert min((world.interpolate_sdf(p * fld.scale + fld.lo) - FP.radius).min() for p in paths) < 0
+
+
+def test_stalled_ends_stop_early_and_say_so(tmp_path):
+    # A barely trained field aims both ends straight at a flat wall; the clamp holds them
+    # on its faces, head-on, so their gap stops closing: with stall_steps they stop early.
+    world = World((0.0, 0.0, 2.0, 2.0), boxes=[[1.0, 0.8, 0.2, 1.6, 0.0]])
+    starts, goals = np.array([[0.2, 0.8]]), np.array([[1.8, 0.8]])
+    kw = dict(steps=2, max_steps=400, repair_vias=(), relax_iters=0)
+    fld = _solver(tmp_path, **kw).field(world, FP)
+    us, ug = (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
+    _, met, iters = _solver(tmp_path, stall_steps=20, **kw)._descend(fld, us, ug)
+    assert not met[0] and iters[0] < 200
+    _, met, iters = _solver(tmp_path, stall_steps=0, **kw)._descend(fld, us, ug)
+    assert not met[0] and iters[0] == 400
+    b = _solver(tmp_path, stall_steps=20, **kw).plan(world, starts, goals, FP)
+    assert b.status[0] == "not_converged" and "stalled" in b.reason[0]
+
+
+def test_recursive_jump_points_keep_paths_free(tmp_path):
+    # Two staggered walls: a barely trained (straight-line) field stalls on them and the
+    # repair goes down its recursive levels; whatever it returns must be free and whole.
+    world = World(
+        (0.0, 0.0, 2.0, 2.0), boxes=[[0.7, 0.65, 0.1, 1.3, 0.0], [1.3, 1.35, 0.1, 1.3, 0.0]]
+    )
+    starts = np.array([[0.3, 0.3], [0.3, 1.0], [0.4, 0.2]])
+    goals = np.array([[1.7, 0.3], [1.7, 1.0], [1.6, 1.8]])
+    b = _solver(tmp_path, steps=2, repair_depth=2, relax_iters=0).plan(world, starts, goals, FP)
+    assert b.ok.any()
+    for i in np.nonzero(b.ok)[0]:
+        p = b.paths[i]
+        assert np.allclose(p[0], starts[i]) and np.allclose(p[-1], goals[i])
+        dense = np.concatenate(
+            [np.linspace(p[k], p[k + 1], 20, endpoint=False) for k in range(len(p) - 1)]
+        )
+        assert world.exact_signed_distance(dense).min() > FP.radius
+        assert "jump point" in b.reason[i]
+
+
+def test_reload_guard_keeps_epochs_while_the_target_ramps(tmp_path):
+    # Progressive speed scaling makes the target harder every epoch, so the loss may rise
+    # while alpha ramps; the guard must not throw those epochs away (only at alpha = 1).
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.4]])
+    solver = _solver(
+        tmp_path, steps=80, epoch_steps=10, alpha_start=0.0, alpha_ramp=1.0, reload_factor=1.0001
+    )
+    solver.field(world, FP)
+    blob = torch.load(next(tmp_path.glob("*.pt")), weights_only=True)
+    losses = blob["losses"]
+    assert len(losses) == 8
+    assert any(b > 1.0001 * a for a, b in zip(losses, losses[1:], strict=False))

@@ -122,11 +122,12 @@ class ValidationSection:
 
 @dataclass(frozen=True)
 class SolverSection:
-    """``[solver]``: the chain (tried in order, each candidate fcl-validated), per-solver tables,
+    """``[solver]``: the chain (tried in order, each candidate fcl-validated; default: the neural
+    time field, then OMPL; the packaged recipes name FMM first for throughput), per-solver tables,
     ``speed`` (SpeedModel, shared: put into every solver table that does not set its own) and
     ``validation`` (the fcl path validator's settings)."""
 
-    chain: tuple[str, ...] = ("fmm", "ompl")
+    chain: tuple[str, ...] = ("neural", "ompl")
     neural: dict[str, Any] = field(default_factory=dict)
     fmm: dict[str, Any] = field(default_factory=dict)
     ompl: dict[str, Any] = field(default_factory=dict)

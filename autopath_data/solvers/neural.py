@@ -59,14 +59,17 @@ _RUNTIME_FIELDS = {
     "max_steps",
     "repair_vias",
     "repair_radius",
+    "repair_growth",
+    "repair_depth",
     "check_spacing",
     "batch_queries",
     "clamp_margin_m",
+    "stall_steps",
     "relax_iters",
     "relax_points",
     "relax_lr",
 }
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def default_cache_dir() -> Path:
@@ -94,11 +97,14 @@ class NeuralConfig:
     ``reload_lr_factor``); ``max_train_seconds`` > 0 stops early (then not reproducible).
     Paths: ``step`` (unit, capped at ``max_step_m``, at least ``min_step_fraction`` of it per
     iteration), ends meet within ``meet`` steps, ``max_steps`` iterations; jump-point repair
-    with ``repair_vias`` via points within ``repair_radius`` (unit) of the first collision;
+    with ``repair_vias`` via points per round within ``repair_radius`` (unit) of the first
+    collision, the radius multiplied by ``repair_growth`` each round, and ``repair_depth``
+    levels of repair on the missing half of the best half-free split;
     collision checks on the SDF every ``check_spacing`` m; descended points are pushed out of
-    obstacles to a clearance of ``clamp_margin_m`` (0 = off). Relaxation: ``relax_iters`` Adam
-    steps (``relax_lr``, unit) on the travel time of each path resampled to ``relax_points``
-    points (0 iterations = off).
+    obstacles to a clearance of ``clamp_margin_m`` (0 = off); a query whose ends have not
+    closed their gap by half a step for ``stall_steps`` iterations stops early (0 = never).
+    Relaxation: ``relax_iters`` Adam steps (``relax_lr``, unit) on the travel time of each path
+    resampled to ``relax_points`` points (0 iterations = off).
     """
 
     speed: SpeedModel = field(default_factory=SpeedModel)
@@ -114,6 +120,7 @@ class NeuralConfig:
     lr_final_factor: float = 0.1
     weight_decay: float = 0.1
     viscosity: float = 0.001
+    obstacle_speed: float = 0.0
     laplace_h: float = 0.01
     aux_fraction: float = 0.25
     hinge_weight: float = 0.08
@@ -132,10 +139,13 @@ class NeuralConfig:
     max_step_m: float = 0.08
     min_step_fraction: float = 0.25
     max_steps: int = 500
-    repair_vias: tuple[int, ...] = (5, 10, 15)
+    repair_vias: tuple[int, ...] = (5, 10, 20, 40)
     repair_radius: float = 0.1
+    repair_growth: float = 2.0
+    repair_depth: int = 2
     check_spacing: float = 0.02
     clamp_margin_m: float = 0.02
+    stall_steps: int = 30
     relax_iters: int = 150
     relax_points: int = 96
     relax_lr: float = 0.002
@@ -177,6 +187,16 @@ class NeuralConfig:
             v = getattr(self, name)
             check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
         check(
+            isinstance(self.repair_depth, int) and self.repair_depth >= 0,
+            "repair_depth",
+            f"must be an integer >= 0, got {self.repair_depth!r}",
+        )
+        check(
+            isinstance(self.stall_steps, int) and self.stall_steps >= 0,
+            "stall_steps",
+            f"must be an integer >= 0 (0 = off), got {self.stall_steps!r}",
+        )
+        check(
             isinstance(self.relax_iters, int) and self.relax_iters >= 0,
             "relax_iters",
             f"must be an integer >= 0, got {self.relax_iters!r}",
@@ -212,6 +232,11 @@ class NeuralConfig:
             0.0 < self.alpha_ramp <= 1.0,
             "alpha_ramp",
             f"must be in (0, 1], got {self.alpha_ramp!r}",
+        )
+        check(
+            self.repair_growth >= 1.0 and math.isfinite(self.repair_growth),
+            "repair_growth",
+            f"must be a finite number >= 1, got {self.repair_growth!r}",
         )
         check(self.reload_factor > 1.0, "reload_factor", f"must be > 1, got {self.reload_factor!r}")
         check(
@@ -266,6 +291,7 @@ class _Field:
     scale: float
     clearance: GridSpeed
     speed: GridSpeed
+    clearance_grad: GridSpeed  # [B, 3]: clearance (unit) and its gradient (per unit)
     train_seconds: float
     trained: bool
     final_loss: float
@@ -318,7 +344,16 @@ class NeuralTimeField:
         clear = world.sdf.astype(np.float64) - r
         sm = c.speed
         speed_grid = sm.speed_grid(world, footprint) / sm.v_max  # unit-box speed, 1 when free
+        if c.obstacle_speed > 0:
+            # The speed model floors at d_min / d_max, so a thin wall costs only a few seconds
+            # to cross and the Eikonal solution would go through it; the trained target is far
+            # slower where the footprint collides.
+            speed_grid = np.where(clear < 0, c.obstacle_speed, speed_grid)
         clear_fn = GridSpeed(clear / scale, world.origin, world.resolution, scale, self.device)
+        gy, gx = np.gradient(clear, world.resolution)  # d clearance / d q = per unit, too
+        clear_grad = GridSpeed(
+            np.stack([clear / scale, gx, gy]), world.origin, world.resolution, scale, self.device
+        )
         speed_fn = GridSpeed(speed_grid, world.origin, world.resolution, scale, self.device)
         seed = self._seed(world, footprint)
         model = TimeFieldNet(
@@ -361,6 +396,7 @@ class NeuralTimeField:
             scale,
             clear_fn,
             speed_fn,
+            clear_grad,
             result.seconds,
             trained,
             result.final_loss,
@@ -418,7 +454,6 @@ class NeuralTimeField:
         step = min(c.step, c.max_step_m / fld.scale)
         meet = c.meet * step
         margin = c.clamp_margin_m / fld.scale
-        fd = fld.res / fld.scale
         out_paths: list[np.ndarray] = []
         met_all, it_all = [], []
         for s0 in range(0, len(us), c.batch_queries):
@@ -428,7 +463,9 @@ class NeuralTimeField:
             ha, hb = [a.clone()], [b.clone()]
             active = torch.ones(n, dtype=torch.bool, device=dev)
             met_at = torch.full((n,), -1, dtype=torch.long, device=dev)
-            done0 = _norm(a - b) < meet
+            best = _norm(a - b)
+            since = torch.zeros(n, dtype=torch.long, device=dev)
+            done0 = best < meet
             met_at[done0] = 0
             active &= ~done0
             for k in range(1, c.max_steps + 1):
@@ -440,15 +477,31 @@ class NeuralTimeField:
                 with torch.enable_grad():
                     t = fld.model.time(xa, xb)
                     ga, gb = torch.autograd.grad(t.sum(), [xa, xb])
-                na = _move(xa.detach(), ga, fld, step, c.min_step_fraction, margin, fd)
-                nb = _move(xb.detach(), gb, fld, step, c.min_step_fraction, margin, fd)
+                # Both ends in one batch: the per-step cost is mostly op overhead.
+                nab = _move(
+                    torch.cat([xa.detach(), xb.detach()]),
+                    torch.cat([ga, gb]),
+                    fld,
+                    step,
+                    c.min_step_fraction,
+                    margin,
+                )
+                na, nb = nab[: len(idx)], nab[len(idx) :]
                 a = a.index_put((idx,), na)
                 b = b.index_put((idx,), nb)
                 ha.append(a.clone())
                 hb.append(b.clone())
-                now = _norm(na - nb) < meet
+                gap = _norm(na - nb)
+                now = gap < meet
                 met_at[idx[now]] = k
                 active[idx[now]] = False
+                if c.stall_steps:
+                    # Ends whose gap has not shrunk by half a step for stall_steps steps are
+                    # stuck in a dip of the field: stop them (repair takes over).
+                    better = gap < best[idx] - 0.5 * step
+                    best[idx] = torch.where(better, gap, best[idx])
+                    since[idx] = torch.where(better, torch.zeros_like(since[idx]), since[idx] + 1)
+                    active &= since < c.stall_steps
             ha_np = torch.stack(ha).cpu().numpy().astype(np.float64)
             hb_np = torch.stack(hb).cpu().numpy().astype(np.float64)
             m = met_at.cpu().numpy()
@@ -528,10 +581,12 @@ class NeuralTimeField:
                     )
                 else:
                     out.status[i] = "not_converged"
-                    out.reason[i] = (
-                        f"the two ends did not meet within {c.max_steps} steps and "
-                        "jump-point repair found no free path"
+                    why = (
+                        f"did not meet within {c.max_steps} steps"
+                        if iters[i] >= c.max_steps
+                        else f"stalled (their gap stopped closing for {c.stall_steps} steps)"
                     )
+                    out.reason[i] = f"the two ends {why} and jump-point repair found no free path"
                 continue
             self._accept(out, i, path, clr, world, footprint, sm)
             if not met[i]:
@@ -604,16 +659,41 @@ class NeuralTimeField:
         out.min_clearance[i] = clr
 
     def _repair(self, world, footprint, fld, starts, goals, paths_u, todo, out: PlanBatch) -> None:
-        """PC-Planner jump points: via points near the first collision, both halves replanned."""
-        c = self.config
+        """PC-Planner jump points for the colliding paths ``todo`` (see ``_jump_points``)."""
         rng = np.random.default_rng(self._seed(world, footprint) + 7)
-        for k in c.repair_vias:
+        failed = {i: _to_world(paths_u[i], fld, starts[i], goals[i]) for i in todo}
+        found = self._jump_points(
+            world, footprint, fld, starts, goals, failed, self.config.repair_depth, rng
+        )
+        for i, (path, note) in found.items():
+            clr, _, _ = self._collision(world, footprint, path)
+            self._accept(out, i, path, clr, world, footprint, self.config.speed)
+            out.reason[i] = f"repaired with {note}"
+
+    def _free(self, world, footprint, path: np.ndarray) -> bool:
+        return self._collision(world, footprint, path)[1] < 0
+
+    def _jump_points(self, world, footprint, fld, a, b, failed: dict, depth: int, rng) -> dict:
+        """Free paths for the queries ``a[i] -> b[i]`` (m) whose descended path ``failed[i]``
+        collides: ``{i: (path, note)}``.
+
+        Rounds of ``repair_vias[r]`` via points around the middle of the first colliding
+        stretch (radius ``repair_radius * repair_growth**r`` L, at least 0.75x the stretch);
+        ``a -> via`` and ``via -> b`` are descended in one batch and the cheapest free join
+        wins. Where no via frees both halves and ``depth > 0``, the split with the best free
+        half (its cost plus the field's time for the other half) is kept and the other half is
+        planned the same way, ``depth`` levels deep."""
+        c = self.config
+        found: dict[int, tuple[np.ndarray, str]] = {}
+        partial: dict[int, tuple[float, np.ndarray, np.ndarray, bool]] = {}
+        todo = list(failed)
+        for round_, k in enumerate(c.repair_vias):
             if not todo:
-                return
+                break
+            radius_u = c.repair_radius * c.repair_growth**round_
             vias, owner = [], []
             for i in todo:
-                path = _to_world(paths_u[i], fld, starts[i], goals[i])
-                _, first, p = self._collision(world, footprint, path)
+                _, first, p = self._collision(world, footprint, failed[i])
                 # Centre on the middle of the first colliding stretch, radius at least its
                 # half-length, so a via point can clear an obstacle hit head-on.
                 clr = footprint.clearance(world, _poses(p))
@@ -621,9 +701,7 @@ class NeuralTimeField:
                 while last + 1 < len(p) and clr[last + 1] < 0:
                     last += 1
                 centre = 0.5 * (p[first] + p[last])
-                rad = max(
-                    c.repair_radius * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first]))
-                )
+                rad = max(radius_u * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first])))
                 cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * rad
                 ok = world.in_bounds(cand, footprint.circumscribed_radius) & (
                     footprint.clearance(world, cand) > c.speed.d_min
@@ -636,27 +714,65 @@ class NeuralTimeField:
             v = np.concatenate(vias, 0)
             own = np.asarray(owner)
             vu = (v - fld.lo) / fld.scale
-            su = (starts[own] - fld.lo) / fld.scale
-            gu = (goals[own] - fld.lo) / fld.scale
-            first_half, m1, _ = self._descend(fld, su, vu)
-            second_half, m2, _ = self._descend(fld, vu, gu)
-            best: dict[int, tuple[float, np.ndarray, float]] = {}
+            first_half, _, _ = self._descend(fld, (a[own] - fld.lo) / fld.scale, vu)
+            second_half, _, _ = self._descend(fld, vu, (b[own] - fld.lo) / fld.scale)
+            best: dict[int, tuple[float, np.ndarray]] = {}
+            halves = []
             for j, i in enumerate(own):
-                if not (m1[j] and m2[j]):
-                    continue
-                pa = _to_world(first_half[j], fld, starts[i], v[j])
-                pb = _to_world(second_half[j], fld, v[j], goals[i])
-                path = np.concatenate([pa, pb[1:]], 0)
-                clr, first, _ = self._collision(world, footprint, path)
-                if first >= 0:
-                    continue
-                cost = c.speed.path_cost(world, footprint, path)
-                if i not in best or cost < best[i][0]:
-                    best[i] = (cost, path, clr)
-            for i, (_, path, clr) in best.items():
-                self._accept(out, i, path, clr, world, footprint, c.speed)
-                out.reason[i] = f"repaired with a jump point ({k} candidates)"
+                pa = _to_world(first_half[j], fld, a[i], v[j])
+                pb = _to_world(second_half[j], fld, v[j], b[i])
+                fa, fb = self._free(world, footprint, pa), self._free(world, footprint, pb)
+                if fa and fb:
+                    path = np.concatenate([pa, pb[1:]], 0)
+                    cost = c.speed.path_cost(world, footprint, path)
+                    if i not in best or cost < best[i][0]:
+                        best[i] = (cost, path)
+                elif (fa or fb) and depth > 0:
+                    halves.append((i, v[j], pa if fa else pb, fa, b[i] if fa else a[i]))
+            for i, (_, path) in best.items():
+                found[i] = (path, f"a jump point ({k} candidates)")
+            if halves:
+                # Score a split by its free half's exact cost plus the field's estimate of
+                # the missing half.
+                far = np.stack([h[4] for h in halves])
+                vv = np.stack([h[1] for h in halves])
+                with torch.no_grad():
+                    t = fld.model.time(
+                        torch.as_tensor((vv - fld.lo) / fld.scale, dtype=torch.float32),
+                        torch.as_tensor((far - fld.lo) / fld.scale, dtype=torch.float32),
+                    )
+                est = t.cpu().numpy().astype(np.float64) * fld.scale / c.speed.v_max
+                for (i, via, half, side_a, _), e in zip(halves, est, strict=True):
+                    if i in best:
+                        continue
+                    score = c.speed.path_cost(world, footprint, half) + float(e)
+                    if i not in partial or score < partial[i][0]:
+                        partial[i] = (score, via, half, side_a)
             todo = [i for i in todo if i not in best]
+        sub = [i for i in todo if i in partial]
+        if not sub:
+            return found
+        # One level down: plan the missing half of each query's best split.
+        sa = np.stack([partial[i][1] if partial[i][3] else a[i] for i in sub])
+        sb = np.stack([b[i] if partial[i][3] else partial[i][1] for i in sub])
+        paths_u, _, _ = self._descend(fld, (sa - fld.lo) / fld.scale, (sb - fld.lo) / fld.scale)
+        direct, deeper_in = {}, {}
+        for m in range(len(sub)):
+            p = _to_world(paths_u[m], fld, sa[m], sb[m])
+            (direct if self._free(world, footprint, p) else deeper_in)[m] = p
+        deeper = self._jump_points(world, footprint, fld, sa, sb, deeper_in, depth - 1, rng)
+        for m, i in enumerate(sub):
+            if m in direct:
+                rest, note = direct[m], "a jump point"
+            elif m in deeper:
+                rest, note = deeper[m][0], deeper[m][1].replace("a jump point", "jump points")
+            else:
+                continue
+            half, side_a = partial[i][2], partial[i][3]
+            path = np.concatenate([half, rest[1:]] if side_a else [rest, half[1:]], 0)
+            if self._free(world, footprint, path):
+                found[i] = (path, f"{note}, then one more (split)")
+        return found
 
 
 def _norm(x: torch.Tensor) -> torch.Tensor:
@@ -670,11 +786,11 @@ def _move(
     step: float,
     floor: float,
     margin: float,
-    fd: float,
 ) -> torch.Tensor:
     """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step],
     kept inside the bounds shrunk by the footprint radius and pushed out of obstacles to a
-    clearance of ``margin`` (unit) along the SDF gradient (finite differences of step ``fd``)."""
+    clearance of ``margin`` (unit) along the clearance gradient (bilinear on the node
+    gradients of the grid), up to 3 Newton steps."""
     s = fld.speed(x)
     d = (s * s)[:, None] * g
     ln = _norm(d)
@@ -684,19 +800,11 @@ def _move(
     if margin <= 0:
         return nx
     for _ in range(3):
-        c = fld.clearance(nx)
+        cg = fld.clearance_grad(nx)
+        c, grad = cg[:, 0], cg[:, 1:]
         low = c < margin
         if not bool(low.any()):
             break
-        ex = torch.tensor([fd, 0.0], device=x.device)
-        ey = torch.tensor([0.0, fd], device=x.device)
-        grad = torch.stack(
-            [
-                fld.clearance(nx + ex) - fld.clearance(nx - ex),
-                fld.clearance(nx + ey) - fld.clearance(nx - ey),
-            ],
-            -1,
-        ) / (2 * fd)
         gn = _norm(grad).clamp_min(0.5)
         push = torch.where(low, (margin - c) / (gn * gn), torch.zeros_like(c))
         nx = nx + push[:, None] * grad

@@ -84,7 +84,8 @@ def _dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 class GridSpeed:
-    """Bilinear lookup of a node grid ``[ny, nx]`` at unit-box points, on a torch device."""
+    """Bilinear lookup of a node grid ``[ny, nx]`` (-> ``[B]``) or of ``C`` stacked grids
+    ``[C, ny, nx]`` (-> ``[B, C]``, one lookup for all) at unit-box points, on a torch device."""
 
     def __init__(
         self,
@@ -94,10 +95,11 @@ class GridSpeed:
         scale: float,
         device: torch.device,
     ) -> None:
-        ny, nx = grid.shape
-        self.grid = torch.as_tensor(np.ascontiguousarray(grid), dtype=torch.float32, device=device)[
-            None, None
-        ]
+        g = np.ascontiguousarray(grid)
+        self.channels = 0 if g.ndim == 2 else g.shape[0]
+        g = g[None] if g.ndim == 2 else g
+        ny, nx = g.shape[-2:]
+        self.grid = torch.as_tensor(g, dtype=torch.float32, device=device)[None]
         # unit -> grid_sample's [-1, 1] over node centres (align_corners=True).
         self.ax = scale / (res * (nx - 1)) * 2.0
         self.ay = scale / (res * (ny - 1)) * 2.0
@@ -107,8 +109,8 @@ class GridSpeed:
         g = torch.stack([u[:, 0] * self.ax - 1.0, u[:, 1] * self.ay - 1.0], -1)
         out = nn.functional.grid_sample(
             self.grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
-        )
-        return out[0, 0, 0]
+        )[0, :, 0]
+        return out[0] if self.channels == 0 else out.T
 
 
 @dataclass
@@ -213,6 +215,7 @@ def train_field(
     t0 = time.perf_counter()
     losses: list[float] = []
     prev_epoch = math.inf
+    prev_alpha = epoch_alpha = s.alpha_start
     saved = (copy.deepcopy(model.state_dict()), copy.deepcopy(opt.state_dict()))
     reloads = 0
     lr = s.lr
@@ -281,11 +284,17 @@ def train_field(
         opt.step()
         acc += float(loss.detach())
         acc_n += 1
+        if acc_n == 1:
+            epoch_alpha = alpha  # the target's scaling at the epoch's first step
         if acc_n == s.epoch_steps or it == s.steps - 1:
             epoch = acc / acc_n
             acc, acc_n = 0.0, 0
             # Reload guard (NTFields): a jump in the epoch loss means a bad update; go back.
-            if epoch > s.reload_factor * prev_epoch:
+            # While alpha still rises the target itself gets harder and the loss rises with
+            # it, so losses are compared only between epochs run wholly at alpha = 1.
+            comparable = epoch_alpha >= 1.0 and prev_alpha >= 1.0
+            prev_alpha = epoch_alpha
+            if not math.isfinite(epoch) or (comparable and epoch > s.reload_factor * prev_epoch):
                 model.load_state_dict(saved[0])
                 opt.load_state_dict(saved[1])
                 lr *= s.reload_lr_factor
