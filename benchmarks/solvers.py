@@ -130,6 +130,11 @@ def run(args) -> dict:
                 )
             if args.chain:
                 _chain_row(chains, family, world, fp, starts, goals, batches, args.chain)
+    return rows, chains
+
+
+def summarize(rows: dict, chains: dict) -> dict:
+    """Per solver|family figures from the raw per-query rows and chain counts."""
     summary = {}
     for key, c in chains.items():
         summary[key] = {
@@ -296,17 +301,33 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     args.chain = [n for n in args.chain if n in args.solvers]
     if args.merge:
-        summary = {}
+        # Raw rows are concatenated and chain counts added, so split runs merge exactly.
+        rows, chains = {}, {}
         for path in args.merge:
             with open(path) as fh:
-                summary.update(json.load(fh)["summary"])
+                blob = json.load(fh)
+            for key, r in blob["rows"].items():
+                dst = rows.setdefault(key, {k: [] for k in r})
+                for k, v in r.items():
+                    dst[k] += v
+            for key, c in blob["chains"].items():
+                dst = chains.setdefault(key, {"by_solver": {}})
+                for k, v in c.items():
+                    if k == "by_solver":
+                        for n, m in v.items():
+                            dst["by_solver"][n] = dst["by_solver"].get(n, 0) + m
+                    else:
+                        dst[k] = dst.get(k, 0) + v
+        args.chain = args.chain or [""]
     elif args.throughput:
         return throughput(args)
     else:
-        summary = run(args)
+        rows, chains = run(args)
+    summary = summarize(rows, chains)
     if args.out:
         with open(args.out, "w") as fh:
-            json.dump({"args": vars(args), "summary": summary}, fh, indent=2)
+            blob = {"args": vars(args), "summary": summary, "rows": rows, "chains": chains}
+            json.dump(blob, fh, indent=2)
     print(table(summary))
     if args.chain:
         print()
