@@ -120,7 +120,6 @@ class NeuralConfig:
     lr_final_factor: float = 0.1
     weight_decay: float = 0.1
     viscosity: float = 0.001
-    obstacle_speed: float = 0.0
     laplace_h: float = 0.01
     aux_fraction: float = 0.25
     hinge_weight: float = 0.08
@@ -344,11 +343,6 @@ class NeuralTimeField:
         clear = world.sdf.astype(np.float64) - r
         sm = c.speed
         speed_grid = sm.speed_grid(world, footprint) / sm.v_max  # unit-box speed, 1 when free
-        if c.obstacle_speed > 0:
-            # The speed model floors at d_min / d_max, so a thin wall costs only a few seconds
-            # to cross and the Eikonal solution would go through it; the trained target is far
-            # slower where the footprint collides.
-            speed_grid = np.where(clear < 0, c.obstacle_speed, speed_grid)
         clear_fn = GridSpeed(clear / scale, world.origin, world.resolution, scale, self.device)
         gy, gx = np.gradient(clear, world.resolution)  # d clearance / d q = per unit, too
         clear_grad = GridSpeed(
