@@ -294,7 +294,6 @@ class _Field:
     train_seconds: float
     trained: bool
     final_loss: float
-    res: float  # SDF grid spacing (m)
     box_lo: torch.Tensor  # unit-box limits of the footprint centre (inside the bounds by r)
     box_hi: torch.Tensor
 
@@ -394,7 +393,6 @@ class NeuralTimeField:
             result.seconds,
             trained,
             result.final_loss,
-            float(world.resolution),
             box_lo,
             box_hi,
         )
@@ -731,10 +729,7 @@ class NeuralTimeField:
                 far = np.stack([h[4] for h in halves])
                 vv = np.stack([h[1] for h in halves])
                 with torch.no_grad():
-                    t = fld.model.time(
-                        torch.as_tensor((vv - fld.lo) / fld.scale, dtype=torch.float32),
-                        torch.as_tensor((far - fld.lo) / fld.scale, dtype=torch.float32),
-                    )
+                    t = fld.model.time(*(_unit(x, fld, self.device) for x in (vv, far)))
                 est = t.cpu().numpy().astype(np.float64) * fld.scale / c.speed.v_max
                 for (i, via, half, side_a, _), e in zip(halves, est, strict=True):
                     if i in best:
@@ -767,6 +762,11 @@ class NeuralTimeField:
             if self._free(world, footprint, path):
                 found[i] = (path, f"{note}, then one more (split)")
         return found
+
+
+def _unit(q: np.ndarray, fld: _Field, device: torch.device) -> torch.Tensor:
+    """World points [N, 2] (m) as unit-box float32 points on ``device``."""
+    return torch.as_tensor((q - fld.lo) / fld.scale, dtype=torch.float32, device=device)
 
 
 def _norm(x: torch.Tensor) -> torch.Tensor:
