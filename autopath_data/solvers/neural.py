@@ -185,21 +185,9 @@ class NeuralConfig:
         for name in pos:
             v = getattr(self, name)
             check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
-        check(
-            isinstance(self.repair_depth, int) and self.repair_depth >= 0,
-            "repair_depth",
-            f"must be an integer >= 0, got {self.repair_depth!r}",
-        )
-        check(
-            isinstance(self.stall_steps, int) and self.stall_steps >= 0,
-            "stall_steps",
-            f"must be an integer >= 0 (0 = off), got {self.stall_steps!r}",
-        )
-        check(
-            isinstance(self.relax_iters, int) and self.relax_iters >= 0,
-            "relax_iters",
-            f"must be an integer >= 0, got {self.relax_iters!r}",
-        )
+        for name in ("repair_depth", "stall_steps", "relax_iters"):  # 0 = off
+            v = getattr(self, name)
+            check(isinstance(v, int) and v >= 0, name, f"must be an integer >= 0, got {v!r}")
         check(
             isinstance(self.relax_points, int) and self.relax_points >= 3,
             "relax_points",
@@ -553,7 +541,7 @@ class NeuralTimeField:
         bad_ends = (footprint.clearance(world, starts) < 0) | ~world.in_bounds(starts, rr)
         bad_ends |= (footprint.clearance(world, goals) < 0) | ~world.in_bounds(goals, rr)
         paths_u, met, iters = self._descend(fld, us, ug)
-        repair: list[int] = []
+        failed: dict[int, np.ndarray] = {}  # colliding descended paths (m)
         for i in range(len(starts)):
             out.iterations[i] = iters[i]
             if bad_ends[i]:
@@ -565,7 +553,7 @@ class NeuralTimeField:
             path = _to_world(paths_u[i], fld, starts[i], goals[i])
             clr, first, _ = self._collision(world, footprint, path)
             if first >= 0:
-                repair.append(i)
+                failed[i] = path
                 if met[i]:
                     out.status[i] = "collision"
                     out.reason[i] = (
@@ -584,10 +572,9 @@ class NeuralTimeField:
             if not met[i]:
                 # Stalled ends that see each other: the straight join is free, keep it.
                 out.reason[i] = "the stalled ends are joined by a free straight segment"
-        if repair and c.repair_vias:
-            self._repair(world, footprint, fld, starts, goals, paths_u, repair, out)
+        if failed and c.repair_vias:
+            self._repair(world, footprint, fld, starts, goals, failed, out)
         if c.relax_iters:
-            failed = {i: _to_world(paths_u[i], fld, starts[i], goals[i]) for i in repair}
             self._relax(world, footprint, fld, out, failed)
 
     def _relax(self, world, footprint, fld: _Field, out: PlanBatch, failed: dict) -> None:
@@ -650,10 +637,9 @@ class NeuralTimeField:
         out.length[i] = path_length(path)
         out.min_clearance[i] = clr
 
-    def _repair(self, world, footprint, fld, starts, goals, paths_u, todo, out: PlanBatch) -> None:
-        """PC-Planner jump points for the colliding paths ``todo`` (see ``_jump_points``)."""
+    def _repair(self, world, footprint, fld, starts, goals, failed: dict, out: PlanBatch) -> None:
+        """PC-Planner jump points for the colliding paths ``failed`` (see ``_jump_points``)."""
         rng = np.random.default_rng(self._seed(world, footprint) + 7)
-        failed = {i: _to_world(paths_u[i], fld, starts[i], goals[i]) for i in todo}
         found = self._jump_points(
             world, footprint, fld, starts, goals, failed, self.config.repair_depth, rng
         )
@@ -679,21 +665,27 @@ class NeuralTimeField:
         found: dict[int, tuple[np.ndarray, str]] = {}
         partial: dict[int, tuple[float, np.ndarray, np.ndarray, bool]] = {}
         todo = list(failed)
+        stretch = {}  # i -> (centre, half-length floor) of the first colliding stretch (m)
+        for i in todo:
+            _, first, p = self._collision(world, footprint, failed[i])
+            # Centre on the middle of the first colliding stretch, radius at least its
+            # half-length, so a via point can clear an obstacle hit head-on.
+            clr = footprint.clearance(world, _poses(p))
+            last = first
+            while last + 1 < len(p) and clr[last + 1] < 0:
+                last += 1
+            stretch[i] = (
+                0.5 * (p[first] + p[last]),
+                0.75 * float(np.linalg.norm(p[last] - p[first])),
+            )
         for round_, k in enumerate(c.repair_vias):
             if not todo:
                 break
             radius_u = c.repair_radius * c.repair_growth**round_
             vias, owner = [], []
             for i in todo:
-                _, first, p = self._collision(world, footprint, failed[i])
-                # Centre on the middle of the first colliding stretch, radius at least its
-                # half-length, so a via point can clear an obstacle hit head-on.
-                clr = footprint.clearance(world, _poses(p))
-                last = first
-                while last + 1 < len(p) and clr[last + 1] < 0:
-                    last += 1
-                centre = 0.5 * (p[first] + p[last])
-                rad = max(radius_u * fld.scale, 0.75 * float(np.linalg.norm(p[last] - p[first])))
+                centre, floor = stretch[i]
+                rad = max(radius_u * fld.scale, floor)
                 cand = centre + rng.uniform(-1, 1, size=(8 * k, 2)) * rad
                 ok = world.in_bounds(cand, footprint.circumscribed_radius) & (
                     footprint.clearance(world, cand) > c.speed.d_min
