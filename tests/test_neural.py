@@ -148,6 +148,7 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
         ({"stall_steps": -1}, "solver.stall_steps"),
         ({"repair_depth": -1}, "solver.repair_depth"),
         ({"repair_growth": 0.5}, "solver.repair_growth"),
+        ({"repair_beam": 0}, "solver.repair_beam"),
     ],
 )
 def test_config_validation_names_the_field(mapping, field):
@@ -197,7 +198,8 @@ def test_stalled_ends_stop_early_and_say_so(tmp_path):
     assert b.status[0] == "not_converged" and "stalled" in b.reason[0]
 
 
-def test_recursive_jump_points_keep_paths_free(tmp_path):
+@pytest.mark.parametrize("beam", [1, 3])
+def test_recursive_jump_points_keep_paths_free(tmp_path, beam):
     # Two staggered walls: a barely trained (straight-line) field stalls on them and the
     # repair goes down its recursive levels; whatever it returns must be free and whole.
     world = World(
@@ -205,7 +207,8 @@ def test_recursive_jump_points_keep_paths_free(tmp_path):
     )
     starts = np.array([[0.3, 0.3], [0.3, 1.0], [0.4, 0.2]])
     goals = np.array([[1.7, 0.3], [1.7, 1.0], [1.6, 1.8]])
-    b = _solver(tmp_path, steps=2, repair_depth=2, relax_iters=0).plan(world, starts, goals, FP)
+    solver = _solver(tmp_path, steps=2, repair_depth=2, repair_beam=beam, relax_iters=0)
+    b = solver.plan(world, starts, goals, FP)
     assert b.ok.any()
     for i in np.nonzero(b.ok)[0]:
         p = b.paths[i]

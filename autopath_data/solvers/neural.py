@@ -61,6 +61,7 @@ _RUNTIME_FIELDS = {
     "repair_radius",
     "repair_growth",
     "repair_depth",
+    "repair_beam",
     "check_spacing",
     "batch_queries",
     "clamp_margin_m",
@@ -99,7 +100,7 @@ class NeuralConfig:
     iteration), ends meet within ``meet`` steps, ``max_steps`` iterations; jump-point repair
     with ``repair_vias`` via points per round within ``repair_radius`` (unit) of the first
     collision, the radius multiplied by ``repair_growth`` each round, and ``repair_depth``
-    levels of repair on the missing half of the best half-free split;
+    levels of repair on the missing halves of the ``repair_beam`` best half-free splits;
     collision checks on the SDF every ``check_spacing`` m; descended points are pushed out of
     obstacles to a clearance of ``clamp_margin_m`` (0 = off); a query whose ends have not
     closed their gap by half a step for ``stall_steps`` iterations stops early (0 = never).
@@ -142,6 +143,7 @@ class NeuralConfig:
     repair_radius: float = 0.1
     repair_growth: float = 2.0
     repair_depth: int = 2
+    repair_beam: int = 3
     check_spacing: float = 0.02
     clamp_margin_m: float = 0.02
     stall_steps: int = 30
@@ -165,6 +167,7 @@ class NeuralConfig:
             "epoch_steps",
             "max_steps",
             "batch_queries",
+            "repair_beam",
         )
         for name in pos_int:
             v = getattr(self, name)
@@ -658,12 +661,13 @@ class NeuralTimeField:
         Rounds of ``repair_vias[r]`` via points around the middle of the first colliding
         stretch (radius ``repair_radius * repair_growth**r`` L, at least 0.75x the stretch);
         ``a -> via`` and ``via -> b`` are descended in one batch and the cheapest free join
-        wins. Where no via frees both halves and ``depth > 0``, the split with the best free
-        half (its cost plus the field's time for the other half) is kept and the other half is
-        planned the same way, ``depth`` levels deep."""
+        wins. Where no via frees both halves and ``depth > 0``, the ``repair_beam`` splits with
+        the best free half (its cost plus the field's time for the other half) are kept and
+        their other halves are planned the same way, ``depth`` levels deep; the cheapest free
+        whole wins."""
         c = self.config
         found: dict[int, tuple[np.ndarray, str]] = {}
-        partial: dict[int, tuple[float, np.ndarray, np.ndarray, bool]] = {}
+        partial: dict[int, list[tuple[float, np.ndarray, np.ndarray, bool]]] = {}
         todo = list(failed)
         stretch = {}  # i -> (centre, half-length floor) of the first colliding stretch (m)
         for i in todo:
@@ -724,35 +728,51 @@ class NeuralTimeField:
                     t = fld.model.time(*(_unit(x, fld, self.device) for x in (vv, far)))
                 est = t.cpu().numpy().astype(np.float64) * fld.scale / c.speed.v_max
                 for (i, via, half, side_a, _), e in zip(halves, est, strict=True):
-                    if i in best:
-                        continue
-                    score = c.speed.path_cost(world, footprint, half) + float(e)
-                    if i not in partial or score < partial[i][0]:
-                        partial[i] = (score, via, half, side_a)
+                    if i not in best:
+                        score = c.speed.path_cost(world, footprint, half) + float(e)
+                        partial.setdefault(i, []).append((score, via, half, side_a))
             todo = [i for i in todo if i not in best]
-        sub = [i for i in todo if i in partial]
+        # One level down: plan the missing half of each query's ``repair_beam`` best splits
+        # (their vias at least ``repair_radius`` / 4 apart, so the beam is not one split).
+        sub: list[tuple[int, np.ndarray, bool]] = []  # (query, free half, side_a)
+        sa_l, sb_l = [], []
+        spread = 0.25 * c.repair_radius * fld.scale
+        for i in todo:
+            kept: list[np.ndarray] = []
+            for _, via, half, side_a in sorted(partial.get(i, []), key=lambda x: x[0]):
+                if len(kept) == c.repair_beam:
+                    break
+                if any(np.linalg.norm(via - u) < spread for u in kept):
+                    continue
+                kept.append(via)
+                sub.append((i, half, side_a))
+                sa_l.append(via if side_a else a[i])
+                sb_l.append(b[i] if side_a else via)
         if not sub:
             return found
-        # One level down: plan the missing half of each query's best split.
-        sa = np.stack([partial[i][1] if partial[i][3] else a[i] for i in sub])
-        sb = np.stack([b[i] if partial[i][3] else partial[i][1] for i in sub])
+        sa, sb = np.stack(sa_l), np.stack(sb_l)
         paths_u, _, _ = self._descend(fld, (sa - fld.lo) / fld.scale, (sb - fld.lo) / fld.scale)
         direct, deeper_in = {}, {}
         for m in range(len(sub)):
             p = _to_world(paths_u[m], fld, sa[m], sb[m])
             (direct if self._free(world, footprint, p) else deeper_in)[m] = p
         deeper = self._jump_points(world, footprint, fld, sa, sb, deeper_in, depth - 1, rng)
-        for m, i in enumerate(sub):
+        joined: dict[int, tuple[float, np.ndarray, str]] = {}
+        for m, (i, half, side_a) in enumerate(sub):
             if m in direct:
                 rest, note = direct[m], "a jump point"
             elif m in deeper:
                 rest, note = deeper[m][0], deeper[m][1].replace("a jump point", "jump points")
             else:
                 continue
-            half, side_a = partial[i][2], partial[i][3]
             path = np.concatenate([half, rest[1:]] if side_a else [rest, half[1:]], 0)
-            if self._free(world, footprint, path):
-                found[i] = (path, f"{note}, then one more (split)")
+            if not self._free(world, footprint, path):
+                continue
+            cost = c.speed.path_cost(world, footprint, path)
+            if i not in joined or cost < joined[i][0]:
+                joined[i] = (cost, path, note)
+        for i, (_, path, note) in joined.items():
+            found[i] = (path, f"{note}, then one more (split)")
         return found
 
 
