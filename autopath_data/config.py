@@ -2,18 +2,23 @@
 
 ``build(cls, mapping, field="world")`` turns a nested dict into the dataclass ``cls``:
 unknown keys, wrong types and (through each class's ``__post_init__``) out-of-range values
-raise :class:`ConfigError` naming the dotted field. ``apply_overrides`` applies CLI
-``key=value`` strings (values parsed as TOML literals) to a nested dict.
+raise :class:`ConfigError` naming the dotted field (``check_keys`` and ``coerce`` are its two
+steps, for tables whose keys are not a dataclass's fields, e.g. the registry-made
+``[solver]``). ``apply_overrides`` applies CLI ``key=value`` strings (values parsed as TOML
+literals) to a nested dict.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
 from collections.abc import Iterable, Mapping
 from typing import Any, TypeVar
+
+import numpy as np
 
 from autopath_data.errors import ConfigError
 
@@ -24,7 +29,9 @@ def _type_name(tp: Any) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
-def _coerce(value: Any, tp: Any, field: str) -> Any:
+def coerce(value: Any, tp: Any, field: str) -> Any:
+    """``value`` as type ``tp`` (dataclasses built from tables, numbers, lists, literals);
+    ConfigError(field, ...) when it does not fit."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if tp is Any:
@@ -37,7 +44,7 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
             if arg is type(None):
                 continue
             try:
-                return _coerce(value, arg, field)
+                return coerce(value, arg, field)
             except ConfigError as e:
                 errors.append(str(e))
         raise ConfigError(
@@ -60,12 +67,12 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
             if len(value) != len(args):
                 raise ConfigError(field, f"expected {len(args)} items, got {len(value)}")
             items = [
-                _coerce(v, a, f"{field}[{i}]")
+                coerce(v, a, f"{field}[{i}]")
                 for i, (v, a) in enumerate(zip(value, args, strict=True))
             ]
         else:
             inner = args[0] if args else Any
-            items = [_coerce(v, inner, f"{field}[{i}]") for i, v in enumerate(value)]
+            items = [coerce(v, inner, f"{field}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if origin is dict or tp is dict:
         if not isinstance(value, Mapping):
@@ -82,7 +89,10 @@ def _coerce(value: Any, tp: Any, field: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(field, f"expected a number, got {value!r}")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond float range
+            raise ConfigError(field, f"number out of range, got {_fmt(value)}") from None
     if tp is str:
         if not isinstance(value, str):
             raise ConfigError(field, f"expected a string, got {value!r}")
@@ -94,15 +104,11 @@ def build(cls: type[T], mapping: Mapping[str, Any] | None, field: str = "") -> T
     """Build dataclass ``cls`` from ``mapping``, rejecting unknown keys and wrong types."""
     mapping = dict(mapping or {})
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(mapping) - set(fields))
-    if unknown:
-        key = f"{field}.{unknown[0]}" if field else unknown[0]
-        raise ConfigError(key, f"unknown key (known: {', '.join(sorted(fields))})")
+    check_keys(mapping, [f.name for f in dataclasses.fields(cls) if f.init], field)
     kwargs = {}
     for name, value in mapping.items():
         sub = f"{field}.{name}" if field else name
-        kwargs[name] = _coerce(value, hints[name], sub)
+        kwargs[name] = coerce(value, hints[name], sub)
     try:
         return cls(**kwargs)
     except ConfigError as e:
@@ -111,6 +117,16 @@ def build(cls: type[T], mapping: Mapping[str, Any] | None, field: str = "") -> T
         raise
     except TypeError as e:  # a missing required field
         raise ConfigError(field or cls.__name__, str(e)) from None
+
+
+def check_keys(mapping: Mapping[str, Any], known: Iterable[str], field: str = "") -> None:
+    """ConfigError("<field>.<key>", "unknown key (known: ...)") for the first (sorted) key of
+    ``mapping`` not in ``known``."""
+    known = sorted(set(known))
+    unknown = sorted(set(mapping) - set(known))
+    if unknown:
+        key = f"{field}.{unknown[0]}" if field else unknown[0]
+        raise ConfigError(key, f"unknown key (known: {', '.join(known)})")
 
 
 def to_dict(obj: Any) -> Any:
@@ -159,3 +175,65 @@ def check(cond: bool, field: str, message: str) -> None:
     """Raise ConfigError(field, message) unless ``cond``; for ``__post_init__`` validation."""
     if not cond:
         raise ConfigError(field, message)
+
+
+def _fmt(x: Any) -> str:
+    """A bound or value for a message: integers with ``_`` separators (valid TOML), floats %g."""
+    if isinstance(x, bool):
+        return str(x)
+    if isinstance(x, int):
+        if abs(x) >= 10**30:
+            return f"{'-' if x < 0 else ''}a {len(str(abs(x)))}-digit integer"
+        return f"{x:_}" if abs(x) >= 100_000 else str(x)
+    if isinstance(x, float):
+        if x.is_integer() and abs(x) < 1e15:
+            return _fmt(int(x))
+        return f"{x:g}"
+    return repr(x)
+
+
+def check_range(
+    value: Any,
+    field: str,
+    lo: float,
+    hi: float,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    unit: str = "",
+) -> None:
+    """Raise ``ConfigError(field, "must be in [lo, hi], got X")`` unless ``value`` is a finite
+    number within the range (``lo_open`` / ``hi_open``: that end excluded, shown as ``(`` / ``)``).
+
+    NaN and +-inf are always refused (even with an infinite bound), as are non-numbers and
+    booleans. Use it in ``__post_init__`` for every numeric setting so that no count, size or
+    budget is unbounded (docs/reliability.md, "Bounded inputs").
+    """
+    interval = f"{'(' if lo_open else '['}{_fmt(lo)}, {_fmt(hi)}{')' if hi_open else ']'}"
+    suffix = f" {unit}" if unit else ""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise ConfigError(field, f"must be a number in {interval}{suffix}, got {value!r}")
+    if isinstance(value, np.number):
+        value = value.item()
+    ok = isinstance(value, int) or math.isfinite(value)  # Python ints compare exactly
+    if ok:
+        ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        raise ConfigError(field, f"must be in {interval}{suffix}, got {_fmt(value)}")
+
+
+RangeSpec = tuple  # (lo, hi) closed, or (lo, hi, "(]" | "[)" | "()" | "[]")
+
+
+def check_ranges(obj: Any, ranges: Mapping[str, RangeSpec], unit: str = "") -> None:
+    """:func:`check_range` on each attribute ``name`` of ``obj`` with ``ranges[name]``.
+
+    ``ranges = {"steps": (1, 10**7), "lr": (0, 10, "(]")}``; the optional third item says which
+    ends are open (``(`` / ``)``) or closed (``[`` / ``]``).
+    """
+    for name, spec in ranges.items():
+        lo, hi = spec[0], spec[1]
+        br = spec[2] if len(spec) > 2 else "[]"
+        check_range(
+            getattr(obj, name), name, lo, hi, lo_open=br[0] == "(", hi_open=br[1] == ")", unit=unit
+        )

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopath_data.config import check
+from autopath_data.config import check, check_range, check_ranges
 from autopath_data.errors import WorldError
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -61,6 +61,14 @@ class QueryConfig:
             "max_tries",
             f"must be an integer >= 1, got {self.max_tries}",
         )
+        check_ranges(
+            self,
+            {"component_margin": (0, 10), "min_clearance": (0, 10), "min_distance": (0, 10**4)},
+            unit="m",
+        )
+        if not math.isinf(self.max_distance):  # inf (the default) means no upper limit
+            check_range(self.max_distance, "max_distance", 0, 10**4, lo_open=True, unit="m")
+        check_range(self.max_tries, "max_tries", 1, 10**4)
 
 
 def _name(world: World) -> str:

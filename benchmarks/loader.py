@@ -42,6 +42,8 @@ def decode_rates(store: str, rows: int = 4096) -> None:
     arr = ds.samples["sdf"]
     fast = ChunkRowReader.open(ds.location, "samples/sdf")
     rows = min(rows, len(ds))
+    crc = bool(fast and fast.crc)
+    print(f"sdf chunk reader: {'on' if fast else 'off (zarr)'}; chunk crc32c verified: {crc}")
     for name, fn in (
         ("zarr", lambda: np.asarray(arr[0:rows])),
         ("chunks", lambda: fast.read(0, rows)),

@@ -70,6 +70,21 @@ def test_all_invalid_reported_with_reasons(world: World) -> None:
     assert b.extra["solver_index"][0] == -1 and len(b.paths[0]) == 0
 
 
+def test_statuses_are_str_enum_members(world: World) -> None:
+    import json
+
+    from autopath_data.solvers.base import Status
+
+    starts = np.array([[0.6, 0.6], [2.0, 1.0]])  # the second start is inside the wall
+    goals = np.array([[3.4, 0.6], [3.4, 0.6]])
+    b = SolverChain([_ThroughObstacles()], PathValidator).plan(world, starts, goals, DISC)
+    assert [type(s) for s in b.status] == [Status, Status]
+    assert list(b.status) == [Status.INVALID, Status.UNREACHABLE] == ["invalid", "unreachable"]
+    assert json.dumps(list(b.status)) == '["invalid", "unreachable"]'
+    assert f"{b.status[1]}" == str(b.status[1]) == "unreachable" and OK == "ok"
+    assert (PlanBatch.empty("x", 2).status == "not_run").all()
+
+
 def test_different_components_unreachable() -> None:
     wall = np.array([[2.0, 2.0, 0.2, 4.2, 0.0]])
     w = World(bounds=(0, 0, 4, 4), boxes=wall, resolution=0.05)

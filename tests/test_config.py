@@ -6,7 +6,15 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from autopath_data.config import apply_overrides, build, check, parse_value, to_dict
+from autopath_data.config import (
+    apply_overrides,
+    build,
+    check,
+    check_keys,
+    coerce,
+    parse_value,
+    to_dict,
+)
 from autopath_data.errors import ConfigError
 
 
@@ -65,3 +73,79 @@ def test_overrides_parse_toml_literals_and_do_not_mutate():
     assert parse_value("0.5") == 0.5 and parse_value("true") is True
     with pytest.raises(ConfigError):
         apply_overrides(base, ["missing-equals"])
+
+
+# ------------------------------------------------------------------ bounded inputs
+@pytest.mark.parametrize(
+    "value, message",
+    [
+        (float("nan"), "must be in [1, 1_000_000_000], got nan"),
+        (float("inf"), "got inf"),
+        (-float("inf"), "got -inf"),
+        (10**15, "got 1_000_000_000_000_000"),
+        (10**400, "got a 401-digit integer"),
+        (0, "got 0"),
+        (True, "must be a number"),
+        ("5", "must be a number"),
+    ],
+)
+def test_check_range_refuses_non_finite_and_out_of_range(value, message):
+    from autopath_data.config import check_range
+
+    with pytest.raises(ConfigError) as e:
+        check_range(value, "run.x", 1, 10**9)
+    assert e.value.field == "run.x" and message in str(e.value)
+
+
+def test_check_range_bounds_and_numpy_scalars():
+    import numpy as np
+
+    from autopath_data.config import check_range, check_ranges
+
+    check_range(1, "a", 1, 2)
+    check_range(np.int64(2), "a", 1, 2)
+    check_range(np.float32(1.5), "a", 1, 2)
+    with pytest.raises(ConfigError, match=r"a: must be in \(0, 10\] m, got 0"):
+        check_range(0, "a", 0, 10, lo_open=True, unit="m")
+    with pytest.raises(ConfigError, match=r"must be in \[0, 10\), got 10"):
+        check_range(10, "a", 0, 10, hi_open=True)
+    with pytest.raises(ConfigError, match="must be in"):
+        check_range(float("inf"), "a", 0, float("inf"))  # inf refused even with inf bound
+
+    @dataclass(frozen=True)
+    class C:
+        n: int = 3
+        lr: float = 0.1
+
+        def __post_init__(self) -> None:
+            check_ranges(self, {"n": (1, 10), "lr": (0, 1, "(]")})
+
+    assert build(C, {"n": 10, "lr": 1}) == C(10, 1.0)
+    with pytest.raises(ConfigError) as e:
+        build(C, {"lr": float("nan")}, field="solver")
+    assert e.value.field == "solver.lr"
+    with pytest.raises(ConfigError) as e:
+        build(C, {"n": 11}, field="solver")
+    assert str(e.value) == "solver.n: must be in [1, 10], got 11"
+
+
+def test_float_field_given_a_huge_integer_is_a_config_error():
+    with pytest.raises(ConfigError) as e:
+        build(Inner, {"lr": 10**400}, field="solver")
+    assert e.value.field == "solver.lr" and "out of range" in str(e.value)
+
+
+def test_check_keys_and_coerce_are_builds_two_steps():
+    check_keys({"name": 1, "flag": 2}, ["name", "flag", "inner"], "solver")
+    with pytest.raises(ConfigError) as e:
+        check_keys({"zz": 1, "aa": 2}, ["name", "flag"], "solver")
+    assert str(e.value) == "solver.aa: unknown key (known: flag, name)"
+    with pytest.raises(ConfigError) as e:
+        build(Outer, {"nope": 1}, field="solver")
+    assert str(e.value) == "solver.nope: unknown key (known: chain, flag, inner, name)"
+    assert coerce(["a", "b"], tuple[str, ...], "x") == ("a", "b")
+    assert coerce({"steps": 2}, Inner, "x") == Inner(steps=2)
+    with pytest.raises(ConfigError, match=r"^x\[1\]: expected a string, got 3"):
+        coerce(["a", 3], tuple[str, ...], "x")
+    with pytest.raises(ConfigError, match="^x: expected a table, got 3"):
+        coerce(3, dict[str, int], "x")

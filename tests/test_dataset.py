@@ -274,3 +274,132 @@ def test_corrupted_shard_is_named(tmp_path, store, damage):
     small = path / "paths" / "length" / "c" / "2"
     small.write_bytes(small.read_bytes()[:-7])
     assert any(p.startswith("shard 000002: paths/length") for p in validate_dataset(str(path)))
+
+
+# ------------------------------------------------------- reader integrity (issue 12)
+def _copy_store(store, tmp_path, name="bad.zarr") -> Path:
+    import shutil
+
+    dst = tmp_path / name
+    shutil.copytree(store, dst)
+    return dst
+
+
+def test_read_markers_never_raise_on_garbled_markers(tmp_path, store):
+    from autopath_data.dataset.reader import Location, read_markers
+
+    bad = _copy_store(store, tmp_path)
+    man = bad / "manifest"
+    good = json.loads((man / "shard-000000.json").read_text())
+    (man / "shard-000001.json").write_text(json.dumps({**good, "index": 7000}))  # out of range
+    (man / "shard-000002.json").write_bytes(b"\xff\xfe{not json")
+    (man / "shard-000004.json").write_text(json.dumps({**good, "index": "4"}))  # not an int
+    (man / "shard-000005.json").write_text("[1, 2]")  # not an object
+    (man / "shard-000006.json").write_text(json.dumps({**good, "index": 0}))  # names another
+    (man / f"shard-{10**12:06d}.json").write_text(json.dumps({**good, "index": 10**12}))
+    loc = Location(str(bad))
+    assert sorted(read_markers(loc, "shard", 3)) == [0]
+    assert sorted(read_markers(loc, "shard")) == [0, 10**12]  # listed from disk, any size
+    assert sorted(read_markers(loc, "world", 3)) == [0, 1, 2]
+    ds = open_dataset(bad)
+    assert ds.completed_shards() == [0]
+    np.testing.assert_array_equal(ds[0:128]["rho"], open_dataset(store)[0:128]["rho"])
+    with pytest.raises(DatasetError, match=r"shard\(s\) \[1\]"):
+        ds[130]
+    assert set(ds.select().tolist()) == set(range(128))
+
+
+def test_reader_refuses_unfinalized_store_unless_allow_incomplete(tmp_path):
+    path = str(tmp_path / "run.zarr")
+    w = _create(path)
+    worlds = synthetic_worlds(3)
+    for s in (0, 2):  # killed before shard 1 and before finalize
+        smp, pth = synthetic_shard(w.layout, s)
+        w.write_shard(s, smp, pth, [worlds[s]])
+    with pytest.raises(DatasetError, match=r"not finalized .*2 of 3 shards.*allow_incomplete"):
+        open_dataset(path)
+    ds = open_dataset(path, allow_incomplete=True)
+    assert ds.completed_shards() == [0, 2] and len(ds) == 384
+    np.testing.assert_array_equal(ds[256:384]["action"], synthetic_shard(w.layout, 2)[0]["action"])
+    for bad in (200, slice(100, 140), [5, 130]):
+        with pytest.raises(DatasetError, match=r"shard\(s\) \[1\]"):
+            ds[bad]
+    with pytest.raises(DatasetError, match="path"):
+        ds.path(10)  # paths 8..15 belong to shard 1
+    assert ds.path(17)["points"].shape == (64, 2)
+    with pytest.raises(DatasetError, match="world 1 is not complete"):
+        ds.world(1)
+    assert ds.world(2).family == "synthetic"
+    sel = ds.select()
+    assert sel.tolist() == [*range(128), *range(256, 384)]
+    assert ds.select(world=1).size == 0  # unwritten rows read as world 0 / 1 are never served
+    tr, va = ds.split_by_path(0.5, seed=1)
+    assert sorted([*tr.tolist(), *va.tolist()]) == sel.tolist()
+
+
+def test_reader_names_missing_and_corrupt_shards(tmp_path, store):
+    bad = _copy_store(store, tmp_path)
+    (bad / "samples" / "pose" / "c" / "1" / "0").unlink()
+    ds = open_dataset(bad)
+    with pytest.raises(DatasetError, match=r"samples/pose: shard 1 is marked complete but its "):
+        ds[130]
+    assert ds[:128]["pose"].shape == (128, 3)
+    f = bad / "paths" / "length" / "c" / "2"
+    raw = bytearray(f.read_bytes())
+    raw[len(raw) // 3] ^= 0x10  # inside the chunk (the index is the last 20 bytes)
+    f.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match=r"paths/length: shard 2: unreadable .*checksum"):
+        ds.path(17)
+    with pytest.raises(DatasetError, match=r"samples/pose: shard 1"):
+        ds.get(slice(0, 384), fields=("pose",))
+    g = bad / "samples" / "rho" / "c" / "2"
+    raw = bytearray(g.read_bytes())
+    raw[len(raw) // 3] ^= 0x10
+    g.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match=r"samples/rho: shard 2: unreadable"):
+        ds.get(slice(0, 384), fields=("rho",))  # a read over several shards names the bad one
+    (bad / "manifest" / "world-000001.json").unlink()
+    with pytest.raises(DatasetError, match="world 1 is not complete"):
+        ds.world(1)
+
+
+def test_reader_checks_index_ranges_and_finite_values(tmp_path, store):
+    bad = _copy_store(store, tmp_path)
+    pose = zarr.open_array(str(bad / "samples/pose"), mode="r+")
+    v = np.asarray(pose[128:256])
+    v[3, 2] = np.nan
+    pose[128:256] = v
+    widx = zarr.open_array(str(bad / "paths/world_index"), mode="r+")
+    widx[16:24] = np.full(8, 99, np.int32)
+    pidx = zarr.open_array(str(bad / "samples/path_index"), mode="r+")
+    pidx[0:128] = np.full(128, -5, np.int64)
+    ds = open_dataset(bad)
+    with pytest.raises(DatasetError, match=r"samples/pose: .*1 NaN/Inf values"):
+        ds[131]
+    with pytest.raises(DatasetError, match=r"paths/world_index: shard 2: indices in \[99, 99\]"):
+        ds.path(20)
+    with pytest.raises(DatasetError, match=r"samples/path_index: shard 0: .*outside \[0, 24\)"):
+        ds.select(path=3)
+    assert ds[300]["rho"].shape == ()
+
+
+def test_reader_sizes_from_arrays_not_metadata_counts(tmp_path, store):
+    bad = _copy_store(store, tmp_path)
+    z = bad / "zarr.json"
+    meta = json.loads(z.read_text())
+    for key, val in (("n_shards", 10**12), ("paths_per_shard", 10**12), ("n_worlds", 10**12)):
+        m = json.loads(json.dumps(meta))
+        m["attributes"]["autopath"]["layout"][key] = val
+        z.write_text(json.dumps(m))
+        with pytest.raises(DatasetError, match=key):
+            open_dataset(bad)
+    # an unfinished store (no world tables) claiming 10^12 worlds: a bound, never a size
+    p = tmp_path / "huge.zarr"
+    write_synthetic_dataset(p, n_shards=2, samples_per_shard=16, paths_per_shard=4, finalize=False)
+    z = p / "zarr.json"
+    m = json.loads(z.read_text())
+    m["attributes"]["autopath"]["layout"]["n_worlds"] = 10**12
+    z.write_text(json.dumps(m))
+    ds = open_dataset(p, allow_incomplete=True)
+    assert ds.completed_shards() == [0, 1] and len(ds.select()) == 32
+    assert ds.world(1).family == "synthetic"

@@ -100,6 +100,44 @@ def test_registry_descriptions_and_configs():
     assert {"random_dense", "rects", "cellular", "rooms", "barn", "rosmap"} <= set(FAMILIES)
     for fam in FAMILIES.values():
         assert fam.description and callable(fam.builder)
+    assert list(FAMILIES)[:6] == ["random_dense", "rects", "cellular", "rooms", "barn", "rosmap"]
+    # procedural families know their bounds before building (the grid is bounded first)
+    assert all(FAMILIES[f].bounds is not None for f in PROCEDURAL)
+    assert FAMILIES["barn"].bounds is None and FAMILIES["rosmap"].bounds is None
+
+
+def test_register_family_decorator_and_typed_params():
+    from dataclasses import dataclass
+
+    from autopath_data.worlds.families import register_family, unregister_family
+
+    @dataclass(frozen=True)
+    class EmptyConfig:
+        size: float = 3.0
+
+    @register_family(
+        "empty_test", EmptyConfig, description="nothing", bounds=lambda c: (0, 0, 3, 3)
+    )
+    def build_empty(cfg, seed, resolution):
+        return World((0.0, 0.0, cfg.size, cfg.size), resolution=resolution)
+
+    try:
+        assert FAMILIES["empty_test"].builder is build_empty
+        cfg = FAMILIES["empty_test"].parse({"size": 3})
+        assert cfg == EmptyConfig(3.0) and FAMILIES["empty_test"].parse(cfg) is cfg
+        w = make_world("empty_test", cfg, 4, resolution=0.1)  # a typed config is taken as is
+        assert (w.family, w.seed, w.params) == ("empty_test", 4, {"size": 3.0})
+        assert make_world("empty_test", {"size": 3.0}, 4, resolution=0.1).content_hash == (
+            w.content_hash
+        )
+        with pytest.raises(ConfigError) as e:
+            make_world("empty_test", {"sides": 3}, 0)
+        assert e.value.field == "world.params.sides"
+        with pytest.raises(ValueError, match="already registered"):
+            register_family("empty_test", EmptyConfig, build_empty)
+    finally:
+        unregister_family("empty_test")
+    assert "empty_test" not in FAMILIES
 
 
 # ---------------------------------------------------------------------------- errors
@@ -316,3 +354,48 @@ def test_barn_reference_path_formula_and_constants():
         make_world("barn", {}, 0), np.array([barn.BARN_START[:2], barn.BARN_GOAL]), lab
     )
     assert s == g != 0
+
+
+# ------------------------------------------------------------------ bounded inputs
+@pytest.mark.parametrize(
+    ("family", "params", "field", "needle"),
+    [
+        ("random_dense", {"size": float("inf")}, "world.params.size", "must be > 0 m"),
+        ("random_dense", {"size": 1e6}, "world.params.size", "(0, 1000] m"),
+        ("random_dense", {"max_obstacles": 10**9}, "world.params.max_obstacles", "10^6"),
+        ("random_dense", {"radius_max": float("inf")}, "world.params.radius_max", "(0, 100]"),
+        ("random_dense", {"density": float("nan")}, "world.params.density", "[0, 0.6]"),
+        ("random_dense", {"max_tries": 10**9}, "world.params.max_tries", "[1, 10000]"),
+        ("rects", {"n": 10**6}, "world.params.n", "[0, 500]"),
+        ("rects", {"max_tries": 10**12}, "world.params.max_tries", "[1, 1_000_000]"),
+        ("rects", {"min_gap": float("inf")}, "world.params.min_gap", "[0, 10] m"),
+        ("cellular", {"cell": 1e-7}, "world.params.cell", "connectivity raster"),
+        ("cellular", {"smooth_max": 10**9}, "world.params.smooth_max", "[0, 100]"),
+        ("rooms", {"rows": 10**4}, "world.params.rows", "[1, 100]"),
+        ("rooms", {"wall_thickness": float("inf")}, "world.params.wall_thickness", "must be"),
+    ],
+)
+def test_family_params_are_bounded(family, params, field, needle):
+    needle = needle.replace("10^6", "1_000_000")
+    with pytest.raises(ConfigError) as e:
+        make_world(family, params, 0)
+    assert e.value.field == field, str(e.value)
+    assert needle in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("res", [float("inf"), float("nan"), 1e-9, 1e6])
+def test_make_world_resolution_bounded(res):
+    with pytest.raises(ConfigError) as e:
+        make_world("rects", {}, 0, resolution=res)
+    assert e.value.field == "resolution"
+
+
+def test_make_world_grid_bounded_before_building():
+    import time
+
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match="exceeds 100_000_000 nodes") as e:
+        make_world("random_dense", {"size": 1000.0}, 0, resolution=0.04)
+    assert e.value.field == "resolution" and time.perf_counter() - t0 < 0.5
+    with pytest.raises(WorldError, match="exceeds"):
+        World((0.0, 0.0, 1e5, 1e5), resolution=1.0)

@@ -122,10 +122,25 @@ def test_path_metrics_match_reference(points) -> None:
     sm = SpeedModel()
     cost, length, clear = path_metrics(w, DISC, sm, [p], spacing=0.005)
     assert length[0] == pytest.approx(path_length(p), abs=1e-9)
-    if length[0] > 0.05:
-        assert cost[0] == pytest.approx(sm.path_cost(w, DISC, p, spacing=0.005), rel=0.01)
-    dense = np.concatenate([np.linspace(a, b, 200) for a, b in zip(p[:-1], p[1:], strict=True)])
-    assert clear[0] <= DISC.clearance(w, dense, exact=False).min() + 1e-3  # bilinear grid
+    # The cost against the trapezoid rule of 1 / S on 20 000 samples per segment (independent
+    # of the midpoint pieces); SpeedModel.path_cost is the same integrator, one path at a time.
+    ref_cost = 0.0
+    for a, b in zip(p[:-1], p[1:], strict=True):
+        slow = 1.0 / sm.speed(w, DISC, np.linspace(a, b, 20_000))
+        ref_cost += np.linalg.norm(b - a) / 19_999 * (slow.sum() - 0.5 * (slow[0] + slow[-1]))
+    assert cost[0] == pytest.approx(ref_cost, rel=2e-3, abs=1e-9)
+    assert sm.path_cost(w, DISC, p, spacing=0.005) == cost[0]
+    uniform = SpeedModel(v_max=2.0, uniform=True)
+    assert uniform.path_cost(w, DISC, p) == pytest.approx(path_length(p) / 2.0, rel=1e-12)
+    # Both are samples of one function f (the disc's clearance on the bilinear SDF grid) along
+    # the path. f is sqrt(2)-Lipschitz (each grid difference is <= one cell), so a sampling at
+    # spacing h finds the true minimum m* to within sqrt(2) h / 2, from above:
+    #   m* <= clear <= m* + sqrt(2) * 0.005 / 2,  m* <= ref <= m* + sqrt(2) * h_ref / 2.
+    dense = np.concatenate([np.linspace(a, b, 20_000) for a, b in zip(p[:-1], p[1:], strict=True)])
+    h_ref = max(np.linalg.norm(b - a) for a, b in zip(p[:-1], p[1:], strict=True)) / 19_999
+    ref = DISC.clearance(w, dense, exact=False).min()
+    lip = np.sqrt(2.0)
+    assert ref - lip * h_ref / 2 - 1e-9 <= clear[0] <= ref + lip * 0.005 / 2 + 1e-9
 
 
 def test_barn_uniform_no_longer_than_reference() -> None:

@@ -40,7 +40,7 @@ def test_validate_exit_codes(store, tmp_path, capsys):
     assert out["ok"] is False and out["problems"] == [
         "shard 000001: incomplete (no manifest marker)"
     ]
-    assert main(["validate", str(tmp_path)]) == 1
+    assert main(["validate", str(tmp_path)]) == 2  # not a store: cannot be checked
 
 
 def test_stats_and_show_pngs(store, tmp_path):
@@ -62,3 +62,165 @@ def test_show_bad_index_and_export(store, tmp_path, capsys):
     assert main(["export", store, "--format", "hdf5", "--out", str(out)]) == 0
     assert out.stat().st_size > 0
     assert main(["export", store, "--format", "parquet", "--out", str(out)]) == 2
+
+
+# ------------------------------------------------------------------ sized from disk, one line
+def _tamper(store, tmp_path, name, **changes):
+    """A copy of ``store`` whose root metadata (zarr.json attributes) got ``changes``:
+    ``layout__n_shards=...`` sets layout.n_shards, ``finalized=...`` a top-level key."""
+    path = tmp_path / name
+    shutil.copytree(store, path)
+    meta = json.loads((path / "zarr.json").read_text())
+    attrs = meta["attributes"]["autopath"]
+    for key, value in changes.items():
+        node, *rest = key.split("__")
+        if rest:
+            attrs[node][rest[0]] = value
+        else:
+            attrs[node] = value
+    (path / "zarr.json").write_text(json.dumps(meta))
+    return str(path)
+
+
+def _one_line_error(capsys, needle: str) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("autopath-data") and "error:" in err[0] and needle in err[0], err
+    return err[0]
+
+
+def _run_bounded(argv):
+    """main(argv) with its time (s) and peak traced memory (MB, numpy included)."""
+    import time
+    import tracemalloc
+
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    rc = main(argv)
+    dt = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    return rc, dt, peak
+
+
+@pytest.mark.parametrize("cmd", ["info", "validate"])
+def test_huge_shard_count_is_refused_at_once(store, tmp_path, capsys, cmd):
+    huge = _tamper(store, tmp_path, "huge.zarr", layout__n_shards=10**12, counts__shards=10**12)
+    rc, dt, peak = _run_bounded([cmd, huge])
+    assert rc == 2 and dt < 1.0 and peak < 200, (rc, dt, peak)
+    _one_line_error(capsys, "layout.n_shards must be in [1, 1_000_000_000]")
+    # within the range, the metadata still has to match the arrays on disk
+    big = _tamper(
+        store, tmp_path, "big.zarr",
+        layout__n_shards=10**8, counts__shards=10**8,
+        counts__samples=10**8 * 64, counts__paths=10**8 * 4,
+    )  # fmt: skip
+    rc, dt, peak = _run_bounded([cmd, big])
+    assert rc == 2 and dt < 1.0 and peak < 200, (rc, dt, peak)
+    _one_line_error(capsys, "the array on disk has 128")
+    bad_counts = _tamper(store, tmp_path, "counts.zarr", counts__samples=10**15)
+    assert main([cmd, bad_counts]) == 2
+    _one_line_error(capsys, "counts.samples")
+
+
+def _unfinished(tmp_path, name="unfin.zarr"):
+    p = str(tmp_path / name)
+    write_synthetic_dataset(p, n_shards=3, samples_per_shard=16, paths_per_shard=4, finalize=False)
+    return p
+
+
+def test_validate_refuses_a_store_that_never_finalized(tmp_path, capsys):
+    p = _unfinished(tmp_path)
+    assert main(["validate", p]) == 2
+    _one_line_error(capsys, "not finalized")
+    assert main(["validate", p, "--allow-incomplete"]) == 0
+    out = capsys.readouterr().out
+    assert "validated the 3 complete of 3 shards only" in out and out.strip().endswith(": OK")
+    assert main(["validate", p, "--allow-incomplete", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ok"] and rep["partial"] and rep["finalized"] is False
+    # the library reports it as a problem too
+    from autopath_data.inspect.dataset_cmd import validate_dataset
+
+    assert any("not finalized" in q for q in validate_dataset(p))
+    assert validate_dataset(p, allow_incomplete=True) == []
+    assert main(["info", p]) == 0 and "finalized: False" in capsys.readouterr().out
+
+
+def test_garbled_and_foreign_markers_are_reported_not_fatal(tmp_path, capsys):
+    p = str(tmp_path / "mixed.zarr")
+    write_synthetic_dataset(p, n_shards=4, samples_per_shard=16, paths_per_shard=4, finalize=False)
+    root_file = tmp_path / "mixed.zarr" / "zarr.json"
+    root = json.loads(root_file.read_text())
+    root["attributes"]["autopath"]["run_id"] = "run-a"
+    root_file.write_text(json.dumps(root))
+    man = tmp_path / "mixed.zarr" / "manifest"
+    (man / "shard-000000.json").write_bytes(b"\x00\xff\xfe not json")
+    (man / "shard-000001.json").write_text("[1, 2, 3]")
+    for i, rid in ((2, "another-run"), (3, None)):  # another run's; an old marker without one
+        m = json.loads((man / f"shard-{i:06d}.json").read_text())
+        m.pop("run_id", None)
+        if rid:
+            m["run_id"] = rid
+        (man / f"shard-{i:06d}.json").write_text(json.dumps(m))
+    for w in range(4):  # world markers of the same (old-style) run
+        m = json.loads((man / f"world-{w:06d}.json").read_text())
+        m.pop("run_id", None)
+        (man / f"world-{w:06d}.json").write_text(json.dumps(m))
+    assert main(["validate", p, "--allow-incomplete"]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("shard 000000: garbled manifest marker manifest/shard-000000.json")
+    assert out[1].startswith("shard 000001: garbled manifest marker")
+    assert (
+        out[2]
+        == "shard 000002 was written by another run (run_id another-run, this store's run_id run-a)"
+    )
+    assert out[3].endswith(
+        "validated the 1 complete of 4 shards only (--allow-incomplete; finalized: False)"
+    )
+    assert len(out) == 4  # shard 3 (no run_id: an older writer) is complete and valid
+    assert main(["info", p]) == 0
+    info = capsys.readouterr().out
+    assert "shards 1/4 complete" in info and "garbled" in info
+    assert main(["validate", p]) == 2  # not finalized
+    _one_line_error(capsys, "not finalized")
+
+
+def test_many_missing_shards_are_summarised(store, tmp_path, capsys):
+    from autopath_data.inspect.dataset_cmd import _report_missing
+
+    lines = _report_missing("shard", {0, 1}, 10**9, "incomplete (no manifest marker)")
+    assert lines == [
+        "shards: 999_999_998 of 1_000_000_000 incomplete (no manifest marker): 000002, 000003, "
+        "000004, 000005, 000006, 000007, 000008, 000009, 000010, 000011, ..."
+    ]
+    assert _report_missing("world", {1}, 3, "missing") == [
+        "world 000000: missing",
+        "world 000002: missing",
+    ]
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (
+            ["show", "STORE", "--index", "1", "--out", "TMP/missing_dir/x.png"],
+            "missing_dir does not exist",
+        ),
+        (["show", "STORE", "--index", "1", "--out", "TMP"], "is a directory"),
+        (["stats", "STORE", "--out", "TMP/nope/s.png"], "does not exist"),
+        (["export", "STORE", "--out", "TMP/nope/x.h5"], "does not exist"),
+        (["info", "TMP/no_such_store"], "no_such_store: no such file or directory"),
+        (["validate", "TMP/no_such_store"], "no such file or directory"),
+        (["info", "TMP/afile"], "not a dataset store"),
+        (["validate", "STORE", "--sample", "1000000000000"], "--sample: must be in"),
+        (["show", "STORE", "--index", "x", "--out", "TMP/x.png"], "invalid int value"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_paths_and_arguments_exit_2_one_line(store, tmp_path, capsys, argv, needle):
+    (tmp_path / "afile").write_text("x")
+    argv = [a.replace("STORE", store).replace("TMP", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    _one_line_error(capsys, needle)
+    assert not (tmp_path / "missing_dir").exists()

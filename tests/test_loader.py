@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -98,6 +99,7 @@ def test_chunk_reader_equals_zarr_decode(store):
     ref = _zarr_sdf(store)
     r = ChunkRowReader.open(Location(store), "samples/sdf")
     assert r is not None and r.delta and r.zstd and r.chunk_rows == 32 and r.chunks_per_shard == 3
+    assert r.crc and r.strict  # this writer appends crc32c to every chunk
     for a, b in [(0, 384), (0, 96), (5, 7), (31, 33), (90, 200), (383, 384), (380, 999)]:
         np.testing.assert_array_equal(r.read(a, b), ref[a:b])
     rows = np.array([300, 5, 5, 95, 96, 0, 383, 200])
@@ -121,8 +123,10 @@ def test_chunk_reader_other_layouts_and_faults(tmp_path, store):
     np.testing.assert_array_equal(r.read(3, 120), _zarr_sdf(plain)[3:120])
     broken = str(tmp_path / "broken.zarr")
     shutil.copytree(store, broken)
-    Path(broken, "samples/sdf/c/1/0/0").unlink()  # a shard never written reads as fill value
-    r = ChunkRowReader.open(Location(broken), "samples/sdf")
+    Path(broken, "samples/sdf/c/1/0/0").unlink()
+    with pytest.raises(DatasetError, match=r"samples/sdf, shard 1\): shard file missing"):
+        ChunkRowReader.open(Location(broken), "samples/sdf").read(90, 200)
+    r = ChunkRowReader.open(Location(broken), "samples/sdf", strict=False)  # zarr's semantics
     np.testing.assert_array_equal(r.read(90, 200), _zarr_sdf(broken)[90:200])
     assert not r.read(96, 192).any()
     f = Path(broken, "samples/sdf/c/2/0/0")
@@ -188,3 +192,236 @@ def test_chunk_reader_over_fsspec_url(store):
         np.testing.assert_array_equal(r.read(40, 230), _zarr_sdf(store)[40:230])
     finally:
         fs.rm("/ld-fast.zarr", recursive=True)
+
+
+# ------------------------------------------------------------------ integrity (issue 12)
+def _copy(store, tmp_path, name="bad.zarr") -> str:
+    dst = str(tmp_path / name)
+    shutil.copytree(store, dst)
+    return dst
+
+
+def _chunk_span(shard_file: Path, chunks_per_shard: int, j: int) -> tuple[int, int]:
+    """(offset, nbytes) of chunk j, from the shard index at the end of the shard file."""
+    raw = shard_file.read_bytes()
+    idx = np.frombuffer(raw[-(16 * chunks_per_shard + 4) : -4], "<u8").reshape(-1, 2)
+    return int(idx[j, 0]), int(idx[j, 1])
+
+
+def _flip(f: Path, offset: int) -> None:
+    raw = bytearray(f.read_bytes())
+    raw[offset] ^= 0x01
+    f.write_bytes(bytes(raw))
+
+
+def _loader_indices(source, workers=0, **kw) -> list[int]:
+    it = AutoPathIterableDataset(source, batch_size=32, seed=0, buffer_size=64, **kw)
+    return sorted(torch.cat([b["index"] for b in AutoPathLoader(it, num_workers=workers)]).tolist())
+
+
+@pytest.mark.parametrize("array,key", [("samples/sdf", "c/1/0/0"), ("samples/action", "c/1/0")])
+def test_deleted_shard_file_raises(tmp_path, store, array, key):
+    bad = _copy(store, tmp_path)
+    Path(bad, array, key).unlink()
+    pat = rf"{array}: shard 1 is marked complete but its file {array}/{key} is missing"
+    with pytest.raises(DatasetError, match=pat):
+        _loader_indices(bad, workers=2)  # raised in a worker, re-raised in the loop
+    with pytest.raises(DatasetError, match=pat):
+        list(AutoPathIterableDataset(bad, batch_size=32, fast_decode=False))
+    with pytest.raises(DatasetError, match=pat):
+        AutoPathTorchDataset(bad, batched=True).__getitems__([5, 100])
+    with pytest.raises(DatasetError, match=pat):
+        AutoPathTorchDataset(bad, batched=True, fast_decode=False).__getitems__([100])
+    b = AutoPathTorchDataset(bad, batched=True).__getitems__([5, 200, 300])  # others still read
+    assert b["index"].tolist() == [5, 200, 300]
+
+
+def test_flipped_byte_inside_a_chunk_raises(tmp_path, store):
+    bad = _copy(store, tmp_path)
+    f = Path(bad, "samples/sdf/c/2/0/0")
+    off, nb = _chunk_span(f, 3, 1)  # chunk 1 of shard 2: rows 224..255
+    _flip(f, off + nb // 2)
+    fast = ChunkRowReader.open(Location(bad), "samples/sdf")
+    np.testing.assert_array_equal(fast.read(192, 224), _zarr_sdf(store)[192:224])  # chunk 0 ok
+    with pytest.raises(DatasetError, match=r"samples/sdf, shard 2\) chunk 1: chunk checksum"):
+        fast.read(224, 256)
+    pat = r"samples/sdf.*shard 2"
+    with pytest.raises(DatasetError, match=pat):
+        _loader_indices(bad)
+    with pytest.raises(DatasetError, match=pat):
+        _loader_indices(bad, fast_decode=False)  # zarr verifies the crc32c codec too
+    with pytest.raises(DatasetError, match=pat):
+        AutoPathTorchDataset(bad, batched=True, fast_decode=False).__getitems__([230])
+    # a float array (blosc, zarr path) and the shard index itself
+    g = Path(bad, "samples/rho/c/3")
+    off, nb = _chunk_span(g, 1, 0)
+    _flip(g, off + nb // 2)
+    with pytest.raises(DatasetError, match=r"samples/rho: shard 3: unreadable"):
+        AutoPathTorchDataset(bad, batched=True).__getitems__([300])
+    h = Path(bad, "samples/sdf/c/0/0/0")
+    _flip(h, h.stat().st_size - 10)
+    with pytest.raises(DatasetError, match="shard index checksum mismatch"):
+        ChunkRowReader.open(Location(bad), "samples/sdf").read(0, 8)
+    with pytest.raises(DatasetError, match=r"samples/sdf: shard 0: unreadable"):
+        AutoPathTorchDataset(bad, batched=True, fast_decode=False).__getitems__([3])
+
+
+def test_empty_shard_index_entry_raises_in_fast_reader(tmp_path, store):
+    from autopath_data.dataset.chunks import _crc32c
+
+    bad = _copy(store, tmp_path)
+    f = Path(bad, "samples/sdf/c/1/0/0")
+    raw = bytearray(f.read_bytes())
+    n = 16 * 3 + 4
+    idx = np.frombuffer(bytes(raw[-n:-4]), "<u8").reshape(-1, 2).copy()
+    idx[2] = 2**64 - 1  # chunk 2 "never written", with a valid index checksum
+    body = idx.astype("<u8").tobytes()
+    raw[-n:] = body + _crc32c(body).to_bytes(4, "little")
+    f.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="chunk 2 missing from the shard index"):
+        ChunkRowReader.open(Location(bad), "samples/sdf").read(96, 192)
+    # the loader asks the marker's SHA-256 whether the chunk was all fill: it was not
+    with pytest.raises(DatasetError, match="chunk 2 missing"):
+        AutoPathTorchDataset(bad, batched=True).__getitems__([170])
+
+
+def _unfinished(tmp_path) -> str:
+    """A run killed before finalize: shards 0 and 2 written and marked, shard 1 never."""
+    from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard
+    from autopath_data.dataset.writer import synthetic_worlds
+
+    p = str(tmp_path / "run.zarr")
+    lay = DatasetLayout(
+        n_shards=3, samples_per_shard=64, paths_per_shard=4, worlds_per_shard=1,
+        chunk_bytes=32 * 11025,
+    )  # fmt: skip
+    w = DatasetWriter.create(p, lay, {"solvers": ["fmm", "neural", "ompl"]})
+    worlds = synthetic_worlds(3)
+    for s in (0, 2):
+        smp, pth = synthetic_shard(lay, s)
+        w.write_shard(s, smp, pth, [worlds[s]])
+    return p
+
+
+def test_unfinalized_store_refused_unless_allow_incomplete(tmp_path):
+    p = _unfinished(tmp_path)
+    for make in (
+        open_dataset,
+        AutoPathTorchDataset,
+        lambda s: AutoPathLoader(AutoPathIterableDataset(s, batch_size=8)),
+    ):
+        with pytest.raises(DatasetError, match="not finalized.*allow_incomplete=True"):
+            make(p)
+    done = list(range(0, 64)) + list(range(128, 192))
+    assert _loader_indices(p, allow_incomplete=True) == done
+    assert _loader_indices(p, allow_incomplete=True, fast_decode=False) == done
+    td = AutoPathTorchDataset(p, allow_incomplete=True, batched=True)
+    assert len(td) == 128
+    got = torch.cat([b["index"] for b in DataLoader(td, batch_size=50, collate_fn=lambda b: b)])
+    assert sorted(got.tolist()) == done
+    for make in (AutoPathTorchDataset, AutoPathIterableDataset):
+        with pytest.raises(DatasetError, match=r"shard\(s\) \[1\]"):
+            make(p, indices=[3, 70], allow_incomplete=True)
+    ds = open_dataset(p, allow_incomplete=True)
+    tr, va = ds.split_by_world(0.5, seed=0)
+    assert sorted([*tr.tolist(), *va.tolist()]) == done
+    assert len(AutoPathTorchDataset(va)) == 64  # the selection passes allow_incomplete on
+
+
+def test_garbled_marker_means_shard_not_complete(tmp_path, store):
+    bad = _copy(store, tmp_path)
+    m = Path(bad, "manifest/shard-000001.json")
+    d = json.loads(m.read_text())
+    m.write_text(json.dumps({**d, "index": 7000}))
+    Path(bad, "manifest/shard-000003.json").write_bytes(b'{"index": 3, "sha2')  # truncated
+    it = AutoPathIterableDataset(bad, batch_size=32)
+    assert it.shards == [0, 2] and len(it) == 192
+    assert _loader_indices(bad) == list(range(0, 96)) + list(range(192, 288))
+    td = AutoPathTorchDataset(bad)
+    assert len(td) == 192 and int(td[96]["index"]) == 192
+    with pytest.raises(DatasetError, match=r"shard\(s\) \[1\]"):
+        AutoPathTorchDataset(bad, indices=[100])
+
+
+@pytest.mark.parametrize(
+    "field,value,pat",
+    [
+        ("path_index", 10**6, r"samples/path_index: shard 1: indices in \[\d+, 1000000\]"),
+        ("world_index", -1, r"samples/world_index: shard 1: indices in \[-1, \d+\], outside"),
+        ("rho", np.nan, r"samples/rho: shard 1: 1 NaN/Inf values"),
+        ("action", np.inf, r"samples/action: shard 1: 1 NaN/Inf values"),
+        ("prev_action", 3.0, r"samples/prev_action: shard 1: values in .* outside \[-1, 1\]"),
+    ],
+)
+def test_bad_small_fields_raise_when_read(tmp_path, store, field, value, pat):
+    bad = _copy(store, tmp_path)
+    a = zarr.open_array(f"{bad}/samples/{field}", mode="r+")
+    v = np.asarray(a[96:192])
+    v.reshape(len(v), -1)[7, 0] = value
+    a[96:192] = v  # a real write through zarr: the chunk checksum is valid
+    with pytest.raises(DatasetError, match=pat):
+        AutoPathTorchDataset(bad, batched=True).__getitems__([100])
+    with pytest.raises(DatasetError, match=pat):
+        _loader_indices(bad)
+    AutoPathTorchDataset(bad, batched=True).__getitems__([5, 300])  # other shards are fine
+
+
+@pytest.mark.parametrize("key", ["n_shards", "samples_per_shard", "n_worlds"])
+def test_absurd_layout_counts_are_refused(tmp_path, store, key):
+    bad = _copy(store, tmp_path)
+    z = Path(bad, "zarr.json")
+    meta = json.loads(z.read_text())
+    meta["attributes"]["autopath"]["layout"][key] = 10**12
+    z.write_text(json.dumps(meta))
+    for make in (
+        open_dataset,
+        AutoPathTorchDataset,
+        lambda s: AutoPathIterableDataset(s, batch_size=8),
+    ):
+        with pytest.raises(DatasetError, match=key):  # refused, nothing sized from the count
+            make(bad)
+
+
+def _write_stage1(path, checksum=True, monkeypatch=None) -> str:
+    """A Stage I store (prev_action all zeros) written by the real writer."""
+    from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard
+    from autopath_data.dataset import writer as wmod
+
+    if not checksum:  # an older store: no crc32c codec
+        orig = wmod.make_compressors
+        monkeypatch.setattr(wmod, "make_compressors", lambda spec, checksum=True: orig(spec, False))
+    lay = DatasetLayout(
+        n_shards=2, samples_per_shard=64, paths_per_shard=4, worlds_per_shard=1,
+        chunk_bytes=32 * 11025,
+    )  # fmt: skip
+    w = DatasetWriter.create(path, lay, {"solvers": ["fmm"]})
+    worlds = wmod.synthetic_worlds(2)
+    for s in range(2):
+        smp, pth = synthetic_shard(lay, s)
+        smp["prev_action"][:] = 0
+        w.write_shard(s, smp, pth, [worlds[s]])
+    w.finalize()
+    return str(path)
+
+
+@pytest.mark.parametrize("checksum", [True, False])
+def test_stage1_zero_prev_action_and_old_stores_read(tmp_path, monkeypatch, checksum):
+    p = _write_stage1(tmp_path / "s1.zarr", checksum, monkeypatch)
+    monkeypatch.undo()
+    r = ChunkRowReader.open(Location(p), "samples/sdf")
+    assert r is not None and r.crc == checksum
+    np.testing.assert_array_equal(r.read(0, 128), _zarr_sdf(p)[:])
+    td = AutoPathTorchDataset(p, batched=True, stage1_zero_prev_action=False)
+    b = td.__getitems__(list(range(128)))
+    assert not b["prev_action"].any()  # all-fill chunks: written, or proven fill by the marker
+    assert _loader_indices(p) == list(range(128))
+    Path(p, "samples/sdf/c/1/0/0").unlink()  # without checksums, absence is still caught
+    with pytest.raises(DatasetError, match=r"samples/sdf: shard 1 is marked complete"):
+        _loader_indices(p)
+
+
+def test_writer_writes_every_chunk(tmp_path):
+    p = _write_stage1(tmp_path / "s1.zarr")
+    assert Path(p, "samples/prev_action/c/0/0").exists()
+    r = ChunkRowReader.open(Location(p), "samples/sdf")
+    assert (r.shard_index(0)[:, 0] != 2**64 - 1).all()

@@ -162,8 +162,13 @@ def test_sigkill_then_resume_matches(reference, tiny, tmp_path, capsys):
     args = ["run", str(tiny), "--paths", str(N), "--out", str(out), "--no-progress"]
     assert main(args) == 2
     assert "--resume" in capsys.readouterr().err
-    assert main([*args, "--resume"]) == 0
+    # kill -9 left the lease behind: it is reported stale and broken only when asked.
+    assert main([*args, "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "stale" in err and "no longer runs" in err and "--break-lease" in err
+    assert main([*args, "--resume", "--break-lease"]) == 0
     assert f"skipped {len(done)}" in capsys.readouterr().out
+    assert not (out / "autopath.lock").exists()
     assert_same_arrays(reference, out)
 
 
@@ -351,8 +356,7 @@ def test_every_stored_polyline_is_collision_free(reference):
 @settings(max_examples=60, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), n=st.integers(3, 40), count=st.integers(2, 20))
 def test_chord_deviation_bounds_the_resampled_polyline(seed, n, count):
-    from autopath_data.pipeline.unit import chord_deviation
-    from autopath_data.solvers.base import resample_by_count
+    from autopath_data.geometry import chord_deviation, resample_by_count
 
     rng = np.random.default_rng(seed)
     path = np.cumsum(rng.normal(size=(n, 2)), axis=0)
@@ -388,3 +392,192 @@ def test_a_corner_cutting_resampling_is_caught():
         row = {"path": path, "points": pts, "start": path[0], "goal": path[-1]}
         row["min_clearance"] = chk.min_clearance
         assert _stored_points_valid(validator, row) is expected, count
+
+
+# ------------------------------------------------------------ ownership, one writer, signals
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "autopath_data.pipeline.cli", "run", *args]
+
+
+def _wait_for(pred, proc: subprocess.Popen | None = None, timeout: float = 120.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if pred():
+            return
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"process ended early with {proc.returncode}")
+        time.sleep(0.01)
+    raise AssertionError("timed out")
+
+
+def _children(pid: int) -> set[int]:
+    """Direct children of ``pid`` (Linux /proc)."""
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _markers(out: Path) -> list[str]:
+    m = out / "manifest"
+    return sorted(os.listdir(m)) if m.is_dir() else []
+
+
+@pytest.mark.parametrize("scheme", ["local://", "memory://"])
+def test_url_outputs_never_touch_what_is_not_ours(tiny, tmp_path, capsys, scheme):
+    import fsspec
+
+    if scheme == "local://":
+        root = tmp_path / "u"
+        (root / "docs").mkdir(parents=True)
+        (root / "notes.txt").write_text("thesis")
+        url = f"local://{root}"
+    else:
+        fs = fsspec.filesystem("memory")
+        fs.pipe("/user-files/notes.txt", b"thesis")
+        url = "memory://user-files"
+    base = ["run", str(tiny), "--paths", "12", "--out", url, "--no-progress", "--workers", "1"]
+    for extra in ([], ["--overwrite"], ["--resume"]):
+        assert main([*base, *extra]) == 2, extra
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "not an AutoPath dataset" in err[0], err
+    if scheme == "local://":
+        assert (root / "notes.txt").read_text() == "thesis" and (root / "docs").is_dir()
+        assert sorted(os.listdir(root)) == ["docs", "notes.txt"]
+    else:
+        assert fs.cat("/user-files/notes.txt") == b"thesis"
+        assert fs.ls("/user-files", detail=False) == ["/user-files/notes.txt"]
+
+
+def test_output_that_is_a_file_is_refused(tiny, tmp_path, capsys):
+    f = tmp_path / "a-file"
+    f.write_text("keep me")
+    for extra in ([], ["--overwrite"]):
+        args = ["run", str(tiny), "--paths", "12", "--out", str(f), "--no-progress", *extra]
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "is a file" in err[0], err
+    assert f.read_text() == "keep me"
+
+
+def test_a_held_store_refuses_every_second_run(tiny, tmp_path, capsys):
+    out = tmp_path / "held"
+    proc = subprocess.Popen(
+        _cli(str(tiny), "--paths", "240", "--out", str(out), "--workers", "1", "--no-progress"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        _wait_for(lambda: (out / "zarr.json").exists() and (out / "autopath.lock").exists(), proc)
+        base = ["run", str(tiny), "--paths", "240", "--out", str(out), "--no-progress"]
+        for extra, needle in (
+            ([], "in use by run"),
+            (["--overwrite"], "in use by run"),
+            (["--resume"], f"pid {proc.pid}"),
+            (["--overwrite", "--break-lease"], "in use by run"),  # a live lease is never broken
+        ):
+            assert main([*base, *extra]) == 2, extra
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and needle in err[0], (extra, err)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0, err
+    g = zarr.open_group(str(out), mode="r")
+    meta = g.attrs["autopath"]
+    assert meta["finalized"] and meta["recipe"]["run"]["seed"] == 3
+    run_ids = {
+        json.loads((out / "manifest" / n).read_text())["run_id"]
+        for n in _markers(out)
+        if n.startswith(("shard-", "world-"))
+    }
+    assert run_ids == {meta["run_id"]}
+    assert not (out / "autopath.lock").exists()
+
+
+def test_two_fresh_runs_started_together_one_wins(tiny, tmp_path):
+    out = tmp_path / "race"
+    args = _cli(str(tiny), "--paths", "24", "--out", str(out), "--workers", "1", "--no-progress")
+    procs = [
+        subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        for _ in range(2)
+    ]
+    results = [(p.wait(timeout=300), p.stderr.read()) for p in procs]
+    codes = sorted(c for c, _ in results)
+    assert codes == [0, 2], results
+    loser = next(e for c, e in results if c == 2)
+    assert loser.count("\n") == 1 and "Traceback" not in loser, loser
+    assert "in use by" in loser or "exists; pass --resume" in loser
+    assert zarr.open_group(str(out), mode="r").attrs["autopath"]["finalized"]
+
+
+def test_markers_of_another_run_refuse_resume(reference, tiny, tmp_path, capsys):
+    import shutil
+
+    out = tmp_path / "mixed"
+    shutil.copytree(reference, out)
+    m = out / "manifest" / "shard-000002.json"
+    marker = json.loads(m.read_text())
+    marker["run_id"] = "0" * 32
+    m.write_text(json.dumps(marker))
+    args = ["run", str(tiny), "--paths", str(N), "--out", str(out), "--no-progress", "--resume"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "written by another run" in err and "[2]" in err
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_sigterm_and_sighup_stop_every_worker(reference, tiny, tmp_path, sig, code):
+    out = tmp_path / f"sig{int(sig)}"
+    proc = subprocess.Popen(
+        _cli(str(tiny), "--paths", str(N), "--out", str(out), "--workers", "2", "--no-progress"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    _wait_for(lambda: any(n.startswith("shard-") for n in _markers(out)), proc)
+    kids = _children(proc.pid)  # the two workers and multiprocessing's resource tracker
+    assert len(kids) >= 2
+    proc.send_signal(sig)
+    stdout, err = proc.communicate(timeout=60)
+    assert proc.returncode == code, err
+    assert "interrupted" in stdout and "--resume" in stdout
+    # The workers were joined before the driver returned; multiprocessing's resource tracker
+    # ends once the driver's pipe closes: allow it a moment.
+    _wait_for(lambda: not any(_alive(k) for k in kids), timeout=5)
+    before = {n: (out / "manifest" / n).stat().st_mtime_ns for n in _markers(out)}
+    time.sleep(1.5)
+    assert {n: (out / "manifest" / n).stat().st_mtime_ns for n in _markers(out)} == before
+    assert not (out / "autopath.lock").exists()  # the lease was given back
+    args = ["run", str(tiny), "--paths", str(N), "--out", str(out), "--resume", "--no-progress"]
+    assert main(args) == 0
+    assert_same_arrays(reference, out)
+
+
+def test_workers_end_when_the_driver_is_killed(tiny, tmp_path):
+    out = tmp_path / "orphans"
+    proc = subprocess.Popen(
+        _cli(str(tiny), "--paths", "240", "--out", str(out), "--workers", "2", "--no-progress"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    _wait_for(lambda: len(_children(proc.pid)) >= 3 and (out / "zarr.json").exists(), proc)
+    kids = _children(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    _wait_for(lambda: not any(_alive(k) for k in kids), timeout=10)
+    before = _markers(out)
+    time.sleep(1.5)
+    assert _markers(out) == before

@@ -95,3 +95,114 @@ def test_render_world_draws_obstacles_and_paths(tmp_path):
     assert (np.abs(ia.astype(int) - ib).sum(-1) > 0).sum() > 100  # the path changed pixels
     grey = (np.abs(ia[..., 0].astype(int) - 89) < 6) & (ia[..., 0] == ia[..., 2])
     assert grey.mean() > 0.02  # obstacle fill (0.35 grey) is drawn
+
+
+# ------------------------------------------------------------------ bounded inputs
+def _peak_mb(fn) -> float:
+    """Peak traced allocation (MB, numpy included) while ``fn()`` runs (it must raise)."""
+    import tracemalloc
+
+    tracemalloc.start()
+    try:
+        fn()
+    except Exception as e:  # noqa: BLE001 - the caller checks the error
+        err = e
+    else:
+        err = None
+    peak = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    assert err is not None, "expected an error"
+    return peak
+
+
+def test_world_grid_is_bounded_before_allocating():
+    from autopath_data.errors import WorldError
+    from autopath_data.worlds.world import World
+
+    for res in (float("inf"), float("nan"), 1e-9, 100.0):
+        with pytest.raises(WorldError, match="resolution must be"):
+            World((0, 0, 10, 10), resolution=res)
+    with pytest.raises(WorldError, match="exceeds 100_000_000 nodes") as e:
+        World((0, 0, 10_000, 10_000), resolution=0.04)
+    assert len(str(e.value).splitlines()) == 1
+    assert _peak_mb(lambda: World((0, 0, 10_000, 10_000), resolution=0.04)) < 5
+    with pytest.raises(WorldError, match="finite"):
+        World((0, 0, 10, 10), polygons=[np.array([[0, 0], [1, np.nan], [1, 1]])])
+
+
+def _write_png(path, size, mode="1"):
+    """A big image that is tiny on disk (one colour, compressed): a decompression bomb."""
+    Image.new(mode, size, 1 if mode == "1" else 0).save(path, optimize=True)
+    return path
+
+
+@pytest.mark.parametrize("side", [13000, 8000])
+def test_rosmap_png_bomb_refused_without_decoding(tmp_path, monkeypatch, side):
+    from PIL import Image as PILImage
+
+    from autopath_data.errors import WorldError
+
+    png = _write_png(tmp_path / "bomb.png", (side, side))
+    assert png.stat().st_size < 100_000
+    (tmp_path / "m.yaml").write_text("image: bomb.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+
+    def no_decode(self, *a, **k):
+        raise RuntimeError("pixels decoded")
+
+    monkeypatch.setattr(PILImage.Image, "load", no_decode)
+    build = lambda: make_world("rosmap", {"path": str(tmp_path / "m.yaml")}, 0)  # noqa: E731
+    with pytest.raises(WorldError) as e:
+        build()
+    msg = str(e.value)
+    assert "bomb.png" in msg and ("larger than" in msg or "too large" in msg), msg
+    assert "pixels decoded" not in msg and len(msg.splitlines()) == 1
+    assert _peak_mb(build) < 20
+
+
+def test_rosmap_yaml_and_pgm_sizes_are_bounded(tmp_path, capsys):
+    from autopath_data.errors import WorldError
+    from autopath_data.worlds.rosmap import write_pgm
+
+    write_pgm(tmp_path / "small.pgm", np.full((5, 8), 254, np.uint8))  # 40 pixels
+    write_pgm(tmp_path / "mid.pgm", np.full((2000, 2000), 254, np.uint8))
+    (tmp_path / "huge.pgm").write_bytes(b"P5\n1000000 1000000\n255\n" + bytes(100))
+    cases = {
+        "res100": ("small.pgm", "100", "[0, 0, 0]", "resolution must be in [0.001, 10]"),
+        "resinf": ("small.pgm", ".inf", "[0, 0, 0]", "resolution must be in"),
+        "resnan": ("small.pgm", ".nan", "[0, 0, 0]", "got nan"),
+        "origin": ("small.pgm", "0.05", "[1.0e+300, 0, 0]", "origin must be"),
+        "yaw": ("small.pgm", "0.05", "[0, 0, 100.0]", "yaw"),
+        "header": ("huge.pgm", "0.05", "[0, 0, 0]", "1_000_000_000_000 pixels is larger"),
+        "extent": ("mid.pgm", "5", "[0, 0, 0]", "exceeds 100_000_000 nodes"),
+    }
+    for name, (img, res, origin, needle) in cases.items():
+        y = tmp_path / f"{name}.yaml"
+        y.write_text(f"image: {img}\nresolution: {res}\norigin: {origin}\n")
+        build = lambda y=y: make_world("rosmap", {"path": str(y)}, 0)  # noqa: E731
+        with pytest.raises(WorldError) as e:
+            build()
+        assert needle in str(e.value) and str(tmp_path) in str(e.value), (name, str(e.value))
+        assert _peak_mb(build) < 20, name
+        # and through the CLI: one line, exit 2
+        assert main(["world", "rosmap", "--set", f"path={y}", "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], (name, err)
+    # a small map at a sane resolution still loads
+    (tmp_path / "ok.yaml").write_text("image: small.pgm\nresolution: 0.5\norigin: [0, 0, 0]\n")
+    w = make_world("rosmap", {"path": str(tmp_path / "ok.yaml")}, 0, resolution=0.1)
+    assert w.bounds == (0.0, 0.0, 4.0, 2.5)
+
+
+def test_cli_world_out_is_a_file_and_bad_numbers(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    for argv, needle in (
+        (["world", "rects", "--out", str(f)], "exists and is not a directory"),
+        (["world", "rects", "--resolution", "inf", "--out", str(tmp_path / "o")], "resolution"),
+        (["world", "rects", "--height", "nan", "--out", str(tmp_path / "o")], "--height"),
+        (["world", "rects", "--seed", "x", "--out", str(tmp_path / "o")], "invalid int value"),
+        (["world", "rects", "--set", "size=1e9", "--out", str(tmp_path / "o")], "size"),
+    ):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[0], (argv, err)

@@ -42,6 +42,8 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from autopath_data.config import check
+from autopath_data.geometry import point_polyline_distance, segment_offset
+from autopath_data.geometry import resample_polylines as resample_segments
 
 
 @dataclass(frozen=True)
@@ -197,10 +199,7 @@ class PolarActionSpace:
         rows = np.arange(len(a))[:, None]
         for off in (-2, -1, 0, 1):
             k = np.clip(j + off, 0, count - 2)
-            p0, p1 = target[rows, k], target[rows, k + 1]
-            ab, q = p1 - p0, dense - p0
-            u = np.clip((q * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-18), 0.0, 1.0)
-            e = q - u[..., None] * ab
+            e = segment_offset(dense, target[rows, k], target[rows, k + 1])
             back = np.minimum(back, e[..., 0] ** 2 + e[..., 1] ** 2)
         return a, d.mean(-1), np.maximum(d.max(-1), np.sqrt(back.max(-1)))
 
@@ -229,8 +228,6 @@ class PolarActionSpace:
         tan = d1 / np.maximum(np.linalg.norm(d1, axis=-1, keepdims=True), 1e-12)
         rot = np.stack([np.stack([-tan[..., 1], tan[..., 0]], -1), w_t * tan], -2)  # [B,M,2,2]
         wf = np.concatenate([w, w], -1)
-        lim = 1.0 - self.margin
-        eye = np.eye(2 * n)
 
         def residual(a_):
             e = np.matmul(w, self.decode(a_)) - target
@@ -245,17 +242,27 @@ class PolarActionSpace:
             )
             jtj = np.matmul(jac.transpose(0, 2, 1), jac)
             g = np.matmul(jac.transpose(0, 2, 1), res.reshape(b, 2 * m, 1))[..., 0]
-            diag = np.diagonal(jtj, axis1=1, axis2=2)
-            lhs = jtj + (lam[:, None] * (diag + 1e-6))[..., None] * eye
-            cand = np.clip(a + np.linalg.solve(lhs, -g[..., None])[..., 0], -lim, lim)
-            res_c = residual(cand)
-            cost_c = (res_c**2).sum((1, 2))
-            ok = cost_c < cost
-            a = np.where(ok[:, None], cand, a)
-            res = np.where(ok[:, None, None], res_c, res)
-            cost = np.where(ok, cost_c, cost)
-            lam = np.where(ok, lam * 0.3, lam * 4.0)
+            a, res, cost, lam = self._lm_step(a, res, cost, lam, jtj, g, residual)
         return a, lam
+
+    def _lm_step(self, a, res, cost, lam, jtj, g, residual):
+        """One projected Levenberg-Marquardt step, batched over B: damp J^T J [B, 2n, 2n] by
+        ``lam`` [B] (Marquardt scaling), step against the gradient J^T r ``g`` [B, 2n], clip into
+        the manifold, keep the step where the residual (``residual(a) -> [B, M, 2]``; ``res``,
+        ``cost`` its current value and squared sum) falls (then lam x 0.3, else x 4).
+        Returns (a, res, cost, lam)."""
+        lim = 1.0 - self.margin
+        diag = np.diagonal(jtj, axis1=1, axis2=2)
+        lhs = jtj + (lam[:, None] * (diag + 1e-6))[..., None] * np.eye(self.dim)
+        cand = np.clip(a + np.linalg.solve(lhs, -g[..., None])[..., 0], -lim, lim)
+        res_c = residual(cand)
+        cost_c = (res_c**2).sum((1, 2))
+        ok = cost_c < cost
+        a = np.where(ok[:, None], cand, a)
+        res = np.where(ok[:, None, None], res_c, res)
+        cost = np.where(ok, cost_c, cost)
+        lam = np.where(ok, lam * 0.3, lam * 4.0)
+        return a, res, cost, lam
 
     def _dpoint(self, a: np.ndarray) -> np.ndarray:
         """dP_i / da_k [B, 2n, 2] for k over (r_1..r_n, theta_1..theta_n)."""
@@ -272,16 +279,11 @@ class PolarActionSpace:
 
     def refine(self, a: np.ndarray, target: np.ndarray, iterations: int = 10) -> np.ndarray:
         """Projected Levenberg-Marquardt on ``|W P(a) - target|^2``, batched (a [B, 2n])."""
-        n = self.n
         count = target.shape[1]
         w = self.weights(count)
-        lim = 1.0 - self.margin
         a = self.clip(np.asarray(a, dtype=np.float64).copy())
         if len(a) == 0 or iterations == 0:
             return a
-        half_rb = 0.5 * self.r_bounds
-        half_th = 0.5 * (self.theta_max - self.theta_min)
-
         gram = w.T @ w  # J^T J = (W^T W per block) * (dP_k . dP_l): no [B, count, 2n] Jacobian
         gram2 = np.tile(gram, (2, 2))
 
@@ -291,31 +293,12 @@ class PolarActionSpace:
         res = residual(a)
         cost = (res**2).sum((1, 2))
         lam = np.full(len(a), 1e-3)
-        eye = np.eye(2 * n)
         for _ in range(iterations):
-            r, th = self.polar(a)
-            c, s = np.cos(th), np.sin(th)
-            dp = np.concatenate(
-                [
-                    np.stack([c, s], -1) * half_rb[:, None],
-                    np.stack([-s, c], -1) * (r * half_th)[..., None],
-                ],
-                1,
-            )  # [B, 2n, 2]: dP_i / da_k for k over (r_i, theta_i)
+            dp = self._dpoint(a)  # [B, 2n, 2]: dP_i / da_k for k over (r_i, theta_i)
             jtj = gram2 * np.matmul(dp, dp.transpose(0, 2, 1))
             wtr = np.matmul(w.T, res)  # [B, n, 2]
             g = (dp * np.concatenate([wtr, wtr], 1)).sum(-1)
-            diag = np.diagonal(jtj, axis1=1, axis2=2)
-            lhs = jtj + (lam[:, None] * (diag + 1e-6))[..., None] * eye
-            step = np.linalg.solve(lhs, -g[..., None])[..., 0]
-            cand = np.clip(a + step, -lim, lim)
-            res_c = residual(cand)
-            cost_c = (res_c**2).sum((1, 2))
-            ok = cost_c < cost
-            a = np.where(ok[:, None], cand, a)
-            res = np.where(ok[:, None, None], res_c, res)
-            cost = np.where(ok, cost_c, cost)
-            lam = np.where(ok, lam * 0.3, lam * 4.0)
+            a, res, cost, lam = self._lm_step(a, res, cost, lam, jtj, g, residual)
         return a
 
     def _check_dim(self, a) -> None:
@@ -368,15 +351,6 @@ def _curve(n: int, ctrl: np.ndarray, t: np.ndarray):
     return pt, (3.0 * c0 * u + 2.0 * c1) * u + c2, 6.0 * c0 * u + 2.0 * c1
 
 
-def _point_to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distances [B, M] of points p [B, M, 2] to polylines line [B, K, 2] (m)."""
-    a, b = line[:, None, :-1], line[:, None, 1:]
-    ab = b - a
-    q = p[:, :, None] - a
-    u = np.clip((q * ab).sum(-1) / np.maximum((ab**2).sum(-1), 1e-18), 0.0, 1.0)
-    return np.linalg.norm(q - u[..., None] * ab, axis=-1).min(-1)
-
-
 def round_trip_distances(
     space: PolarActionSpace, a_norm: np.ndarray, segments
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -388,25 +362,5 @@ def round_trip_distances(
     """
     exp = resample_segments(segments, 128)
     dec = space.path(np.asarray(a_norm, dtype=np.float64).reshape(len(exp), -1), 256)
-    d_e, d_d = _point_to_polyline(exp, dec), _point_to_polyline(dec, exp)
+    d_e, d_d = point_polyline_distance(exp, dec), point_polyline_distance(dec, exp)
     return 0.5 * (d_e.mean(-1) + d_d.mean(-1)), np.maximum(d_e.max(-1), d_d.max(-1))
-
-
-def resample_segments(segments, count: int) -> np.ndarray:
-    """Resample polylines (array [B, M, 2] or list of [M_i, 2]) to [B, count, 2] by arc length."""
-    if isinstance(segments, np.ndarray) and segments.ndim == 3:
-        seg = segments.astype(np.float64, copy=False)
-        d = np.linalg.norm(np.diff(seg, axis=1), axis=-1)
-        s = np.concatenate([np.zeros((len(seg), 1)), np.cumsum(d, 1)], 1)
-        total = s[:, -1:]
-        t = np.linspace(0.0, 1.0, count)[None] * total  # [B, count]
-        # Flattened interpolation: offset each row's arc length so rows never mix.
-        off = np.cumsum(np.concatenate([[0.0], total[:-1, 0] + 1.0]))[:, None]
-        sf, tf = (s + off).ravel(), (t + off).ravel()
-        x = np.interp(tf, sf, seg[..., 0].ravel()).reshape(len(seg), count)
-        y = np.interp(tf, sf, seg[..., 1].ravel()).reshape(len(seg), count)
-        return np.stack([x, y], -1)
-    out = np.empty((len(segments), count, 2))
-    for k, seg in enumerate(segments):
-        out[k] = resample_segments(np.asarray(seg, dtype=np.float64)[None], count)[0]
-    return out

@@ -19,7 +19,12 @@ from typing import Literal
 import numpy as np
 
 from autopath_data.canonical.action import PolarActionSpace
-from autopath_data.config import check
+from autopath_data.config import check, check_range, check_ranges, to_dict
+
+# Bounds (docs/reliability.md, "Bounded inputs").
+MAX_POSES_PER_PATH = 10**4
+MAX_GRID_SIDE = 1024  # canonical SDF cells per side
+MAX_WINDOW = 100.0  # m, |window coordinates|
 
 
 @dataclass(frozen=True)
@@ -35,7 +40,9 @@ class SdfCodec:
     quantum: float = 0.01
 
     def __post_init__(self) -> None:
+        check_ranges(self, {"lo": (-100, 100), "hi": (-100, 100)}, unit="m")
         check(self.quantum > 0, "quantum", f"must be > 0 m, got {self.quantum}")
+        check_range(self.quantum, "quantum", 0, 100, lo_open=True, unit="m")
         check(self.hi > self.lo, "hi", f"must be > lo ({self.lo}), got {self.hi}")
         levels = (self.hi - self.lo) / self.quantum
         check(levels <= 255 + 1e-9, "quantum", f"(hi - lo) / quantum = {levels:.1f} > 255 levels")
@@ -82,6 +89,7 @@ class LidarConfig:
     def __post_init__(self) -> None:
         check(0 < self.fov_deg <= 360, "fov_deg", f"must be in (0, 360], got {self.fov_deg}")
         check(self.resolution_deg > 0, "resolution_deg", f"must be > 0, got {self.resolution_deg}")
+        check_range(self.resolution_deg, "resolution_deg", 0.01, 360, unit="deg")
         k = self.fov_deg / self.resolution_deg
         check(
             abs(k - round(k)) < 1e-6 and round(k) >= 1,
@@ -96,6 +104,11 @@ class LidarConfig:
         )
         check(self.noise_std >= 0, "noise_std", f"must be >= 0 m, got {self.noise_std}")
         check(0 <= self.dropout < 1, "dropout", f"must be in [0, 1), got {self.dropout}")
+        check_ranges(
+            self,
+            {"range_min": (0, 100), "range_max": (0, 1000, "(]"), "noise_std": (0, 10)},
+            unit="m",
+        )
 
     @property
     def beams(self) -> int:
@@ -153,6 +166,10 @@ class CanonicalConfig:
     min_path_length: float = 0.1
 
     def __post_init__(self) -> None:
+        for i, v in enumerate(self.window):
+            check_range(v, f"window[{i}]", -MAX_WINDOW, MAX_WINDOW, unit="m")
+        for i, v in enumerate(self.grid):
+            check_range(v, f"grid[{i}]", 1, MAX_GRID_SIDE)
         x0, y0, x1, y1 = self.window
         check(
             x1 > x0 and y1 > y0, "window", f"needs xmax > xmin and ymax > ymin, got {self.window}"
@@ -185,6 +202,32 @@ class CanonicalConfig:
             "min_path_length",
             f"must be > 0 m, got {self.min_path_length}",
         )
+        check_ranges(
+            self,
+            {
+                "spline_count": (2, 10**4),
+                "fit_iterations": (0, 1000),
+                "fit_rounds": (0, 100),
+                "poses_per_path": (1, MAX_POSES_PER_PATH),
+            },
+        )
+        check_ranges(
+            self,
+            {
+                "fit_tol_mean": (0, 10, "(]"),
+                "fit_tol_max": (0, 10, "(]"),
+                "rho_min": (0, 100, "(]"),
+                "rho_max": (0, 100, "(]"),
+                "heading_delta": (0, 10, "(]"),
+                "min_path_length": (0, 10**4, "(]"),
+            },
+            unit="m",
+        )
+        # the action space's own class checks only positivity: bound its size here
+        check_range(self.action.n, "action.n", 1, 64)
+        check_range(self.action.r_max, "action.r_max", 0, 100, lo_open=True, unit="m")
+        for name in ("margin", "refit_max", "refit_mean"):
+            check_range(getattr(self.action, name), f"action.{name}", 0, 10, lo_open=True)
 
     @property
     def cell(self) -> float:
@@ -196,6 +239,23 @@ class CanonicalConfig:
         """Farthest window point from the robot (m): beams need not be traced beyond it."""
         x0, y0, x1, y1 = self.window
         return float(max(math.hypot(x, y) for x in (x0, x1) for y in (y0, y1)))
+
+    def metadata(self) -> dict:
+        """What a dataset stores about its canonical pairs: the SDF codec, the grid (shape and
+        window extent, m), the action space and the whole config, as plain data."""
+        x0, y0, x1, y1 = self.window
+        act = self.action
+        return {
+            "sdf_codec": to_dict(self.codec),
+            "grid": {"shape": list(self.grid), "x": [x0, x1], "y": [y0, y1]},
+            "action_space": {
+                "n": act.n,
+                "r_max": act.r_max,
+                "theta_min": act.theta_min,
+                "theta_max": act.theta_max,
+            },
+            "config": to_dict(self),
+        }
 
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """Cell-centre coordinates (xs[nx], ys[ny]) in F_s (m)."""

@@ -19,6 +19,7 @@ import numpy as np
 from autopath_data.canonical.config import CanonicalConfig
 from autopath_data.canonical.lidar import Lidar
 from autopath_data.canonical.sdf import canonical_sdf, map_sdf
+from autopath_data.geometry import to_frame, wrap_angle
 from autopath_data.worlds.world import World
 
 FLAG_TOO_LONG = 1
@@ -32,10 +33,6 @@ FIELDS = {
     "arclength": np.float32, "path_index": np.int64, "world_index": np.int32,
     "manifold_flags": np.uint8,
 }  # fmt: skip
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def _empty(config: CanonicalConfig) -> dict[str, np.ndarray]:
@@ -131,7 +128,7 @@ def sample_pairs_batch(
     rel = goal - pos
     rho = np.hypot(rel[:, 0], rel[:, 1])
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
-    psi = _wrap(bearing - yaw)
+    psi = wrap_angle(bearing - yaw)
     frame_yaw = bearing if cfg.goal_aligned else yaw
     # ---- expert segments in F_s
     too_long = l_eff > space.reach + 1e-9
@@ -139,11 +136,7 @@ def sample_pairs_batch(
     m_pts = max(4 * cfg.spline_count, 64)
     frac = np.linspace(0.0, 1.0, m_pts)
     t = s0[:, None] + frac[None] * use_len[:, None]
-    seg_w = at(t.ravel()).reshape(len(s0), m_pts, 2) - pos[:, None]
-    c, s_ = np.cos(frame_yaw)[:, None], np.sin(frame_yaw)[:, None]
-    seg = np.stack(
-        [c * seg_w[..., 0] + s_ * seg_w[..., 1], -s_ * seg_w[..., 0] + c * seg_w[..., 1]], -1
-    )
+    seg = to_frame(at(t.ravel()).reshape(len(s0), m_pts, 2) - pos[:, None], frame_yaw)
     action, mean_err, max_err, inside = space.encode(
         seg, cfg.spline_count, cfg.fit_iterations, return_residual=True, rounds=cfg.fit_rounds
     )
@@ -182,7 +175,7 @@ def sample_pairs_batch(
         "prev_action": prev[sel],
         "action": action[sel],
         "pose": poses,
-        "frame_yaw": _wrap(frame_yaw[sel]),
+        "frame_yaw": wrap_angle(frame_yaw[sel]),
         "local_goal": goal[sel],
         "arclength": s_loc[sel],
         "path_index": idx[pid[sel]],

@@ -3,9 +3,17 @@
 zarr-python decodes our ``numcodecs.delta`` filter with ``np.cumsum`` on uint8 (~40 us per
 105x105 SDF row, more than zstd itself); ``torch.cumsum(dtype=uint8)`` does the same wrapping
 prefix sum ~8x faster. ``ChunkRowReader.open`` accepts only the layouts it can decode exactly
-(``sharding_indexed`` over ``[numcodecs.delta?, bytes, zstd?]``, default chunk keys, shards and
-chunks split along axis 0 only) and returns ``None`` otherwise, so callers fall back to zarr.
-The store format is unchanged: this is a second reader of the same bytes, tested equal to zarr.
+(``sharding_indexed`` over ``[numcodecs.delta?, bytes, zstd?, crc32c?]``, default chunk keys,
+shards and chunks split along axis 0 only) and returns ``None`` otherwise, so callers fall back
+to zarr. The store format is unchanged: this is a second reader of the same bytes, tested equal
+to zarr.
+
+Integrity: the shard index's crc32c is always verified, and each chunk's crc32c when the array
+has that codec (stores written by this version); a mismatch raises ``DatasetError``. A missing
+shard file or an empty index entry is decided by ``on_missing(shard, whole)`` when given (the
+torch loader asks the dataset, which checks the shard's manifest SHA-256), else it raises when
+``strict`` (default: arrays with the crc32c codec) and reads as the fill value otherwise (older
+stores, as zarr does).
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import json
 import os
 import sys
 from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -43,8 +52,17 @@ class ChunkRowReader:
     Not thread-safe; open one per process (it holds no file handles between calls).
     """
 
-    def __init__(self, loc: Location, path: str, meta: dict[str, Any], cfg: dict[str, Any]):
+    def __init__(
+        self,
+        loc: Location,
+        path: str,
+        meta: dict[str, Any],
+        cfg: dict[str, Any],
+        strict: bool | None = None,
+        on_missing: Callable[[int, bool], bool] | None = None,
+    ):
         self.loc, self.path = loc, path
+        self.on_missing = on_missing
         self.shape = tuple(int(v) for v in meta["shape"])
         self.dtype = np.dtype(meta["data_type"])
         self.shard_rows = int(meta["chunk_grid"]["configuration"]["chunk_shape"][0])
@@ -55,11 +73,16 @@ class ChunkRowReader:
         self.fill = meta.get("fill_value", 0)
         self.delta = False
         self.zstd = False
+        self.crc = False  # chunks end with their crc32c (4 bytes, little endian)
         for c in cfg["codecs"]:
             if c["name"] == "numcodecs.delta":
                 self.delta = True
             elif c["name"] == "zstd":
                 self.zstd = True
+            elif c["name"] == "crc32c":
+                self.crc = True
+        # strict: every chunk was written, so absence = damage (default: arrays with crc32c)
+        self.strict = self.crc if strict is None else bool(strict)
         sep = meta["chunk_key_encoding"].get("configuration", {}).get("separator", "/")
         self._key_fmt = sep.join(["c", "{}"] + ["0"] * (len(self.shape) - 1))
         self.index_at_end = cfg.get("index_location", "end") == "end"
@@ -73,8 +96,16 @@ class ChunkRowReader:
 
     # ------------------------------------------------------------ opening
     @classmethod
-    def open(cls, loc: Location, path: str) -> ChunkRowReader | None:
-        """A reader for array ``path`` of the store, or None if its layout is not supported."""
+    def open(
+        cls,
+        loc: Location,
+        path: str,
+        strict: bool | None = None,
+        on_missing: Callable[[int, bool], bool] | None = None,
+    ) -> ChunkRowReader | None:
+        """A reader for array ``path`` of the store, or None if its layout is not supported.
+        ``strict`` (default: when the array has the crc32c codec): missing chunks raise;
+        ``on_missing(shard, whole_file) -> bool``: whether an absence is legitimately fill."""
         raw = loc.get(f"{path}/zarr.json")
         if raw is None:
             return None
@@ -95,6 +126,8 @@ class ChunkRowReader:
             if shard[1:] != shape[1:] or chunk[1:] != shape[1:] or shard[0] % chunk[0]:
                 return None
             names = [c["name"] for c in cfg["codecs"]]
+            if names and names[-1] == "crc32c":
+                names = names[:-1]
             if names not in (["numcodecs.delta", "bytes", "zstd"], ["bytes", "zstd"], ["bytes"]):
                 return None
             for c in cfg["codecs"]:
@@ -114,11 +147,20 @@ class ChunkRowReader:
                 return None
         except (ValueError, KeyError, TypeError):
             return None
-        return cls(loc, path, meta, cfg)
+        return cls(loc, path, meta, cfg, strict=strict, on_missing=on_missing)
 
     # ------------------------------------------------------------- bytes
     def _key(self, shard: int) -> str:
         return f"{self.path}/{self._key_fmt.format(shard)}"
+
+    def _where(self, shard: int) -> str:
+        return f"{self.loc.url}/{self._key(shard)} ({self.path}, shard {shard})"
+
+    def _absent(self, shard: int, whole: bool, what: str) -> None:
+        """A shard file (``whole``) or chunk is absent: read as fill value, or raise."""
+        ok = self.on_missing(shard, whole) if self.on_missing is not None else not self.strict
+        if not ok:
+            raise DatasetError(f"{self._where(shard)}: {what}")
 
     def _read(self, key: str, start: int, stop: int) -> bytes | None:
         """Bytes [start, stop) of object ``key``; negative start reads a suffix."""
@@ -151,13 +193,14 @@ class ChunkRowReader:
         key = self._key(shard)
         raw = self._read(key, -n, 0) if self.index_at_end else self._read(key, 0, n)
         if raw is None:
+            self._absent(shard, True, "shard file missing")
             idx = None
         else:
             if len(raw) != n:
-                raise DatasetError(f"{self.loc.url}/{key}: shard index truncated")
+                raise DatasetError(f"{self._where(shard)}: shard index truncated")
             crc = _crc32c(raw[:-4])
             if crc is not None and crc != int.from_bytes(raw[-4:], "little"):
-                raise DatasetError(f"{self.loc.url}/{key}: shard index checksum mismatch")
+                raise DatasetError(f"{self._where(shard)}: shard index checksum mismatch")
             idx = np.frombuffer(raw[:-4], dtype="<u8").reshape(-1, 2)
         self._index[shard] = idx
         while len(self._index) > 64:
@@ -168,6 +211,11 @@ class ChunkRowReader:
     def _decode_into(self, comp: bytes | memoryview, out: np.ndarray, key: str) -> None:
         """One chunk's encoded bytes -> ``out`` (contiguous, chunk_rows rows)."""
         flat = out.reshape(-1).view(np.uint8)
+        if self.crc:
+            crc = _crc32c(comp[:-4]) if len(comp) >= 4 else -1
+            if crc is not None and crc != int.from_bytes(comp[-4:], "little"):
+                raise DatasetError(f"{key}: chunk checksum (crc32c) mismatch")
+            comp = comp[:-4]
         try:
             if self._zstd is not None:
                 self._zstd.decode(comp, out=flat)
@@ -176,7 +224,7 @@ class ChunkRowReader:
                     raise ValueError("size mismatch")
                 flat[:] = np.frombuffer(comp, dtype=np.uint8)
         except Exception as e:  # numcodecs raises RuntimeError/ValueError on bad frames
-            raise DatasetError(f"{self.loc.url}/{key}: cannot decode chunk: {e}") from e
+            raise DatasetError(f"{key}: cannot decode chunk: {e}") from e
         if self.delta:
             t = torch.from_numpy(out.reshape(-1))
             torch.cumsum(t, 0, dtype=t.dtype, out=t)
@@ -191,6 +239,9 @@ class ChunkRowReader:
             return
         ent = idx[c0:c1]
         present = ent[:, 0] != _EMPTY
+        if not present.all():
+            j = c0 + int(np.argmin(present))
+            self._absent(shard, False, f"chunk {j} missing from the shard index")
         if not present.any():
             out[...] = self.fill
             return
@@ -198,7 +249,7 @@ class ChunkRowReader:
         hi = int((ent[present, 0] + ent[present, 1]).max())
         buf = self._read(key, lo, hi)
         if buf is None or len(buf) != hi - lo:
-            raise DatasetError(f"{self.loc.url}/{key}: shard truncated")
+            raise DatasetError(f"{self._where(shard)}: shard truncated")
         mv = memoryview(buf)
         for j, (off, nb) in enumerate(ent):
             dst = out[j * cr : (j + 1) * cr]
@@ -206,7 +257,7 @@ class ChunkRowReader:
                 dst[...] = self.fill
             else:
                 a = int(off) - lo
-                self._decode_into(mv[a : a + int(nb)], dst, key)
+                self._decode_into(mv[a : a + int(nb)], dst, f"{self._where(shard)} chunk {c0 + j}")
 
     def read(self, start: int, stop: int, out: np.ndarray | None = None) -> np.ndarray:
         """Rows [start, stop) as an array [stop-start, *row_shape] (equal to zarr's ``a[s:e]``)."""

@@ -1,7 +1,7 @@
 """The dataset schema: JSON Schema of the root metadata plus the spec of every array.
 
-The canonical file is ``schemas/autopath-dataset-v1.json`` at the repository root; an identical
-copy ships inside the package (``autopath_data/schemas/``) for non-editable installs.
+The one file is ``schemas/autopath-dataset-v1.json`` at the repository root; the package reaches
+it through the link ``autopath_data/schemas`` (wheels carry the file itself).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ SCHEMA_FILE = "autopath-dataset-v1.json"
 ATTR_KEY = "autopath"
 
 _PKG = Path(__file__).resolve().parents[1]
-SCHEMA_CANDIDATES = (_PKG.parent / "schemas" / SCHEMA_FILE, _PKG / "schemas" / SCHEMA_FILE)
+SCHEMA_CANDIDATES = (_PKG / "schemas" / SCHEMA_FILE,)
 
 SAMPLE_FIELDS = (
     "sdf",

@@ -5,6 +5,11 @@ with the store's ``canonical.sdf_codec``), ``rho`` float32 [] (m), ``prev_action
 (zeros when ``stage1_zero_prev_action``, the paper's Stage I), ``action`` float32 [2n]
 (a_norm), ``z`` = atanh(a_norm) float32 [2n], and int64 ``index``, ``path_index``,
 ``world_index``. Stores are opened lazily in the process that reads (each DataLoader worker).
+
+Integrity (see ``AutoPathDataset``): only finalized stores open unless ``allow_incomplete``
+(then only the shards with a valid manifest marker are read); every shard read is checked
+(present, crc32c, index fields in range, floats finite) and a fault raises ``DatasetError``
+naming the array and shard, in the worker and so in the training loop, never silently.
 """
 
 from __future__ import annotations
@@ -25,18 +30,34 @@ READ_FIELDS = ("sdf", "rho", "prev_action", "action", "path_index", "world_index
 _EPS = 1e-6
 
 
-def _source(source: Any, indices: Any) -> tuple[str, np.ndarray | None]:
+def _source(
+    source: Any, indices: Any, allow_incomplete: bool | None = None
+) -> tuple[str, np.ndarray | None, bool]:
+    """(url, indices, allow_incomplete); a dataset or selection passes on its own
+    ``allow_incomplete`` unless one is given."""
     if isinstance(source, SampleSelection):
         indices = np.asarray(source) if indices is None else indices
         source = source.dataset
     if isinstance(source, AutoPathDataset):
+        if allow_incomplete is None:
+            allow_incomplete = source.allow_incomplete
         source = source.location.url
     if not isinstance(source, (str, os.PathLike)):
         raise DatasetError(
             f"expected a dataset path/URL, AutoPathDataset or selection, "
             f"got {type(source).__name__}"
         )
-    return str(source), None if indices is None else np.asarray(indices, dtype=np.int64)
+    idx = None if indices is None else np.asarray(indices, dtype=np.int64).reshape(-1)
+    return str(source), idx, bool(allow_incomplete)
+
+
+def _check_indices(ds: AutoPathDataset, idx: np.ndarray) -> None:
+    """Selected rows must exist and lie in complete shards."""
+    n = len(ds)
+    if len(idx) and (idx.min() < 0 or idx.max() >= n):
+        raise DatasetError(f"{ds.location.url}: indices out of range [0, {n})")
+    if len(idx):
+        ds.require_complete(np.unique(idx // ds.samples_per_shard), "selected rows")
 
 
 def _empty(shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
@@ -127,8 +148,9 @@ class _Lazy:
     the delta-coded SDF) when the array's layout allows, else through zarr.
     """
 
-    def __init__(self, url: str, fast: bool = True):
-        self.url, self.fast = url, fast
+    def __init__(self, url: str, fast: bool = True, allow_incomplete: bool = False):
+        self.url, self.fast, self.allow_incomplete = url, fast, bool(allow_incomplete)
+        self.complete: list[int] | None = None  # verified in the parent: workers reuse it
         self._ds: AutoPathDataset | None = None
         self._sdf: ChunkRowReader | None = None
         self._pid = -1
@@ -136,10 +158,30 @@ class _Lazy:
     @property
     def ds(self) -> AutoPathDataset:
         if self._ds is None or self._pid != os.getpid():
-            self._ds = open_dataset(self.url)
-            self._sdf = ChunkRowReader.open(self._ds.location, "samples/sdf") if self.fast else None
+            self._ds = open_dataset(self.url, allow_incomplete=self.allow_incomplete)
+            if self.complete is not None:
+                self._ds.set_completed_shards(self.complete)
+            ds = self._ds
+            self._sdf = (
+                ChunkRowReader.open(
+                    ds.location,
+                    "samples/sdf",
+                    on_missing=lambda s, whole: ds.absence_ok("samples/sdf", s, whole),
+                )
+                if self.fast
+                else None
+            )
             self._pid = os.getpid()
         return self._ds
+
+    def _verify_sdf(self, shards) -> list[int]:
+        """SDF rows are read only from complete shards whose sdf object exists."""
+        ds = self.ds
+        shards = [int(s) for s in shards]
+        ds.require_complete(shards)
+        for s in shards:
+            ds.check_present("samples/sdf", s)
+        return shards
 
     @property
     def sdf(self) -> ChunkRowReader | None:
@@ -147,24 +189,39 @@ class _Lazy:
         return self._sdf
 
     def read_sdf(self, start: int, stop: int) -> np.ndarray:
-        r = self.sdf
+        r, ds = self.sdf, self.ds
+        sps = ds.samples_per_shard
+        shards = self._verify_sdf(
+            range(start // sps, (stop - 1) // sps + 1) if stop > start else []
+        )
         if r is None:
-            return np.asarray(self.ds.samples["sdf"][start:stop])
+            arr = ds.samples["sdf"]
+            return ds._read("samples/sdf", shards, lambda: arr[start:stop])
         return r.read(start, stop)
 
     def take_sdf(self, rows: np.ndarray) -> np.ndarray:
         """Rows (any order); zarr fallback reads them sorted and unique."""
-        r = self.sdf
+        r, ds = self.sdf, self.ds
+        uniq, inv = np.unique(rows, return_inverse=True)
+        shards = self._verify_sdf(np.unique(uniq // ds.samples_per_shard))
         if r is not None:
             return r.take(rows)
-        uniq, inv = np.unique(rows, return_inverse=True)
-        return np.asarray(self.ds.samples["sdf"].get_orthogonal_selection((uniq,)))[inv]
+        arr = ds.samples["sdf"]
+        return ds._read("samples/sdf", shards, lambda: arr.get_orthogonal_selection((uniq,)))[inv]
 
     def reset(self) -> None:
         self._ds, self._sdf, self._pid = None, None, -1
 
     def __getstate__(self):
-        return {"url": self.url, "fast": self.fast, "_ds": None, "_sdf": None, "_pid": -1}
+        return {
+            "url": self.url,
+            "fast": self.fast,
+            "allow_incomplete": self.allow_incomplete,
+            "complete": self.complete,
+            "_ds": None,
+            "_sdf": None,
+            "_pid": -1,
+        }
 
 
 class AutoPathTorchDataset(Dataset):
@@ -176,6 +233,10 @@ class AutoPathTorchDataset(Dataset):
     item dicts, or one batch dict when ``batched=True`` (then pass ``collate_fn=lambda b: b``;
     ``returns_batches`` says which). Random access decodes ~one chunk per sample; for
     throughput use ``AutoPathIterableDataset``.
+
+    ``allow_incomplete``: also open an unfinished store (default: inherited from an
+    ``AutoPathDataset`` / selection source, else False); without ``indices`` the dataset then
+    spans the rows of its completed shards only, and ``indices`` in other shards are refused.
     """
 
     def __init__(
@@ -186,24 +247,25 @@ class AutoPathTorchDataset(Dataset):
         batched: bool = False,
         cache_shards: int = 16,
         fast_decode: bool = True,
+        allow_incomplete: bool | None = None,
     ):
-        url, self.indices = _source(source, indices)
-        self._lazy = _Lazy(url, fast=fast_decode)
-        self.sps = int(self._lazy.ds.layout["samples_per_shard"])
+        url, self.indices, allow = _source(source, indices, allow_incomplete)
+        self._lazy = _Lazy(url, fast=fast_decode, allow_incomplete=allow)
+        ds = self._lazy.ds
+        self.sps = ds.samples_per_shard
         self.cache_shards = max(1, int(cache_shards))
         self._small: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
-        meta = self._lazy.ds.metadata
-        self._n = len(self._lazy.ds)
-        self.codec = dict(meta["canonical"]["sdf_codec"])
+        self._n = len(ds)
+        self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
         self.zero_prev = bool(stage1_zero_prev_action)
         self.returns_batches = bool(batched)
+        done = ds.completed_shards()
+        if self.indices is not None:
+            _check_indices(ds, self.indices)
+        elif len(done) < ds.n_shards:  # only the rows of complete shards
+            self.indices = np.nonzero(ds._valid_rows())[0]
+        self._lazy.complete = done
         self._lazy.reset()  # reopen in the reading process
-        if (
-            self.indices is not None
-            and len(self.indices)
-            and (self.indices.min() < 0 or self.indices.max() >= self._n)
-        ):
-            raise DatasetError(f"{url}: indices out of range [0, {self._n})")
 
     def __len__(self) -> int:
         return self._n if self.indices is None else len(self.indices)
@@ -233,8 +295,7 @@ class AutoPathTorchDataset(Dataset):
             self._small.clear()
         part = self._small.get(shard)
         if part is None:
-            ds, s0 = self._lazy.ds, shard * self.sps
-            part = {f: np.asarray(ds.samples[f][s0 : s0 + self.sps]) for f in READ_FIELDS[1:]}
+            part = self._lazy.ds.read_shard(shard, READ_FIELDS[1:])
             self._small[shard] = part
             while len(self._small) > self.cache_shards:
                 self._small.popitem(last=False)
@@ -308,6 +369,8 @@ class AutoPathIterableDataset(IterableDataset):
     ``batch_size``: yield batch dicts of that many rows (use ``DataLoader(batch_size=None)``,
     the fast path: no per-sample Python work), or ``None`` for single items. Blocks are
     ``block_rows`` rows, a multiple of the SDF chunk, so each chunk is decoded exactly once.
+    ``allow_incomplete``: also open an unfinished store (only completed shards are read;
+    default: inherited from an ``AutoPathDataset`` / selection source, else False).
     """
 
     def __init__(
@@ -326,16 +389,16 @@ class AutoPathIterableDataset(IterableDataset):
         epoch: int = 0,
         fast_decode: bool = True,
         decode_in_worker: bool = True,
+        allow_incomplete: bool | None = None,
     ):
-        url, idx = _source(source, indices)
+        url, idx, allow = _source(source, indices, allow_incomplete)
         self.decode_in_worker = bool(decode_in_worker)
-        self._lazy = _Lazy(url, fast=fast_decode)
+        self._lazy = _Lazy(url, fast=fast_decode, allow_incomplete=allow)
         ds = self._lazy.ds
         self.n = len(ds)
         self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
-        lay = ds.layout
-        self.sps = int(lay["samples_per_shard"])
-        crow = int(lay.get("sdf_chunk_rows") or self.sps)
+        self.sps = ds.samples_per_shard  # sizes from the arrays, not from metadata counts
+        crow = ds.sdf_chunk_rows
         if block_rows is None:
             # Chunk-aligned blocks. Direct chunk decode has little per-call cost, so ~1k-row
             # blocks (finer shuffling); through zarr, few large reads amortise its overhead.
@@ -343,11 +406,13 @@ class AutoPathIterableDataset(IterableDataset):
             block_rows = max(crow, (target // crow) * crow)
         self.block_rows = int(min(max(1, block_rows), self.sps))
         self.shards = ds.completed_shards()
-        self._lazy.reset()
         self.mask = None
         if idx is not None:
+            _check_indices(ds, idx)
             self.mask = np.zeros(self.n, dtype=bool)
             self.mask[idx] = True
+        self._lazy.complete = self.shards
+        self._lazy.reset()
         if batch_size is not None and batch_size < 1:
             raise DatasetError(f"batch_size must be >= 1 or None, got {batch_size}")
         self.batch_size, self.seed, self.shuffle = batch_size, int(seed), bool(shuffle)
@@ -385,12 +450,10 @@ class AutoPathIterableDataset(IterableDataset):
     def _read(
         self, ds: AutoPathDataset, cache: dict, shard: int, a: int, b: int
     ) -> dict[str, np.ndarray]:
-        if cache.get("shard") != shard:  # small fields: one read per shard
-            s0 = shard * self.sps
+        if cache.get("shard") != shard:  # small fields: one verified read per shard
             cache.clear()
+            cache.update(ds.read_shard(shard, READ_FIELDS[1:]))
             cache["shard"] = shard
-            for f in READ_FIELDS[1:]:
-                cache[f] = np.asarray(ds.samples[f][s0 : s0 + self.sps])
         s0 = shard * self.sps
         rows = {"sdf": self._lazy.read_sdf(s0 + a, s0 + b)}
         for f in READ_FIELDS[1:]:
@@ -490,8 +553,21 @@ class AutoPathLoader:
 
     def __iter__(self):
         codec = self.dataset.codec
-        for b in self.dataloader:
-            b = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in b.items()}
-            if self.device is not None:
-                b = {k: v.to(self.device, non_blocking=True) for k, v in b.items()}
-            yield decode_batch(b, codec)
+        it = iter(self.dataloader)
+        done = False
+        try:
+            for b in it:
+                b = {
+                    k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in b.items()
+                }
+                if self.device is not None:
+                    b = {k: v.to(self.device, non_blocking=True) for k, v in b.items()}
+                yield decode_batch(b, codec)
+            done = True
+        finally:
+            # on an error (e.g. a DatasetError re-raised from a worker) or an early stop, stop
+            # the workers now: the traceback would otherwise keep them alive until it dies
+            shutdown = getattr(it, "_shutdown_workers", None)
+            if not done and shutdown is not None and not self.dataloader.persistent_workers:
+                shutdown()
+            del it

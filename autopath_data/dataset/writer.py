@@ -18,6 +18,7 @@ import json
 import subprocess
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from autopath_data.config import check
+from autopath_data.dataset import store as st
 from autopath_data.dataset.reader import (
     Location,
     open_group,
@@ -71,21 +73,24 @@ def make_filters(spec: str, dtype) -> list:
     return []
 
 
-def make_compressors(spec: str) -> list:
+def make_compressors(spec: str, checksum: bool = True) -> list:
     """zarr v3 bytes->bytes codecs from a spec: ``zstd-3``, ``blosc-zstd-5-shuffle``,
-    ``blosc-lz4-5-bitshuffle``, ``gzip-6`` or ``none``."""
-    from zarr.codecs import BloscCodec, GzipCodec, ZstdCodec
+    ``blosc-lz4-5-bitshuffle``, ``gzip-6`` or ``none``; with ``checksum`` (the default) a
+    ``crc32c`` codec follows the compressor, so every chunk read verifies its bytes (zarr raises
+    on a mismatch; ``dataset/chunks.py`` checks it too)."""
+    from zarr.codecs import BloscCodec, Crc32cCodec, GzipCodec, ZstdCodec
 
+    crc = [Crc32cCodec()] if checksum else []
     parts = spec.removeprefix("delta-").split("-")
     try:
         if parts[0] == "none":
-            return []
+            return crc
         if parts[0] == "zstd":
-            return [ZstdCodec(level=int(parts[1]))]
+            return [ZstdCodec(level=int(parts[1])), *crc]
         if parts[0] == "gzip":
-            return [GzipCodec(level=int(parts[1]))]
+            return [GzipCodec(level=int(parts[1])), *crc]
         if parts[0] == "blosc":
-            return [BloscCodec(cname=parts[1], clevel=int(parts[2]), shuffle=parts[3])]
+            return [BloscCodec(cname=parts[1], clevel=int(parts[2]), shuffle=parts[3]), *crc]
     except (IndexError, ValueError):
         pass
     raise DatasetError(f"layout codec: unknown compressor spec {spec!r}")
@@ -256,6 +261,17 @@ class DatasetWriter:
     def __init__(self, loc: Location, group, meta: dict[str, Any]):
         self.location, self.group, self.metadata = loc, group, meta
         self.layout = DatasetLayout.from_dict(meta["layout"])
+        # Called before any data and before any marker is written (``run_unit`` checks the
+        # run's lease there): raise to stop this writer.
+        self.guard: Callable[[], None] | None = None
+
+    @property
+    def run_id(self) -> str | None:
+        return self.metadata.get("run_id")
+
+    def _check_guard(self) -> None:
+        if self.guard is not None:
+            self.guard()
 
     # ----------------------------------------------------------- open/create
     @classmethod
@@ -265,22 +281,43 @@ class DatasetWriter:
         layout: DatasetLayout,
         metadata: dict[str, Any] | None = None,
         overwrite: bool = False,
+        lease: st.Lease | None = None,
     ) -> DatasetWriter:
         """Pre-allocate every array of a new store. ``metadata``: recipe, canonical, footprint,
-        solvers, seeds (missing canonical parameters take the paper's defaults)."""
+        solvers, seeds, run_id (missing canonical parameters take the paper's defaults; a new
+        run id is drawn when none is given).
+
+        Only an absent or empty location, or (``overwrite``) a store this toolkit made, is
+        written; a store under another writer's live lease is refused. ``lease``: the caller's
+        own lease on the store (``store.Lease``), if it holds one.
+        """
         import zarr
 
         loc = Location(str(store))
-        if loc.exists():
-            if loc.exists("zarr.json") and not overwrite:
-                raise DatasetError(f"{loc.url}: store exists (pass overwrite=True to replace it)")
-            if loc.exists("zarr.json"):
-                open_group(loc, "r")  # refuse to overwrite a store that is not ours
-            elif not loc.remote and any(Path(loc.root).iterdir()):
-                raise DatasetError(f"{loc.url}: directory exists and is not empty")
-        meta = cls._build_metadata(layout, dict(metadata or {}))
+        state = st.store_state(loc)
+        if state in (st.StoreState.FOREIGN, st.StoreState.FILE):
+            raise DatasetError(st.describe(loc, state))
+        if state is st.StoreState.OURS and not overwrite:
+            raise DatasetError(f"{loc.url}: store exists (pass overwrite=True to replace it)")
+        held = st.read_lease(loc)
+        if held is not None and held.token != (lease.token if lease else None):
+            if held.stale_reason() is None:
+                raise DatasetError(st.in_use(loc, held))
+            raise DatasetError(
+                f"{loc.url}: locked by {held.holder()}, which looks stale; break the lease first"
+            )
+        if state is st.StoreState.OURS:
+            open_group(loc, "r")  # a store of another major version is refused, not deleted
+            st.clear_store(loc)
+        md = dict(metadata or {})
+        md.setdefault("run_id", lease.info.run_id if lease else st.new_id())
+        meta = cls._build_metadata(layout, md)
         validate_metadata(meta, f"{loc.url} (new)")
-        root = zarr.open_group(store=loc.zarr_store(read_only=False), mode="w")
+        # mode "a" on an empty location: creates the root without clearing the prefix (the
+        # lease lives there; mode "w" would delete it, and whatever else a URL points at).
+        root = zarr.open_group(
+            store=loc.zarr_store(read_only=False), mode="a", attributes={ATTR_KEY: meta}
+        )
         specs = array_specs()
         lay = meta["layout"]
         for grp, fields, rows in (
@@ -310,6 +347,9 @@ class DatasetWriter:
                     filters=make_filters(spec, dtype),
                     fill_value=0,
                     dimension_names=None,
+                    # every chunk is written, all-fill ones too (zarr skips them by default):
+                    # then a missing chunk or shard of a marked shard always means damage
+                    config={"write_empty_chunks": True},
                 )
                 a.attrs.update({k: specs[name][k] for k in ("units", "frame", "meaning")})
         root.create_group("worlds").create_group("items")
@@ -344,6 +384,7 @@ class DatasetWriter:
         meta = {
             "format": FORMAT,
             "schema_version": SCHEMA_VERSION,
+            "run_id": str(md.pop("run_id", None) or st.new_id()),
             "recipe": md.pop("recipe", None),
             "canonical": canonical,
             "footprint": md.pop("footprint", None),
@@ -368,15 +409,30 @@ class DatasetWriter:
         return json.loads(json.dumps(meta))
 
     # ---------------------------------------------------------------- state
+    def _own(self, markers: dict[int, dict[str, Any]]) -> list[int]:
+        rid = self.run_id
+        return sorted(i for i, m in markers.items() if rid is None or m.get("run_id") == rid)
+
     def completed_shards(self) -> list[int]:
-        return sorted(read_markers(self.location, "shard"))
+        """Shards marked complete by this store's run (markers of another run do not count)."""
+        return self._own(read_markers(self.location, "shard"))
+
+    def foreign_markers(self) -> dict[str, list[int]]:
+        """``{"shard": [...], "world": [...]}``: markers written by another run than this
+        store's (two runs mixed in one store); empty lists when the store is clean."""
+        out = {}
+        for kind in ("shard", "world"):
+            markers = read_markers(self.location, kind)
+            own = set(self._own(markers))
+            out[kind] = sorted(i for i in markers if i not in own)
+        return out
 
     def incomplete_shards(self) -> list[int]:
         done = set(self.completed_shards())
         return [i for i in range(self.layout.n_shards) if i not in done]
 
     def completed_worlds(self) -> list[int]:
-        return sorted(read_markers(self.location, "world"))
+        return self._own(read_markers(self.location, "world"))
 
     # ---------------------------------------------------------------- write
     def _coerce(self, name: str, value: Any, rows: int) -> np.ndarray:
@@ -437,21 +493,27 @@ class DatasetWriter:
         world_items = self._world_items(shard_id, worlds)
         # An old marker (rewrite after a resume) goes first: a crash from here on leaves the
         # shard incomplete, never complete with half-new data.
+        self._check_guard()
         self.location.delete(shard_key(shard_id))
         s0, p0 = shard_id * lay.samples_per_shard, shard_id * lay.paths_per_shard
         for name, a in data.items():
             start = s0 if name.startswith("samples/") else p0
-            self.group[name][start : start + len(a)] = a
+            # Every chunk is written, also one that is all fill value (Stage I prev_action), so a
+            # missing chunk or shard always means damage to a reader.
+            arr = self.group[name].with_config({"write_empty_chunks": True})
+            arr[start : start + len(a)] = a
         for idx, w in world_items.items():
             self.write_world(idx, w)
         marker = {
             "index": shard_id,
+            "run_id": self.run_id,
             "samples": [s0, s0 + lay.samples_per_shard],
             "paths": [p0, p0 + lay.paths_per_shard],
             "worlds": sorted(world_items),
             "sha256": {k: digest(v) for k, v in data.items()},
             "written": time.time(),
         }
+        self._check_guard()
         self.location.put(shard_key(shard_id), json.dumps(marker).encode())
         return marker
 
@@ -484,6 +546,7 @@ class DatasetWriter:
             raise DatasetError(f"world index {index} out of range [0, {self.layout.n_worlds})")
         index = int(index)
         w = _world_arrays(world)
+        self._check_guard()
         self.location.delete(world_key(index))
         lim = np.iinfo(np.int16).max
         grid = np.clip(
@@ -525,9 +588,11 @@ class DatasetWriter:
         )
         marker = {
             "index": index,
+            "run_id": self.run_id,
             "hash": w["hash"],
             "sha256": {k: digest(a) for k, a in arrays.items()},
         }
+        self._check_guard()
         self.location.put(world_key(index), json.dumps(marker).encode())
         return marker
 

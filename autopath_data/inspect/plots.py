@@ -6,6 +6,8 @@ import os
 
 import numpy as np
 
+from autopath_data.inspect.common import canonical_segment
+
 STATS_SIZE = (1400, 900)  # pixels (width, height) of ``plot_stats``
 SHOW_SIZE = (1400, 650)  # pixels of ``plot_sample``
 DPI = 100
@@ -76,7 +78,6 @@ def plot_sample(path: str | os.PathLike, index: int, out: str | os.PathLike) -> 
     heatmap with the decoded action spline, its control points and the expert segment."""
     from autopath_data.dataset.reader import open_dataset
     from autopath_data.errors import DatasetError
-    from autopath_data.inspect.dataset_cmd import canonical_segment
 
     ds = open_dataset(path)
     if not 0 <= index < len(ds):

@@ -7,30 +7,62 @@ import argparse
 import time
 from pathlib import Path
 
-from autopath_data.config import apply_overrides
+from autopath_data.cli import add_command
+from autopath_data.config import apply_overrides, check_range
+from autopath_data.errors import WorldError
 from autopath_data.worlds.world import DEFAULT_RESOLUTION
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
+    p = add_command(
+        subparsers,
         "world",
-        help="make a world; write world.png, world.obj/.stl/.glb, world.pgm + world.yaml",
-        description=__doc__.splitlines()[0],
+        help="Make one world and write its picture, meshes and ROS map.",
+        description="Make one world and write world.png, world.obj, world.stl, world.glb and "
+        "world.pgm + world.yaml (a ROS map_server map) into a folder; print a one-line "
+        "summary.",
+        example=(
+            "autopath-data world rooms --seed 3 --out world/ --set rows=4",
+            "autopath-data world barn --seed 6 --out barn6/",
+        ),
     )
     p.add_argument(
-        "family", help="world family (random_dense, rects, cellular, rooms, barn, rosmap)"
+        "family",
+        metavar="FAMILY",
+        help="World family: random_dense, rects, cellular, rooms, barn or rosmap.",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed (for barn: the world index 0..299)")
-    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="Seed of the world (for barn: the world index, 0 to 299).",
+    )
+    p.add_argument(
+        "--out", required=True, metavar="DIR", help="Output folder (created when missing)."
+    )
     p.add_argument(
         "--set",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="family parameter override (TOML value), repeatable",
+        help="Override a family parameter (a TOML value), e.g. rows=4 or path=map.yaml for "
+        "rosmap; repeatable.",
     )
-    p.add_argument("--resolution", type=float, default=DEFAULT_RESOLUTION, help="grid spacing (m)")
-    p.add_argument("--height", type=float, default=1.0, help="mesh wall height (m)")
+    p.add_argument(
+        "--resolution",
+        type=float,
+        default=DEFAULT_RESOLUTION,
+        metavar="METRES",
+        help="Grid spacing of the occupancy and SDF grids.",
+    )
+    p.add_argument(
+        "--height",
+        type=float,
+        default=1.0,
+        metavar="METRES",
+        help="Wall height of the exported meshes.",
+    )
     p.set_defaults(func=run)
 
 
@@ -39,11 +71,15 @@ def run(args: argparse.Namespace) -> int:
     from autopath_data.worlds.families import make_world
     from autopath_data.worlds.render import render_world
 
+    check_range(args.seed, "--seed", 0, 2**63, hi_open=True)
+    check_range(args.height, "--height", 0, 100, lo_open=True, unit="m")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise WorldError(f"--out: {out} exists and is not a directory")
     params = apply_overrides({}, args.set)
     t0 = time.perf_counter()
     world = make_world(args.family, params, args.seed, resolution=args.resolution)
     build_ms = 1e3 * (time.perf_counter() - t0)
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     paths = None
     if args.family == "barn":

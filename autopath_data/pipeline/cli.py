@@ -2,64 +2,124 @@
 
     autopath-gen list
     autopath-gen run RECIPE --paths N --out DS [--workers W] [--executor local|ray]
-                 [--ray-address ADDR] [--seed S] [--resume] [--overwrite] [--set k=v ...]
+                 [--ray-address ADDR] [--seed S] [--resume] [--overwrite] [--break-lease]
+                 [--set k=v ...] [--no-progress]
 
-Bad input (a bad recipe, an existing output without --resume/--overwrite) exits with status 2
-and one line on stderr; Ctrl-C exits with 130 after stopping cleanly (completed shards stay,
-``--resume`` continues).
+Parsing, errors and exit statuses come from :mod:`autopath_data.cli`. Bad input (a bad
+recipe, an existing output without --resume/--overwrite) exits with status 2 and one line on
+stderr; Ctrl-C, SIGTERM and SIGHUP stop the workers cleanly and exit with
+128 + the signal number (130, 143, 129; completed shards stay, ``--resume`` continues).
+A run holds a lease on its store: a second run on it exits 2 naming the holder.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
-import time
 from collections import Counter
 from typing import Any
 
-from autopath_data.errors import AutoPathError, ConfigError
+from autopath_data.cli import add_command, add_no_progress, root_parser, run_main, subcommands
+from autopath_data.errors import ConfigError
 
 PROG = "autopath-gen"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=PROG, description="Make expert-path datasets from recipes."
+    parser = root_parser(
+        PROG,
+        "Make expert-path datasets from recipes (generators/*.toml, or a TOML file of your own).",
+        epilog="example:\n  autopath-gen run paper --paths 2000 --out out/demo --workers 2",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
-    p_list = sub.add_parser("list", help="list the recipes with a one-line description each")
+    sub = subcommands(parser)
+    p_list = add_command(
+        sub,
+        "list",
+        help="List the packaged recipes with a one-line description each.",
+        example="autopath-gen list",
+    )
     p_list.set_defaults(func=cmd_list)
-    p_run = sub.add_parser("run", help="run a recipe into a dataset")
-    p_run.add_argument(
-        "recipe", help="recipe name (see `autopath-gen list`) or a path to a TOML file"
+    p_run = add_command(
+        sub,
+        "run",
+        help="Run a recipe into a dataset.",
+        description="Run a recipe into a dataset. Ctrl-C, SIGTERM and SIGHUP stop the workers "
+        "cleanly (status 128 + the signal number); completed shards stay and --resume "
+        "continues the run.",
+        example=(
+            "autopath-gen run paper --paths 2000 --out out/demo --workers 2",
+            "autopath-gen run rooms --paths 50000 --out data/rooms "
+            "--set solver.ompl.time_budget=0.5",
+            "autopath-gen run paper --paths 2000 --out out/demo --resume",
+        ),
     )
-    p_run.add_argument("--paths", type=int, required=True, help="number of expert paths to store")
-    p_run.add_argument("--out", required=True, help="dataset store: a directory or an fsspec URL")
     p_run.add_argument(
-        "--workers", type=int, default=os.cpu_count() or 1, help="parallel units (default: CPUs)"
-    )
-    p_run.add_argument("--executor", choices=("local", "ray"), default="local")
-    p_run.add_argument(
-        "--ray-address", default=None, help="Ray cluster address (default: a local Ray)"
+        "recipe",
+        metavar="RECIPE",
+        help="Recipe name (see 'autopath-gen list') or the path to a TOML file.",
     )
     p_run.add_argument(
-        "--seed", type=int, default=None, help="root seed (default: the recipe's run.seed)"
+        "--paths", type=int, required=True, metavar="N", help="Number of expert paths to store."
+    )
+    p_run.add_argument(
+        "--out",
+        required=True,
+        metavar="DATASET",
+        help="Dataset store to write: a directory or an fsspec URL (memory://, s3://, ...).",
+    )
+    p_run.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        metavar="W",
+        help="Work units run in parallel; the default is the number of CPUs.",
+    )
+    p_run.add_argument(
+        "--executor",
+        choices=("local", "ray"),
+        default="local",
+        help="Where the work units run: local processes, or a Ray cluster.",
+    )
+    p_run.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDR",
+        help="Ray cluster address, e.g. 'auto'; by default a local Ray is started.",
+    )
+    p_run.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        metavar="S",
+        help="Root seed of the run; by default the recipe's run.seed.",
     )
     g = p_run.add_mutually_exclusive_group()
     g.add_argument(
-        "--resume", action="store_true", help="continue a run: skip shards already complete"
+        "--resume",
+        action="store_true",
+        help="Continue a run: shards already complete are skipped.",
     )
-    g.add_argument("--overwrite", action="store_true", help="delete an existing dataset first")
+    g.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="Replace an existing dataset made by this toolkit (anything else is never deleted).",
+    )
+    p_run.add_argument(
+        "--break-lease",
+        action="store_true",
+        help="Take over a store whose lease is stale (its run died); a live lease is never broken.",
+    )
     p_run.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a recipe value, e.g. solver.neural.steps=2000 (repeatable)",
+        help="Override a recipe value (a TOML value), e.g. solver.neural.steps=2000; repeatable.",
     )
-    p_run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_no_progress(p_run)
     p_run.set_defaults(func=cmd_run)
     return parser
 
@@ -91,10 +151,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         overrides=tuple(args.overrides),
         progress=not args.no_progress,
+        break_lease=args.break_lease,
     )
     result = run(opts)
     print(format_summary(result))
-    return 130 if result.get("interrupted") else 0
+    if result.get("interrupted"):
+        return 128 + int(result.get("signal") or signal.SIGINT)
+    return 0
 
 
 def format_summary(r: dict[str, Any]) -> str:
@@ -122,18 +185,7 @@ def format_summary(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    t0 = time.time()
-    try:
-        return int(args.func(args) or 0)
-    except AutoPathError as e:
-        msg = " ".join(str(e).split())
-        print(f"{PROG}: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted after {time.time() - t0:.0f} s", file=sys.stderr)
-        return 130
+    return run_main(PROG, build_parser(), argv)
 
 
 if __name__ == "__main__":

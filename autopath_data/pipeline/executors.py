@@ -5,16 +5,24 @@ shard, written whole by the task that made it) and hands each unit's small summa
 ``on_result`` in the driver as it completes. Results never depend on the executor: a unit's
 output is a function of (recipe, root seed, unit index) only.
 
-Ctrl-C (KeyboardInterrupt in the driver): pending units are cancelled, running ones are
-stopped, and :class:`Interrupted` is raised; shards already marked complete stay.
+Ctrl-C, SIGTERM and SIGHUP in the driver (inside :func:`signals_interrupt`): pending units
+are cancelled, running ones are stopped (pool workers terminated and joined, Ray tasks
+cancelled) before :class:`Interrupted` is raised, so nothing is written after the driver
+returns; shards already marked complete stay. Pool workers also end themselves if the driver
+dies (:func:`stop_with_parent`).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from typing import Any
 
 from autopath_data.errors import AutoPathError
@@ -29,6 +37,49 @@ class Interrupted(Exception):  # noqa: N818 - a control-flow signal, not an erro
     def __init__(self, completed: int):
         self.completed = completed
         super().__init__(f"interrupted after {completed} units")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM or SIGHUP in the driver, raised like Ctrl-C so every executor stops the same way."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(f"signal {signal.Signals(signum).name}")
+
+
+class _Caught:
+    signum: int | None = None
+
+
+@contextmanager
+def signals_interrupt(signums: Sequence[int] = (signal.SIGTERM, signal.SIGHUP)):
+    """While inside, SIGTERM / SIGHUP raise :class:`Terminated` in the main thread (once; a
+    second signal during the clean-up is ignored). Yields an object whose ``signum`` is the
+    signal caught (SIGINT too), or None. Outside the main thread it changes nothing."""
+    caught = _Caught()
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+
+    def handler(signum, frame):
+        if caught.signum is not None:
+            return
+        caught.signum = signum
+        raise Terminated(signum)
+
+    def on_int(signum, frame):
+        if caught.signum is not None:
+            return
+        caught.signum = signum
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, handler) for sig in signums}
+    previous[signal.SIGINT] = signal.signal(signal.SIGINT, on_int)
+    try:
+        yield caught
+    finally:
+        for sig, h in previous.items():
+            signal.signal(sig, h)
 
 
 class UnitFailed(AutoPathError):
@@ -52,10 +103,37 @@ def run_serial(spec: UnitSpec, units: Sequence[int], on_result: OnResult) -> Non
 
 
 # ------------------------------------------------------------------ process pool
-def _worker_init() -> None:
+def _worker_init(parent: int | None = None) -> None:
     # The driver handles Ctrl-C and stops the workers itself; a worker dying of SIGINT
     # mid-task would only break the pool.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    if parent is not None:
+        stop_with_parent(parent)
+
+
+def stop_with_parent(parent: int, every: float = 0.5) -> None:
+    """End this process at once if ``parent`` dies (kill -9 of the driver): the kernel's
+    parent-death signal on Linux, and a watchdog thread everywhere. Its unfinished shard stays
+    unmarked, as after any crash."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent:  # died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(every)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="autopath-parent-watch", daemon=True).start()
 
 
 def run_local(
@@ -70,11 +148,13 @@ def run_local(
         run_serial(spec, units, on_result)
         return
     ctx = mp.get_context(start_method)
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
-    futures = {pool.submit(run_unit, spec, u): u for u in units}
-    pending = set(futures)
+    pool = ProcessPoolExecutor(
+        max_workers=workers, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),)
+    )
     done_count = 0
     try:
+        futures = {pool.submit(run_unit, spec, u): u for u in units}
+        pending = set(futures)
         while pending:
             finished, pending = wait(pending, return_when=FIRST_COMPLETED)
             for f in sorted(finished, key=lambda f: futures[f]):
@@ -101,6 +181,9 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
             p.terminate()
     for p in procs:
         p.join(timeout=5)
+        if p.is_alive():
+            p.kill()
+            p.join(timeout=5)
 
 
 # ------------------------------------------------------------------ Ray

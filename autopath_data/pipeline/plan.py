@@ -5,16 +5,74 @@ holds paths ``[u * paths_per_shard, min((u + 1) * paths_per_shard, n_paths))`` (
 holds the remainder) and their ``paths_per_unit * poses_per_path`` pairs. Each unit draws from
 exactly one world. Everything random in a unit derives only from ``(root seed, u)`` (its queries)
 and ``(root seed, world index)`` (its world), never from the worker count or the executor.
+
+The run's shape (``[run]`` sizes and seed, shard size) is checked here once, by
+:func:`check_run_shape` and :func:`check_shard_size`, for both the recipe and the plan.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from autopath_data.config import check
+from autopath_data.config import check, check_range
+from autopath_data.errors import ConfigError
+
+# Bounds of a run (docs/reliability.md, "Bounded inputs"): checked before any work is planned,
+# so that a huge ``--paths`` or ``poses_per_path`` fails at once instead of hanging.
+MAX_PATHS = 10**9  # paths per run (--paths)
+MAX_PATHS_PER_SHARD = 10**6  # run.paths_per_shard
+MAX_POSES_PER_PATH = 10**4  # canonical.poses_per_path
+MAX_PAIRS_PER_SHARD = 10**6  # paths_per_shard * poses_per_path (one unit is held in memory)
+MAX_WORLDS = 10**7  # run.worlds
+MAX_SHARD_SDF_BYTES = 1 << 32  # pairs per shard x canonical SDF cells (uint8): 4 GiB
+MAX_SEED = 2**63  # seeds are in [0, 2**63)
+
+
+def check_paths(n_paths: int, field: str = "--paths") -> None:
+    """ConfigError(field, "must be > 0, got X") for n <= 0, ConfigError(field, "must be in
+    [1, 1_000_000_000], got X") unless 1 <= n <= MAX_PATHS (or not a number)."""
+    if isinstance(n_paths, (int, float)) and not isinstance(n_paths, bool) and n_paths <= 0:
+        raise ConfigError(field, f"must be > 0, got {n_paths}")
+    check_range(n_paths, field, 1, MAX_PATHS)
+
+
+def check_run_shape(paths_per_shard: int, worlds: int, paths_per_world: int, seed: int) -> None:
+    """The ``[run]`` sizes and root seed: ConfigError naming ``run.<key>`` unless
+    ``paths_per_shard`` in [1, MAX_PATHS_PER_SHARD], ``worlds`` in [1, MAX_WORLDS],
+    ``paths_per_world`` in [0, MAX_PATHS] and a multiple of ``paths_per_shard``, and ``seed``
+    in [0, 2**63)."""
+    check(worlds > 0, "run.worlds", f"must be > 0, got {worlds}")
+    check(paths_per_world >= 0, "run.paths_per_world", f"must be >= 0, got {paths_per_world}")
+    check(paths_per_shard > 0, "run.paths_per_shard", f"must be > 0, got {paths_per_shard}")
+    check(
+        paths_per_world % paths_per_shard == 0,
+        "run.paths_per_world",
+        f"must be a multiple of paths_per_shard ({paths_per_shard}), got {paths_per_world}",
+    )
+    check(0 <= seed < MAX_SEED, "run.seed", f"must be in [0, 2**63), got {seed}")
+    check_range(worlds, "run.worlds", 1, MAX_WORLDS)
+    check_range(paths_per_world, "run.paths_per_world", 0, MAX_PATHS)
+    check_range(paths_per_shard, "run.paths_per_shard", 1, MAX_PATHS_PER_SHARD)
+
+
+def check_shard_size(paths_per_shard: int, poses_per_path: int, sdf_cells: int = 0) -> None:
+    """ConfigError("run.paths_per_shard", ...) when one shard (held whole in memory by its
+    unit) would hold more than MAX_PAIRS_PER_SHARD pairs or, given the canonical SDF's
+    ``sdf_cells`` per pair, more than MAX_SHARD_SDF_BYTES SDF bytes."""
+    pairs = paths_per_shard * poses_per_path
+    of = f" of {sdf_cells:_} SDF bytes each" if sdf_cells else ""
+    limit = f" and {MAX_SHARD_SDF_BYTES:_} SDF bytes" if sdf_cells else ""
+    check(
+        pairs <= MAX_PAIRS_PER_SHARD and pairs * sdf_cells <= MAX_SHARD_SDF_BYTES,
+        "run.paths_per_shard",
+        f"{paths_per_shard} paths x {poses_per_path} poses = {pairs:_} pairs per shard{of}; "
+        f"a shard must hold at most {MAX_PAIRS_PER_SHARD:_} pairs{limit}",
+    )
+
 
 # spawn_key prefixes keep the world and query streams of one root seed apart.
 _WORLD_STREAM = 0
@@ -34,10 +92,13 @@ def unit_rng(root: int, unit: int) -> np.random.Generator:
 
 @dataclass(frozen=True)
 class RunPlan:
-    """How ``n_paths`` paths split into units and worlds.
+    """How ``n_paths`` paths split into units and worlds, and each world's seed.
 
     ``paths_per_world > 0`` gives each world ``paths_per_world`` paths (a whole number of
     shards); otherwise the units are spread evenly over ``min(worlds, n_shards)`` worlds.
+    ``seed_mode = "derived"`` (``world.seeds``): world w's seed derives from (``seed``, w);
+    ``"index"``: it is ``seed_offset + w`` (importers whose seed selects a stored world,
+    e.g. BARN 0..299).
     """
 
     n_paths: int
@@ -46,32 +107,25 @@ class RunPlan:
     worlds: int = 1
     paths_per_world: int = 0
     seed: int = 0
+    seed_mode: Literal["derived", "index"] = "derived"
+    seed_offset: int = 0
 
     def __post_init__(self) -> None:
-        check(self.n_paths > 0, "paths", f"must be > 0, got {self.n_paths}")
-        check(
-            self.paths_per_shard > 0,
-            "run.paths_per_shard",
-            f"must be > 0, got {self.paths_per_shard}",
-        )
+        check_paths(self.n_paths, "paths")
+        check_run_shape(self.paths_per_shard, self.worlds, self.paths_per_world, self.seed)
         check(
             self.poses_per_path > 0,
             "canonical.poses_per_path",
             f"must be > 0, got {self.poses_per_path}",
         )
-        check(self.worlds > 0, "run.worlds", f"must be > 0, got {self.worlds}")
+        check_range(self.poses_per_path, "canonical.poses_per_path", 1, MAX_POSES_PER_PATH)
+        check_shard_size(self.paths_per_shard, self.poses_per_path)
         check(
-            self.paths_per_world >= 0,
-            "run.paths_per_world",
-            f"must be >= 0, got {self.paths_per_world}",
+            self.seed_mode in ("derived", "index"),
+            "world.seeds",
+            f"must be 'derived' or 'index', got {self.seed_mode!r}",
         )
-        check(
-            self.paths_per_world % self.paths_per_shard == 0,
-            "run.paths_per_world",
-            f"must be a multiple of run.paths_per_shard ({self.paths_per_shard}), "
-            f"got {self.paths_per_world}",
-        )
-        check(0 <= self.seed < 2**63, "seed", f"must be in [0, 2**63), got {self.seed}")
+        check_range(self.seed_offset, "world.seed_offset", 0, MAX_SEED, hi_open=True)
 
     @property
     def n_shards(self) -> int:
@@ -107,7 +161,14 @@ class RunPlan:
         return [u for u in range(self.n_shards) if self.world_of_unit(u) == world]
 
     def world_seed(self, world: int) -> int:
+        """The seed world ``world`` is built from (``seed_mode`` says how)."""
+        if self.seed_mode == "index":
+            return self.seed_offset + world
         return world_seed(self.seed, world)
+
+    def world_seeds(self) -> list[int]:
+        """Every world's seed, in world order (stored in the dataset metadata)."""
+        return [self.world_seed(w) for w in range(self.n_worlds)]
 
     def unit_rng(self, unit: int) -> np.random.Generator:
         return unit_rng(self.seed, unit)

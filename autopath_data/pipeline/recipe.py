@@ -2,36 +2,78 @@
 
 A recipe names the world family and its params, how the run splits into worlds and shards,
 the footprint, the query sampler, the solver chain and each solver's settings, the canonical
-parameters and the storage settings. ``load_recipe(name_or_path, overrides)`` reads it, applies
-``--set key=value`` overrides and validates every table with its owner's config class, so a
-bad key fails before any work starts with a :class:`ConfigError` naming the dotted key.
+parameters and the storage settings. It is resolved once, by :meth:`Recipe.resolve` (or
+``load_recipe(name_or_path, overrides)``), into one frozen :class:`Recipe` whose every section
+is typed: ``--set key=value`` overrides are applied, each table is validated by its owner's
+config class (a bad key fails before any work starts with a :class:`ConfigError` naming the
+dotted key) and, for a run of ``n_paths`` paths, the :class:`RunPlan` is made. The driver, the
+work units and the dataset metadata all read that object; ``Recipe.to_table()`` is its
+resolved TOML-like form (every default filled in), stored in the dataset metadata.
+
+The ``[solver]`` tables come from the solver registry (``solvers.registry.register_solver``)
+and ``world.family`` from the family registry (``worlds.families.register_family``): a new
+solver or family is nameable in a recipe without editing this module.
 """
 
 from __future__ import annotations
 
-import copy
+import math
+import os
 import tomllib
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, is_dataclass, replace
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from autopath_data.config import apply_overrides, build, check, to_dict
+from autopath_data.config import (
+    apply_overrides,
+    build,
+    check,
+    check_keys,
+    check_range,
+    check_ranges,
+    coerce,
+    to_dict,
+)
 from autopath_data.errors import ConfigError
+from autopath_data.pipeline.plan import (
+    MAX_SEED,
+    RunPlan,
+    check_paths,
+    check_run_shape,
+    check_shard_size,
+)
 from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import MAX_RESOLUTION, MIN_RESOLUTION
+
+if TYPE_CHECKING:
+    from autopath_data.canonical.config import CanonicalConfig
+    from autopath_data.dataset.writer import StorageConfig
+    from autopath_data.queries import QueryConfig
+    from autopath_data.solvers.base import SpeedModel
+    from autopath_data.worlds.world import World
+
+MAX_PATH_POINTS = 10**4  # storage.path_points
+MAX_FOOTPRINT = 10.0  # m, footprint radius / length / width
 
 RECIPE_SUFFIX = ".toml"
+MAX_RECIPE_BYTES = 1 << 20  # a recipe is a small text file; refuse anything larger unread
+
+DEFAULT_CHAIN = ("neural", "ompl")
 
 
 @dataclass(frozen=True)
 class WorldSection:
     """``[world]``: the family (``worlds.families.FAMILIES``), its params, the grid resolution (m).
 
-    ``seeds = "derived"``: world i's seed derives from (root seed, i); ``"index"``: it is
-    ``seed_offset + i`` (importers whose seed selects a stored world, e.g. BARN 0..299).
+    ``params`` is the ``[world.params]`` table as written until the recipe is resolved, then
+    the family's typed config. ``seeds = "derived"``: world i's seed derives from (root seed,
+    i); ``"index"``: it is ``seed_offset + i`` (importers whose seed selects a stored world,
+    e.g. BARN 0..299).
     """
 
     family: str = "random_dense"
-    params: dict[str, Any] = field(default_factory=dict)
+    params: Any = field(default_factory=dict)
     resolution: float = 0.04
     seeds: Literal["derived", "index"] = "derived"
     seed_offset: int = 0
@@ -39,12 +81,19 @@ class WorldSection:
     def __post_init__(self) -> None:
         check(bool(self.family), "family", "must not be empty")
         check(
+            isinstance(self.params, Mapping) or is_dataclass(self.params),
+            "params",
+            f"expected a table, got {self.params!r}",
+        )
+        check(
             self.seeds in ("derived", "index"),
             "seeds",
             f"must be 'derived' or 'index', got {self.seeds!r}",
         )
         check(self.seed_offset >= 0, "seed_offset", f"must be >= 0, got {self.seed_offset}")
         check(self.resolution > 0, "resolution", f"must be > 0 m, got {self.resolution}")
+        check_range(self.resolution, "resolution", MIN_RESOLUTION, MAX_RESOLUTION, unit="m")
+        check_range(self.seed_offset, "seed_offset", 0, MAX_SEED, hi_open=True)
 
 
 @dataclass(frozen=True)
@@ -57,6 +106,8 @@ class RunSection:
     ``oversample``: queries drawn per needed path in a unit's first round; later rounds draw
     replacements until the unit's count is exact, at most ``max_rounds`` rounds.
     ``threads``: torch / BLAS threads per unit (fixed so results do not depend on workers).
+    The sizes and the seed are checked by :func:`plan.check_run_shape` (as :class:`RunPlan`
+    checks them).
     """
 
     worlds: int = 1
@@ -69,28 +120,22 @@ class RunSection:
     threads: int = 1
 
     def __post_init__(self) -> None:
-        check(self.worlds > 0, "worlds", f"must be > 0, got {self.worlds}")
-        check(
-            self.paths_per_world >= 0,
-            "paths_per_world",
-            f"must be >= 0, got {self.paths_per_world}",
-        )
-        check(
-            self.paths_per_shard > 0, "paths_per_shard", f"must be > 0, got {self.paths_per_shard}"
-        )
-        check(
-            self.paths_per_world % self.paths_per_shard == 0,
-            "paths_per_world",
-            f"must be a multiple of paths_per_shard ({self.paths_per_shard}), "
-            f"got {self.paths_per_world}",
-        )
-        check(0 <= self.seed < 2**63, "seed", f"must be in [0, 2**63), got {self.seed}")
+        check_run_shape(self.paths_per_shard, self.worlds, self.paths_per_world, self.seed)
         check(
             self.starts_per_goal > 0, "starts_per_goal", f"must be > 0, got {self.starts_per_goal}"
         )
         check(self.oversample >= 1.0, "oversample", f"must be >= 1, got {self.oversample}")
         check(self.max_rounds > 0, "max_rounds", f"must be > 0, got {self.max_rounds}")
         check(self.threads > 0, "threads", f"must be > 0, got {self.threads}")
+        check_ranges(
+            self,
+            {
+                "starts_per_goal": (1, 10**5),
+                "oversample": (1, 100),
+                "max_rounds": (1, 1000),
+                "threads": (1, 1024),
+            },
+        )
 
 
 @dataclass(frozen=True)
@@ -118,53 +163,134 @@ class ValidationSection:
             f"must be > 0 m, got {self.spacing}",
         )
         check(self.resample > 0, "resample", f"must be > 0 m, got {self.resample}")
+        check_ranges(
+            self, {"start_tol": (0, 1), "goal_tol": (0, 1), "resample": (1e-3, 10)}, unit="m"
+        )
+        if self.spacing is not None:
+            check_range(self.spacing, "spacing", 1e-3, 10, unit="m")
 
 
 @dataclass(frozen=True)
 class SolverSection:
     """``[solver]``: the chain (tried in order, each candidate fcl-validated; default: the neural
-    time field, then OMPL; the packaged recipes name FMM first for throughput), per-solver tables,
-    ``speed`` (SpeedModel, shared: put into every solver table that does not set its own) and
-    ``validation`` (the fcl path validator's settings)."""
+    time field, then OMPL; the packaged recipes name FMM first for throughput), one table per
+    registered solver (``solvers.registry.SOLVERS``), ``speed`` (SpeedModel, shared: put into
+    every solver table that does not set its own) and ``validation`` (the fcl validator).
 
-    chain: tuple[str, ...] = ("neural", "ompl")
-    neural: dict[str, Any] = field(default_factory=dict)
-    fmm: dict[str, Any] = field(default_factory=dict)
-    ompl: dict[str, Any] = field(default_factory=dict)
-    speed: dict[str, Any] = field(default_factory=dict)
+    ``configs``: the typed config of every solver in the chain or given a table (others:
+    :meth:`config` builds their defaults on demand, without importing them before).
+    ``tables`` / ``speed_table``: those tables as written, for :meth:`Recipe.to_table`.
+    """
+
+    chain: tuple[str, ...] = DEFAULT_CHAIN
+    configs: dict[str, Any] = field(default_factory=dict)
+    speed: SpeedModel | None = None
     validation: ValidationSection = field(default_factory=ValidationSection)
+    tables: dict[str, dict[str, Any]] = field(default_factory=dict)
+    speed_table: dict[str, Any] = field(default_factory=dict)
 
-    def __post_init__(self) -> None:
-        check(len(self.chain) > 0, "chain", "must name at least one solver")
-        check(
-            len(set(self.chain)) == len(self.chain),
-            "chain",
-            f"names a solver twice: {list(self.chain)}",
-        )
+    def config(self, name: str) -> Any:
+        """Solver ``name``'s typed config (ConfigError for an unknown solver)."""
+        if name in self.configs:
+            return self.configs[name]
+        from autopath_data.solvers.registry import solver_config
+
+        return solver_config(name, self.tables.get(name), f"solver.{name}", self.speed_table)
+
+    def make_solvers(self) -> list[Any]:
+        """The chain's solvers, in order, each built from its config by its registry entry."""
+        from autopath_data.solvers.registry import solver_entry
+
+        return [solver_entry(name).make(self.configs[name]) for name in self.chain]
+
+    @property
+    def needs_torch(self) -> bool:
+        """True when a solver of the chain runs on torch (its registry entry says so)."""
+        from autopath_data.solvers.registry import solver_entry
+
+        return any(solver_entry(name).needs_torch for name in self.chain)
 
 
 @dataclass(frozen=True)
 class Recipe:
-    """A whole recipe. Tables owned by other stages stay plain dicts here and are validated by
-    their own config classes in :func:`validate_recipe` (``queries``: QueryConfig,
-    ``canonical``: CanonicalConfig, ``storage``: the dataset's storage config, solver tables:
-    ``solvers.registry.make_solver``)."""
+    """A whole recipe, resolved: every section typed and validated (see the module docstring).
 
-    description: str = ""
-    world: WorldSection = field(default_factory=WorldSection)
-    run: RunSection = field(default_factory=RunSection)
-    footprint: Footprint = field(default_factory=Footprint)
-    queries: dict[str, Any] = field(default_factory=dict)
-    solver: SolverSection = field(default_factory=SolverSection)
-    canonical: dict[str, Any] = field(default_factory=dict)
-    storage: dict[str, Any] = field(default_factory=dict)
+    ``world.params``: the family's config; ``queries``: QueryConfig; ``solver``:
+    :class:`SolverSection`; ``canonical``: CanonicalConfig; ``storage``: the dataset's
+    StorageConfig. ``plan``: the :class:`RunPlan` of a run (world seeds, shards), when the
+    recipe was resolved with ``n_paths`` (``run.paths_per_shard`` is then the plan's: a run
+    smaller than one shard is one short shard); None otherwise.
+    """
+
+    description: str
+    world: WorldSection
+    run: RunSection
+    footprint: Footprint
+    queries: QueryConfig
+    solver: SolverSection
+    canonical: CanonicalConfig
+    storage: StorageConfig
+    plan: RunPlan | None = None
+
+    @classmethod
+    def resolve(
+        cls,
+        table: Mapping[str, Any],
+        overrides: Sequence[str] = (),
+        n_paths: int | None = None,
+        seed: int | None = None,
+    ) -> Recipe:
+        """Resolve a raw recipe table: apply ``key=value`` ``overrides`` (then ``seed`` as
+        ``run.seed``), validate every table, and, given ``n_paths``, plan a run of at least that
+        many paths (whole shards). Raises ConfigError naming the dotted key."""
+        overrides = list(overrides)
+        if seed is not None:
+            overrides.append(f"run.seed={int(seed)}")
+        return _resolve(apply_overrides(dict(table), overrides), n_paths)
+
+    def to_table(self) -> dict[str, Any]:
+        """The recipe as plain TOML/JSON-able data with every default filled in (the dataset
+        metadata's ``recipe``; ``--resume`` compares it). Resolving it again gives this recipe."""
+        s = self.solver
+        return {
+            "description": self.description,
+            "world": to_dict(self.world),
+            "run": to_dict(self.run),
+            "footprint": to_dict(self.footprint),
+            "queries": to_dict(self.queries),
+            "solver": {
+                "chain": list(s.chain),
+                **{name: to_dict(t) for name, t in s.tables.items()},
+                "speed": to_dict(s.speed_table),
+                "validation": to_dict(s.validation),
+            },
+            "canonical": to_dict(self.canonical),
+            "storage": to_dict(self.storage),
+        }
+
+    def _planned(self) -> RunPlan:
+        if self.plan is None:
+            raise ValueError("this recipe was resolved without n_paths: it has no run plan")
+        return self.plan
+
+    def world_seed(self, w: int) -> int:
+        """The seed of the run's world ``w`` (``world.seeds`` says how it is made)."""
+        return self._planned().world_seed(w)
+
+    def make_world(self, w: int) -> World:
+        """The run's world ``w``, built from the family's config and its seed."""
+        from autopath_data.worlds.families import make_world
+
+        ws = self.world
+        return make_world(ws.family, ws.params, self.world_seed(w), ws.resolution)
 
 
 # ---------------------------------------------------------------- finding recipes
 def recipe_dirs() -> list[Path]:
-    """Where recipes live: the repo's ``generators/`` (editable install), then the packaged copy."""
+    """Where recipes live: ``autopath_data/recipes``, a link to the repository's ``generators/``
+    (wheels carry the files themselves)."""
     pkg = Path(__file__).resolve().parent.parent
-    return [d for d in (pkg.parent / "generators", pkg / "recipes") if d.is_dir()]
+    return [d for d in (pkg / "recipes",) if d.is_dir()]
 
 
 def list_recipes() -> dict[str, Path]:
@@ -176,28 +302,67 @@ def list_recipes() -> dict[str, Path]:
     return dict(sorted(out.items()))
 
 
+def looks_like_path(name_or_path: str | Path) -> bool:
+    """True when a recipe argument names a file rather than a packaged recipe: a ``Path``, a
+    ``*.toml`` name, or text with a path separator (``./paper``, ``/x/paper``, ``a/b``)."""
+    if isinstance(name_or_path, Path):
+        return True
+    text = str(name_or_path)
+    seps = {"/", os.sep} | ({os.altsep} if os.altsep else set())
+    return text.endswith(RECIPE_SUFFIX) or any(c in text for c in seps)
+
+
 def find_recipe(name_or_path: str | Path) -> Path:
-    """A recipe file from a name (``paper``) or a path to a TOML file."""
-    p = Path(name_or_path)
-    if p.suffix == RECIPE_SUFFIX or p.exists():
+    """A recipe file from a name (``paper``) or a path to a TOML file.
+
+    A packaged recipe name wins over a same-named file or folder in the working directory
+    unless the argument looks like a path (:func:`looks_like_path`: ``./paper``, ``*.toml``).
+    """
+    text = str(name_or_path)
+    if looks_like_path(name_or_path):
+        p = Path(text).expanduser()
+        if p.is_dir():
+            raise ConfigError("recipe", f"{text} is a directory, not a recipe file")
         if not p.is_file():
-            raise ConfigError("recipe", f"no such recipe file: {p}")
+            raise ConfigError("recipe", f"no such recipe file: {text}")
         return p
     known = list_recipes()
-    if str(name_or_path) not in known:
-        raise ConfigError(
-            "recipe", f"unknown recipe {str(name_or_path)!r} (known: {', '.join(known) or 'none'})"
-        )
-    return known[str(name_or_path)]
+    if text in known:
+        return known[text]
+    p = Path(text)
+    if p.is_file():  # a recipe file without the .toml suffix in the working directory
+        return p
+    raise ConfigError("recipe", f"unknown recipe {text!r} (known: {', '.join(known) or 'none'})")
 
 
 def read_recipe_table(name_or_path: str | Path) -> dict[str, Any]:
+    """The raw TOML table of a recipe. ConfigError("recipe", ...) naming the file when it is
+    missing, unreadable, larger than MAX_RECIPE_BYTES, not UTF-8 text or not valid TOML."""
     path = find_recipe(name_or_path)
     try:
         with open(path, "rb") as f:
-            return tomllib.load(f)
+            data = f.read(MAX_RECIPE_BYTES + 1)
+    except OSError as e:
+        raise ConfigError("recipe", f"cannot read {path}: {e.strerror or e}") from None
+    if len(data) > MAX_RECIPE_BYTES:
+        raise ConfigError(
+            "recipe", f"{path} is larger than {MAX_RECIPE_BYTES:_} bytes: not a recipe file"
+        )
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            "recipe",
+            f"{path} is not a UTF-8 text TOML file (byte {data[e.start : e.start + 1]!r} at "
+            f"offset {e.start})",
+        ) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError("recipe", f"{path} is not valid TOML: {e}") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
+        raise ConfigError("recipe", f"{path} is not valid TOML: {first}") from None
+    except RecursionError:
+        raise ConfigError("recipe", f"{path} is not valid TOML: nested too deeply") from None
 
 
 def describe(name_or_path: str | Path) -> str:
@@ -206,126 +371,124 @@ def describe(name_or_path: str | Path) -> str:
     return lines[0] if lines else ""
 
 
-# ---------------------------------------------------------------- building and validating
-def build_recipe(table: dict[str, Any], overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
-    """Apply ``key=value`` overrides to a raw recipe table and build the typed :class:`Recipe`."""
-    data = apply_overrides(copy.deepcopy(table), list(overrides))
-    recipe = build(Recipe, data, "")
-    validate_recipe(recipe)
-    return recipe
+# ---------------------------------------------------------------- resolving
+def _parse_solver(value: Any, field_name: str) -> SolverSection:
+    """The ``[solver]`` table as written: its keys are ``chain``, ``speed``, ``validation``
+    and the registered solvers' names; nothing is built from the solver tables yet."""
+    from autopath_data.solvers.registry import RESERVED, SOLVERS
+
+    raw = coerce(value, dict[str, Any], field_name)
+    check_keys(raw, [*RESERVED, *SOLVERS], field_name)
+    chain = coerce(raw.get("chain", list(DEFAULT_CHAIN)), tuple[str, ...], f"{field_name}.chain")
+    tables = {
+        name: coerce(raw.get(name, {}), dict[str, Any], f"{field_name}.{name}") for name in SOLVERS
+    }
+    speed = coerce(raw.get("speed", {}), dict[str, Any], f"{field_name}.speed")
+    validation = coerce(raw.get("validation", {}), ValidationSection, f"{field_name}.validation")
+    check(len(chain) > 0, f"{field_name}.chain", "must name at least one solver")
+    check(
+        len(set(chain)) == len(chain),
+        f"{field_name}.chain",
+        f"names a solver twice: {list(chain)}",
+    )
+    return SolverSection(chain=chain, validation=validation, tables=tables, speed_table=speed)
 
 
-def load_recipe(name_or_path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Recipe:
-    return build_recipe(read_recipe_table(name_or_path), overrides)
+# Top-level tables: how each is type-checked as written.
+_SECTIONS: dict[str, Any] = {
+    "description": lambda v, f: coerce(v, str, f),
+    "world": lambda v, f: coerce(v, WorldSection, f),
+    "run": lambda v, f: coerce(v, RunSection, f),
+    "footprint": lambda v, f: coerce(v, Footprint, f),
+    "queries": lambda v, f: coerce(v, dict[str, Any], f),
+    "solver": _parse_solver,
+    "canonical": lambda v, f: coerce(v, dict[str, Any], f),
+    "storage": lambda v, f: coerce(v, dict[str, Any], f),
+}
 
 
-def validate_recipe(recipe: Recipe) -> None:
-    """Validate the tables owned by other stages with their own config classes.
-
-    Raises :class:`ConfigError` naming the dotted key (unknown family, unknown solver, a bad
-    canonical / queries / storage / solver setting).
-    """
-    from autopath_data.worlds.families import FAMILIES
-
-    fam = recipe.world.family
-    if fam not in FAMILIES:
-        raise ConfigError(
-            "world.family", f"unknown family {fam!r} (known: {', '.join(sorted(FAMILIES))})"
-        )
-    world_params_config(recipe)
-    queries_config(recipe)
-    canonical_config(recipe)
-    storage_config(recipe)
-    from autopath_data.solvers.registry import SOLVERS
-
-    for i, name in enumerate(recipe.solver.chain):
-        if name not in SOLVERS:
-            raise ConfigError(
-                f"solver.chain[{i}]",
-                f"unknown solver {name!r} (known: {', '.join(sorted(SOLVERS))})",
-            )
-        solver_config(recipe, name)
-    for name in ("neural", "fmm", "ompl"):  # a typo in an unused table is still a typo
-        if name not in recipe.solver.chain and getattr(recipe.solver, name) and name in SOLVERS:
-            solver_config(recipe, name)
-    speed_config(recipe)
-
-
-def world_params_config(recipe: Recipe) -> Any:
-    """The family's typed params config (validates ``world.params``)."""
-    from autopath_data.worlds.families import FAMILIES
-
-    entry = FAMILIES[recipe.world.family]
-    cfg_cls = getattr(entry, "config", None) or getattr(entry, "config_cls", None)
-    if cfg_cls is None and isinstance(entry, tuple):
-        cfg_cls = entry[0]
-    if cfg_cls is None:
-        return dict(recipe.world.params)
-    return build(cfg_cls, recipe.world.params, "world.params")
-
-
-def queries_config(recipe: Recipe) -> Any:
-    from autopath_data.queries import QueryConfig
-
-    return build(QueryConfig, recipe.queries, "queries")
-
-
-def canonical_config(recipe: Recipe) -> Any:
-    from autopath_data.canonical import CanonicalConfig
-
-    return build(CanonicalConfig, recipe.canonical, "canonical")
-
-
-def storage_config(recipe: Recipe) -> Any:
+def _resolve(data: dict[str, Any], n_paths: int | None) -> Recipe:
+    from autopath_data.canonical.config import CanonicalConfig
     from autopath_data.dataset.writer import StorageConfig
-
-    return build(StorageConfig, recipe.storage, "storage")
-
-
-def solver_table(recipe: Recipe, name: str) -> dict[str, Any]:
-    """Solver ``name``'s table, with ``[solver.speed]`` filled in unless it sets its own."""
-    table = copy.deepcopy(dict(getattr(recipe.solver, name, {}) or {}))
-    if recipe.solver.speed and "speed" not in table:
-        table["speed"] = dict(recipe.solver.speed)
-    return table
-
-
-def make_chain_solver(recipe: Recipe, name: str) -> Any:
-    """Build solver ``name`` of the chain from its table (ConfigError names solver.<name>.<key>)."""
-    from autopath_data.solvers.registry import make_solver
-
-    return make_solver(name, solver_table(recipe, name), f"solver.{name}")
-
-
-def solver_config(recipe: Recipe, name: str) -> Any:
-    """Validate solver ``name``'s table by building the solver."""
-    return make_chain_solver(recipe, name)
-
-
-def validation_config(recipe: Recipe) -> ValidationSection:
-    return recipe.solver.validation
-
-
-def speed_config(recipe: Recipe) -> Any:
+    from autopath_data.queries import QueryConfig
     from autopath_data.solvers.base import SpeedModel
+    from autopath_data.solvers.registry import solver_config, solver_entry
+    from autopath_data.worlds.families import family_entry
 
-    return build(SpeedModel, recipe.solver.speed, "solver.speed")
+    # 1. every table type-checked as written (unknown keys and wrong types first)
+    check_keys(data, _SECTIONS, "")
+    raw = {key: _SECTIONS[key](value, key) for key, value in data.items()}
+    world: WorldSection = raw.get("world", WorldSection())
+    run: RunSection = raw.get("run", RunSection())
+    footprint: Footprint = raw.get("footprint", Footprint())
+    solver: SolverSection = raw["solver"] if "solver" in raw else _parse_solver({}, "solver")
+
+    # 2. the tables owned by other stages, by their own config classes
+    family = family_entry(world.family)
+    world = replace(world, params=family.parse(world.params, "world.params"))
+    family.check_grid(world.params, world.resolution, "world.resolution")
+    for name in ("radius", "length", "width"):
+        check_range(
+            getattr(footprint, name), f"footprint.{name}", 0, MAX_FOOTPRINT, lo_open=True, unit="m"
+        )
+    check_range(footprint.yaw, "footprint.yaw", -10.0, 10.0, unit="rad")
+    queries = build(QueryConfig, raw.get("queries"), "queries")
+    canonical = build(CanonicalConfig, raw.get("canonical"), "canonical")
+    cells = int(canonical.grid[0]) * int(canonical.grid[1])
+    check_shard_size(run.paths_per_shard, canonical.poses_per_path, cells)
+    storage = build(StorageConfig, raw.get("storage"), "storage")
+    check_range(storage.path_points, "storage.path_points", 2, MAX_PATH_POINTS)
+
+    # 3. the solvers' configs: the chain's, and any other given a table (a typo there is still
+    # a typo); each solver is also constructed once (and dropped) so that a setting only its
+    # constructor refuses (e.g. a CUDA device) fails now, not in a worker
+    for i, name in enumerate(solver.chain):
+        solver_entry(name, f"solver.chain[{i}]")
+    configs: dict[str, Any] = {}
+    for name in (*solver.chain, *(n for n, t in solver.tables.items() if t)):
+        if name not in configs:
+            table = solver.tables[name]
+            configs[name] = solver_config(name, table, f"solver.{name}", solver.speed_table)
+            solver_entry(name).make(configs[name])
+    speed = build(SpeedModel, solver.speed_table, "solver.speed")
+    solver = replace(solver, configs=configs, speed=speed)
+
+    # 4. the run plan
+    plan = None
+    if n_paths is not None:
+        check_paths(n_paths, "paths")
+        pps = run.paths_per_shard
+        if n_paths < pps and not run.paths_per_world:
+            pps = n_paths  # one short shard rather than rounding a small run up
+        run = replace(run, paths_per_shard=pps)
+        plan = RunPlan(
+            n_paths=math.ceil(n_paths / pps) * pps,  # the store holds whole shards
+            paths_per_shard=pps,
+            poses_per_path=canonical.poses_per_path,
+            worlds=run.worlds,
+            paths_per_world=run.paths_per_world,
+            seed=run.seed,
+            seed_mode=world.seeds,
+            seed_offset=world.seed_offset,
+        )
+    return Recipe(
+        description=raw.get("description", ""),
+        world=world,
+        run=run,
+        footprint=footprint,
+        queries=queries,
+        solver=solver,
+        canonical=canonical,
+        storage=storage,
+        plan=plan,
+    )
 
 
-def resolved_dict(recipe: Recipe) -> dict[str, Any]:
-    """The recipe as plain data with every default filled in (stored in the dataset metadata)."""
-    out = to_dict(recipe)
-    for key, fn in (
-        ("queries", queries_config),
-        ("canonical", canonical_config),
-        ("storage", storage_config),
-    ):
-        try:
-            out[key] = to_dict(fn(recipe))
-        except ImportError:
-            pass
-    try:
-        out["world"]["params"] = to_dict(world_params_config(recipe))
-    except ImportError:
-        pass
-    return out
+def load_recipe(
+    name_or_path: str | Path,
+    overrides: Sequence[str] = (),
+    n_paths: int | None = None,
+    seed: int | None = None,
+) -> Recipe:
+    """Read a recipe (name or path) and resolve it (:meth:`Recipe.resolve`)."""
+    return Recipe.resolve(read_recipe_table(name_or_path), overrides, n_paths, seed)

@@ -1,25 +1,26 @@
-"""Drive a run: resolve the recipe, plan the units, create or resume the store, execute the
+"""Drive a run: resolve the recipe (with its run plan), create or resume the store, execute the
 pending units, finalize, and return a summary dict (what ``autopath-gen run`` prints).
 
-The resolved recipe (overrides applied, ``run.seed`` set) and the run size are stored in the
-dataset metadata; ``--resume`` refuses a store made by a different recipe, seed or size.
+The recipe is resolved once (:meth:`Recipe.resolve`); the driver, every unit and the metadata
+read that one object. Its table (overrides applied, ``run.seed`` set) and the run size are
+stored in the dataset metadata; ``--resume`` refuses a store made by a different recipe, seed
+or size.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
-import shutil
 import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
+from autopath_data.config import to_dict
 from autopath_data.errors import ConfigError, DatasetError
 from autopath_data.pipeline import recipe as rc
-from autopath_data.pipeline.executors import Interrupted, run_local, run_ray
-from autopath_data.pipeline.plan import RunPlan
+from autopath_data.pipeline.executors import Interrupted, run_local, run_ray, signals_interrupt
+from autopath_data.pipeline.plan import RunPlan, check_paths
 from autopath_data.pipeline.unit import STAGES, UnitSpec, unit_key
 
 META_KEY = "pipeline"
@@ -40,142 +41,129 @@ class RunOptions:
     overwrite: bool = False
     overrides: tuple[str, ...] = ()
     progress: bool = True
+    break_lease: bool = False
 
 
-def resolve(opts: RunOptions) -> tuple[dict[str, Any], rc.Recipe, RunPlan, int]:
-    """(resolved recipe table, Recipe, RunPlan, requested paths). Raises ConfigError."""
+def resolve(opts: RunOptions) -> rc.Recipe:
+    """The run's recipe, resolved with its plan (``recipe.plan``). Raises ConfigError."""
+    check_paths(opts.n_paths, "--paths")  # > 0 and <= 10**9: refused before any file is read
     table = rc.read_recipe_table(opts.recipe)
-    overrides = list(opts.overrides)
-    if opts.seed is not None:
-        overrides.append(f"run.seed={int(opts.seed)}")
-    recipe = rc.build_recipe(table, overrides)
-    if opts.n_paths <= 0:
-        raise ConfigError("--paths", f"must be > 0, got {opts.n_paths}")
-    pps = recipe.run.paths_per_shard
-    if opts.n_paths < pps and not recipe.run.paths_per_world:
-        pps = opts.n_paths  # one short shard rather than rounding a small run up
-    n_paths = math.ceil(opts.n_paths / pps) * pps  # the store holds whole shards
-    resolved = rc.resolved_dict(recipe)
-    resolved["run"]["paths_per_shard"] = pps
-    recipe = rc.build_recipe(resolved)
-    canonical = rc.canonical_config(recipe)
-    plan = RunPlan(
-        n_paths=n_paths,
-        paths_per_shard=pps,
-        poses_per_path=int(getattr(canonical, "poses_per_path", 1)),
-        worlds=recipe.run.worlds,
-        paths_per_world=recipe.run.paths_per_world,
-        seed=recipe.run.seed,
-    )
-    return resolved, recipe, plan, opts.n_paths
+    return rc.Recipe.resolve(table, opts.overrides, n_paths=opts.n_paths, seed=opts.seed)
 
 
-def _canonical_meta(canonical: Any) -> dict[str, Any]:
-    """The writer's canonical metadata (sdf_codec, grid, action_space) plus the whole config."""
-    from autopath_data.config import to_dict
-
-    fn = getattr(canonical, "metadata", None)
-    if callable(fn):
-        return fn()
-    x0, y0, x1, y1 = canonical.window
-    act = canonical.action
-    return {
-        "sdf_codec": to_dict(canonical.codec),
-        "grid": {"shape": list(canonical.grid), "x": [x0, x1], "y": [y0, y1]},
-        "action_space": {
-            "n": act.n,
-            "r_max": act.r_max,
-            "theta_min": act.theta_min,
-            "theta_max": act.theta_max,
-        },
-        "config": to_dict(canonical),
-    }
-
-
-def _layout(recipe: rc.Recipe, plan: RunPlan, cmeta: dict[str, Any]):
+def _layout(recipe: rc.Recipe):
     from autopath_data.dataset.writer import DatasetLayout
 
-    n = int(cmeta["action_space"]["n"])
+    plan = recipe.plan
     return DatasetLayout(
         n_shards=plan.n_shards,
         samples_per_shard=plan.paths_per_shard * plan.poses_per_path,
         paths_per_shard=plan.paths_per_shard,
         n_worlds=plan.n_worlds,
         worlds_per_shard=0,
-        action_dim=2 * n,
-        sdf_shape=tuple(cmeta["grid"]["shape"]),
-        **rc.storage_config(recipe).layout_kwargs(),
+        action_dim=2 * recipe.canonical.action.n,
+        sdf_shape=tuple(recipe.canonical.grid),
+        **recipe.storage.layout_kwargs(),
     )
 
 
-def _remove_store(out: str) -> None:
+def prepare_store(opts: RunOptions, recipe: rc.Recipe):
+    """Take the store's lease, then create the store (or reopen it with --resume).
+
+    Returns ``(writer, lease)``; the caller releases the lease. Nothing is created, changed or
+    deleted unless the location is absent, empty, or (--overwrite / --resume) our own store.
+    """
+    from autopath_data.dataset import store as st
     from autopath_data.dataset.reader import Location
-
-    loc = Location(out)
-    if not loc.exists():
-        return
-    if loc.exists("zarr.json"):
-        from autopath_data.dataset.reader import open_group
-
-        open_group(loc, "r")  # only ever delete our own datasets
-    elif not loc.remote and any(os.scandir(loc.root)):
-        raise DatasetError(f"{out}: exists and is not an AutoPath dataset; not deleting it")
-    if loc.remote:
-        loc.fs.rm(loc.root, recursive=True)
-    else:
-        shutil.rmtree(loc.root)
-
-
-def prepare_store(opts: RunOptions, resolved: dict, recipe: rc.Recipe, plan: RunPlan):
-    """Create the store (or reopen it with --resume); returns the writer."""
-    from autopath_data.dataset.reader import Location
-    from autopath_data.dataset.writer import DatasetWriter
 
     loc = Location(opts.out)
-    exists = loc.exists("zarr.json") or (
-        loc.exists() and not loc.remote and any(os.scandir(loc.root))
-    )
-    run_meta = {"recipe_name": str(opts.recipe), "n_paths": plan.n_paths, "seed": plan.seed}
-    if exists and opts.resume:
-        writer = DatasetWriter.open_existing(opts.out)
-        stored = writer.metadata.get(META_KEY, {}).get("run", {})
-        if writer.metadata.get("recipe") != json.loads(json.dumps(resolved)) or any(
-            stored.get(k) != run_meta[k] for k in ("n_paths", "seed")
-        ):
-            raise DatasetError(
-                f"{opts.out}: cannot resume: the store was made by another recipe, seed or "
-                f"--paths (stored: {stored.get('recipe_name')!r}, {stored.get('n_paths')} paths, "
-                f"seed {stored.get('seed')})"
-            )
-        return writer
-    if exists and not opts.overwrite:
-        raise DatasetError(
-            f"{opts.out}: exists; pass --resume to continue it or --overwrite to replace it"
-        )
-    if exists:
-        _remove_store(opts.out)
-    canonical = rc.canonical_config(recipe)
-    cmeta = _canonical_meta(canonical)
-    layout = _layout(recipe, plan, cmeta)
-    from autopath_data.config import to_dict
 
+    def check(state: st.StoreState) -> None:
+        if state in (st.StoreState.FOREIGN, st.StoreState.FILE):
+            raise DatasetError(st.describe(loc, state))
+        if state is st.StoreState.OURS and not (opts.resume or opts.overwrite):
+            raise DatasetError(
+                f"{opts.out}: exists; pass --resume to continue it or --overwrite to replace it"
+            )
+
+    held = st.read_lease(loc)
+    if held is not None and held.stale_reason() is None:
+        raise DatasetError(st.in_use(loc, held))
+    before = st.store_state(loc)
+    check(before)
+    lease = st.Lease.acquire(loc, run_id=st.new_id(), break_stale=opts.break_lease)
+    try:
+        state = st.store_state(loc)  # again, now that no other run of ours can change it
+        check(state)
+        if state is st.StoreState.OURS and opts.resume:
+            writer = _reopen(opts, recipe)
+            lease.set_run_id(writer.run_id or "")
+        else:
+            writer = _create(opts, recipe, lease)
+    except BaseException:
+        lease.release()
+        if before is st.StoreState.ABSENT and not loc.remote:
+            try:
+                os.rmdir(loc.root)  # the folder the lease made, if it is still empty
+            except OSError:
+                pass
+        raise
+    return writer, lease
+
+
+def _same_recipe(stored: Any, recipe: rc.Recipe) -> bool:
+    """True when a store's recipe is ``recipe.to_table()`` (as JSON). A store made before a
+    solver was registered lacks that solver's table: it counts as an empty one."""
+    table = json.loads(json.dumps(recipe.to_table()))
+    if isinstance(stored, dict) and isinstance(stored.get("solver"), dict):
+        solver = stored["solver"]
+        missing = {k: {} for k, v in recipe.solver.tables.items() if not v and k not in solver}
+        stored = {**stored, "solver": {**solver, **missing}}
+    return stored == table
+
+
+def _reopen(opts: RunOptions, recipe: rc.Recipe):
+    from autopath_data.dataset.writer import DatasetWriter
+
+    plan = recipe.plan
+    writer = DatasetWriter.open_existing(opts.out)
+    stored = writer.metadata.get(META_KEY, {}).get("run", {})
+    if not _same_recipe(writer.metadata.get("recipe"), recipe) or any(
+        stored.get(k) != v for k, v in (("n_paths", plan.n_paths), ("seed", plan.seed))
+    ):
+        raise DatasetError(
+            f"{opts.out}: cannot resume: the store was made by another recipe, seed or "
+            f"--paths (stored: {stored.get('recipe_name')!r}, {stored.get('n_paths')} paths, "
+            f"seed {stored.get('seed')})"
+        )
+    foreign = writer.foreign_markers()
+    if foreign["shard"] or foreign["world"]:
+        raise DatasetError(
+            f"{opts.out}: cannot resume: shards {foreign['shard'][:10]} / worlds "
+            f"{foreign['world'][:10]} were written by another run than this store's "
+            f"(run_id {writer.run_id}); two runs were mixed: start again with --overwrite"
+        )
+    return writer
+
+
+def _run_meta(opts: RunOptions, plan: RunPlan) -> dict[str, Any]:
+    return {"recipe_name": str(opts.recipe), "n_paths": plan.n_paths, "seed": plan.seed}
+
+
+def _create(opts: RunOptions, recipe: rc.Recipe, lease):
+    from autopath_data.dataset.writer import DatasetWriter
+
+    plan = recipe.plan
     metadata = {
-        "recipe": resolved,
-        "canonical": cmeta,
+        "run_id": lease.info.run_id,
+        "recipe": recipe.to_table(),
+        "canonical": recipe.canonical.metadata(),
         "footprint": to_dict(recipe.footprint),
         "solvers": list(recipe.solver.chain),
-        "seeds": {
-            "root": plan.seed,
-            "worlds": [_world_seed(recipe, plan, w) for w in range(plan.n_worlds)],
-        },
-        META_KEY: {"run": run_meta},
+        "seeds": {"root": plan.seed, "worlds": plan.world_seeds()},
+        META_KEY: {"run": _run_meta(opts, plan)},
     }
-    return DatasetWriter.create(opts.out, layout, metadata)
-
-
-def _world_seed(recipe: rc.Recipe, plan: RunPlan, w: int) -> int:
-    ws = recipe.world
-    return ws.seed_offset + w if ws.seeds == "index" else plan.world_seed(w)
+    return DatasetWriter.create(opts.out, _layout(recipe), metadata, overwrite=True, lease=lease)
 
 
 class Progress:
@@ -234,8 +222,8 @@ def _aggregate(loc, done: list[int]) -> dict[str, Any]:
 def schedule(plan: RunPlan, units: list[int]) -> list[int]:
     """Submission order: the first unit of every world, then the second of every world, ...
 
-    Units started together then belong to different worlds, so per-world set-up (a neural
-    time field's training, cached on disk by world hash) is not done twice at once. The
+    Units started together then belong to different worlds, so per-world set-up (e.g. a
+    solver's training on the world, cached on disk by world hash) is not done twice at once. The
     order never changes the output (a unit depends only on its index).
     """
     rank: dict[int, int] = {}
@@ -247,22 +235,22 @@ def schedule(plan: RunPlan, units: list[int]) -> list[int]:
     return [u for _, _, u in sorted(keyed)]
 
 
-def _check_index_seeds(recipe: rc.Recipe, plan: RunPlan) -> None:
+def _check_index_seeds(recipe: rc.Recipe) -> None:
     """With ``world.seeds = "index"`` the last world must exist (e.g. BARN has 300)."""
-    ws = recipe.world
+    ws, plan = recipe.world, recipe.plan
     if ws.seeds != "index":
         return
     from autopath_data.errors import AutoPathError
-    from autopath_data.worlds.families import make_world
 
-    last = ws.seed_offset + plan.n_worlds - 1
+    last = plan.n_worlds - 1
     try:
-        make_world(ws.family, ws.params, last, ws.resolution)
+        recipe.make_world(last)
     except AutoPathError as e:
         raise ConfigError(
             "world.seeds",
-            f"this run needs {plan.n_worlds} worlds (seeds {ws.seed_offset}..{last}) but "
-            f"{ws.family} world {last} cannot be built: {e}",
+            f"this run needs {plan.n_worlds} worlds (seeds {ws.seed_offset}.."
+            f"{plan.world_seed(last)}) but {ws.family} world {plan.world_seed(last)} cannot be "
+            f"built: {e}",
         ) from None
 
 
@@ -271,12 +259,24 @@ def run(opts: RunOptions) -> dict[str, Any]:
     t0 = time.perf_counter()
     if opts.executor not in ("local", "ray"):
         raise ConfigError("--executor", f"must be 'local' or 'ray', got {opts.executor!r}")
-    resolved, recipe, plan, requested = resolve(opts)
-    _check_index_seeds(recipe, plan)
-    writer = prepare_store(opts, resolved, recipe, plan)
+    recipe = resolve(opts)
+    _check_index_seeds(recipe)
+    with signals_interrupt() as caught:
+        writer, lease = prepare_store(opts, recipe)
+        try:
+            lease.start_heartbeat()
+            result = _execute(opts, recipe, writer, lease.token, t0)
+        finally:
+            lease.release()
+    result["signal"] = caught.signum
+    return result
+
+
+def _execute(opts: RunOptions, recipe: rc.Recipe, writer, token, t0) -> dict[str, Any]:
+    plan, requested = recipe.plan, opts.n_paths
     done_before = set(writer.completed_shards())
     pending = schedule(plan, [u for u in range(plan.n_shards) if u not in done_before])
-    spec = UnitSpec(recipe=resolved, n_paths=plan.n_paths, out=opts.out)
+    spec = UnitSpec(recipe=recipe, out=opts.out, lease_token=token)
     progress = Progress(plan.n_paths, len(done_before) * plan.paths_per_shard, opts.progress)
     ran: list[dict[str, Any]] = []
 
@@ -298,7 +298,7 @@ def run(opts: RunOptions) -> dict[str, Any]:
     agg = _aggregate(writer.location, done)
     wall = time.perf_counter() - t0
     meta_extra = {
-        "run": {"recipe_name": str(opts.recipe), "n_paths": plan.n_paths, "seed": plan.seed},
+        "run": _run_meta(opts, plan),
         "requested_paths": requested,
         "solver_mix": agg["solver_mix"],
         "rejected": agg["rejected"],

@@ -1,13 +1,14 @@
 """One work unit: one world, exactly ``paths_in_unit`` validated paths and their pairs, one shard.
 
-``run_unit(spec, u)`` is a pure function of (recipe, root seed, run size, u): it builds the
+``run_unit(spec, u)`` is a pure function of (resolved recipe, u): it builds the
 unit's world (seed from the root seed and the world index), draws queries from the unit's own
 generator, solves them with the recipe's solver chain (every path fcl-validated), turns each
 accepted path into ``poses_per_path`` canonical pairs, and writes shard ``u`` whole. Queries
 are over-sampled; when solving or canonicalisation rejects some, more are drawn from the same
 generator, so the counts are exact and the result does not depend on who runs the unit.
 The first unit of each world also writes that world. Per-stage wall times (s) go into the
-returned summary and into ``manifest/unit-<u>.json`` of the store.
+returned summary and into ``manifest/unit-<u>.json`` of the store. ``solve_unit`` computes a
+unit's rows without writing them (:class:`UnitRows`).
 """
 
 from __future__ import annotations
@@ -20,12 +21,17 @@ import time
 from collections import Counter
 from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any
+from enum import StrEnum
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from autopath_data.dataset.schema import SAMPLE_FIELDS
 from autopath_data.errors import WorldError
+
+if TYPE_CHECKING:
+    from autopath_data.pipeline.recipe import Recipe
+    from autopath_data.worlds.world import World
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
 # Pair fields the unit stores (path_index / world_index are set from the unit's plan).
@@ -33,18 +39,38 @@ SAMPLE_KEYS = tuple(f for f in SAMPLE_FIELDS if f not in ("path_index", "world_i
 CANONICAL_REASONS = ("path_too_short", "degenerate", "too_long", "outside_cone", "fit_error")
 
 
+class Rejected(StrEnum):
+    """Why a unit dropped a query besides the solvers' own statuses (``rejected`` counts)."""
+
+    NO_QUERIES = "no_queries"  # a round drew no query at all
+    CANONICAL = "canonical"  # a pose of the path was rejected by the canonical transform
+    STORED_RESAMPLE_COLLIDES = "stored_resample_collides"  # the stored polyline cuts a corner
+
+
 @dataclass(frozen=True)
 class UnitSpec:
-    """Everything a worker needs (picklable): the resolved recipe table (overrides applied,
-    ``run.seed`` set), the run size (whole shards) and the store location (path or URL)."""
+    """Everything a worker needs (picklable): the recipe resolved for the run (its ``plan``
+    holds the run size, whole shards) and the store location (path or URL)."""
 
-    recipe: dict[str, Any]
-    n_paths: int
+    recipe: Recipe
     out: str
+    lease_token: str | None = None  # the run's lease: checked before every shard and marker
+
+    def __post_init__(self) -> None:
+        if self.recipe.plan is None:
+            raise ValueError("UnitSpec needs a recipe resolved with n_paths (a run plan)")
+
+    @property
+    def n_paths(self) -> int:
+        return self.recipe.plan.n_paths
 
     @property
     def key(self) -> str:
-        return json.dumps([self.recipe, self.n_paths, self.out], sort_keys=True, default=str)
+        return json.dumps(
+            [self.recipe.to_table(), self.n_paths, self.out, self.lease_token],
+            sort_keys=True,
+            default=str,
+        )
 
 
 class Timer:
@@ -78,48 +104,30 @@ class _TimedValidator:
 
 
 class UnitContext:
-    """Per-process state built once per spec: typed configs, solvers, a small world cache."""
+    """Per-process state built once per spec: the chain's solvers, the LiDAR, a world cache."""
 
     def __init__(self, spec: UnitSpec):
-        from autopath_data.pipeline import recipe as rc
-        from autopath_data.pipeline.plan import RunPlan
-
-        self.spec = spec
-        self.recipe = rc.build_recipe(spec.recipe)
-        r = self.recipe
-        self.canonical = rc.canonical_config(r)
-        self.queries = rc.queries_config(r)
         from autopath_data.canonical.lidar import Lidar
 
+        self.spec = spec
+        self.recipe = r = spec.recipe
+        self.plan = r.plan
+        self.canonical = r.canonical
+        self.queries = r.queries
         self.lidar = Lidar(self.canonical.lidar)
-        self.path_points = rc.storage_config(r).path_points
-        self.poses_per_path = int(getattr(self.canonical, "poses_per_path", 1))
-        self.plan = RunPlan(
-            n_paths=spec.n_paths,
-            paths_per_shard=r.run.paths_per_shard,
-            poses_per_path=self.poses_per_path,
-            worlds=r.run.worlds,
-            paths_per_world=r.run.paths_per_world,
-            seed=r.run.seed,
-        )
+        self.path_points = r.storage.path_points
+        self.poses_per_path = self.plan.poses_per_path
         self.footprint = r.footprint
-        self.solvers = [rc.make_chain_solver(r, name) for name in r.solver.chain]
+        self.solvers = r.solver.make_solvers()
         self.validation = r.solver.validation
-        self.speed = rc.speed_config(r)
+        self.speed = r.solver.speed
         self._worlds: dict[int, Any] = {}
         self._writer = None
 
-    def world_seed(self, w: int) -> int:
-        ws = self.recipe.world
-        return ws.seed_offset + w if ws.seeds == "index" else self.plan.world_seed(w)
-
     def world(self, w: int):
         if w not in self._worlds:
-            from autopath_data.worlds.families import make_world
-
-            ws = self.recipe.world
             self._worlds.clear()  # units of one world are contiguous: keep only the latest
-            world = make_world(ws.family, ws.params, self.world_seed(w), ws.resolution)
+            world = self.recipe.make_world(w)
             labels = self.footprint.free_components(world, margin=self.queries.component_margin)
             self._worlds[w] = (world, self._chain(world), labels)
         return self._worlds[w]
@@ -147,6 +155,14 @@ class UnitContext:
             from autopath_data.dataset.writer import DatasetWriter
 
             self._writer = DatasetWriter.open_existing(self.spec.out)
+            if self.spec.lease_token is not None:
+                from functools import partial
+
+                from autopath_data.dataset.store import verify_lease
+
+                self._writer.guard = partial(
+                    verify_lease, self._writer.location, self.spec.lease_token
+                )
         return self._writer
 
 
@@ -158,7 +174,7 @@ def context(spec: UnitSpec) -> UnitContext:
     if ctx is None:
         _CONTEXTS.clear()
         ctx = _CONTEXTS[spec.key] = UnitContext(spec)
-        _set_threads(ctx.recipe.run.threads, "neural" in ctx.recipe.solver.chain)
+        _set_threads(ctx.recipe.run.threads, ctx.recipe.solver.needs_torch)
     return ctx
 
 
@@ -173,12 +189,38 @@ def _set_threads(n: int, torch_needed: bool) -> None:
 
 
 # ---------------------------------------------------------------------------- the unit
-def _reason_key(status: str) -> str:
-    return str(status) if status else "unknown"
+@dataclass
+class UnitRows:
+    """Unit ``u``'s rows, computed but not written: ``samples`` / ``paths`` (one array per
+    stored field), the world they come from, and what it took (``queries`` drawn, ``rejected``
+    counts by solver status or :class:`Rejected` reason, ``solver_mix`` paths per solver name,
+    ``canonical_pose_rejects`` by reason)."""
+
+    samples: dict[str, np.ndarray]
+    paths: dict[str, np.ndarray]
+    world_index: int
+    world: World
+    queries: int
+    rejected: dict[str, int]
+    solver_mix: dict[str, int]
+    canonical_pose_rejects: dict[str, int]
+
+    @property
+    def n_paths(self) -> int:
+        return len(self.paths["cost"])
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.samples["rho"])
 
 
-def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str, Any]:
-    """Compute unit ``u``'s rows (no writing): ``{"samples", "paths", "world_index", ...}``."""
+def _reason_key(status: Any) -> str:
+    """A status (a str, or a str enum) as the plain string counted in ``rejected``."""
+    return str(getattr(status, "value", status)) if status else "unknown"
+
+
+def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows:
+    """Compute unit ``u``'s rows (no writing)."""
     from autopath_data.canonical.pairs import sample_pairs_batch
     from autopath_data.queries import sample_goals_and_starts
 
@@ -211,7 +253,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
             )
         queries += len(starts)
         if len(starts) == 0:
-            rejected["no_queries"] += 1
+            rejected[Rejected.NO_QUERIES.value] += 1
             continue
         t0 = time.perf_counter()
         v0 = chain.validator.seconds
@@ -241,14 +283,14 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
             if len(kept_paths) >= need:
                 break
             if counts[m] != k:  # a pose was rejected: drop the whole path, draw more
-                rejected["canonical"] += 1
+                rejected[Rejected.CANONICAL.value] += 1
                 continue
             rows = slice(first_row[m], first_row[m] + k)
             row = _path_row(batch, q, int(solver_index[q]), w, ctx.path_points, starts[q], goals[q])
             with timer("validate"):
                 stored_ok = _stored_points_valid(chain.validator, row)
             if not stored_ok:  # the fixed-count resampling cut a corner into an obstacle
-                rejected["stored_resample_collides"] += 1
+                rejected[Rejected.STORED_RESAMPLE_COLLIDES.value] += 1
                 continue
             kept_paths.append(row)
             kept_pairs.append({key: pairs[key][rows] for key in SAMPLE_KEYS})
@@ -258,21 +300,21 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> dict[str
         yield_rate = max(min(round_kept / max(len(starts), 1), 1.0), 0.05)
     if len(kept_paths) < need:
         raise WorldError(
-            f"unit {u}: world {w} (seed {ctx.world_seed(w)}) gave {len(kept_paths)} of {need} "
+            f"unit {u}: world {w} (seed {plan.world_seed(w)}) gave {len(kept_paths)} of {need} "
             f"valid paths in {r.run.max_rounds} rounds (rejected: {dict(rejected)}); "
             "raise run.max_rounds or relax [queries]"
         )
     samples, paths = _assemble(kept_paths, kept_pairs, offset, w, k)
-    return {
-        "samples": samples,
-        "paths": paths,
-        "world_index": w,
-        "world": world,
-        "queries": queries,
-        "rejected": dict(rejected),
-        "solver_mix": dict(mix),
-        "canonical_pose_rejects": dict(pose_rejects),
-    }
+    return UnitRows(
+        samples=samples,
+        paths=paths,
+        world_index=w,
+        world=world,
+        queries=queries,
+        rejected=dict(rejected),
+        solver_mix=dict(mix),
+        canonical_pose_rejects=dict(pose_rejects),
+    )
 
 
 def _path_row(batch, q: int, solver_id: int, w: int, points: int, start, goal) -> dict[str, Any]:
@@ -292,29 +334,12 @@ def _path_row(batch, q: int, solver_id: int, w: int, points: int, start, goal) -
     }
 
 
-def chord_deviation(path: np.ndarray, points: np.ndarray) -> float:
-    """Largest distance (m) of a polyline's vertices from the chords of its resampling.
-
-    ``points`` lie on ``path`` at increasing arc length (``resample_by_count``). Every point of
-    the resampled polyline is then within this distance of ``path`` (each chord's normal line
-    through a chord point meets the sub-path it replaces), so a path validated with clearance
-    c keeps its resampling collision-free whenever the deviation is below c.
-    """
-    from autopath_data.solvers.base import arclength
-
-    path = np.asarray(path, dtype=np.float64)
-    s = arclength(path)
-    t = np.linspace(0.0, s[-1], len(points))
-    k = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(points) - 2)
-    a, b = points[k], points[k + 1]
-    ab = b - a
-    u = np.clip(((path - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-300), 0.0, 1.0)
-    return float(np.linalg.norm(path - (a + u[:, None] * ab), axis=1).max())
-
-
 def _stored_points_valid(validator, row: dict[str, Any]) -> bool:
     """True when the stored fixed-count polyline is as collision-free as the validated path:
-    by the chord-deviation bound, or else by the same fcl validation."""
+    by the chord-deviation bound (``geometry.chord_deviation``), or else by the same fcl
+    validation."""
+    from autopath_data.geometry import chord_deviation
+
     clearance = float(row["min_clearance"])
     if np.isfinite(clearance) and chord_deviation(row["path"], row["points"]) < clearance:
         return True
@@ -351,22 +376,22 @@ def run_unit(spec: UnitSpec, u: int) -> dict[str, Any]:
     ctx = context(spec)
     timer = Timer()
     res = solve_unit(ctx, u, timer)
-    w = res["world_index"]
-    worlds = {w: res["world"]} if ctx.plan.units_of_world(w)[:1] == [u] else None
+    w = res.world_index
+    worlds = {w: res.world} if ctx.plan.units_of_world(w)[:1] == [u] else None
     summary = {
         "unit": u,
-        "paths": len(res["paths"]["cost"]),
-        "pairs": len(res["samples"]["rho"]),
+        "paths": res.n_paths,
+        "pairs": res.n_pairs,
         "world_index": w,
-        "queries": res["queries"],
-        "rejected": res["rejected"],
-        "solver_mix": res["solver_mix"],
-        "canonical_pose_rejects": res["canonical_pose_rejects"],
+        "queries": res.queries,
+        "rejected": res.rejected,
+        "solver_mix": res.solver_mix,
+        "canonical_pose_rejects": res.canonical_pose_rejects,
         "stage_seconds": timer.seconds,
         "pid": os.getpid(),
     }
     with timer("write"):
-        ctx.writer.write_shard(u, res["samples"], res["paths"], worlds=worlds)
+        ctx.writer.write_shard(u, res.samples, res.paths, worlds=worlds)
     summary["stage_seconds"] = dict(timer.seconds)
     summary["seconds"] = time.perf_counter() - t_start
     # After the shard marker: a summary exists only for complete shards (a crash in between

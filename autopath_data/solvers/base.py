@@ -1,21 +1,47 @@
-"""Shared solver vocabulary: the speed model, path geometry helpers and the batch result.
+"""Shared solver vocabulary: the speed model, statuses, path costs and the batch result.
 
-Units: metres, seconds, world frame. A path is ``[M, 2]`` points from start to goal.
+Units: metres, seconds, world frame. A path is ``[M, 2]`` points from start to goal. The
+polyline helpers (``path_length``, ``arclength``, ``resample_by_count``,
+``resample_by_spacing``, ``turning_per_metre``) live in :mod:`autopath_data.geometry` and are
+re-exported here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Protocol
 
 import numpy as np
 
-from autopath_data.config import check
+from autopath_data.config import check, check_ranges
+from autopath_data.geometry import (  # noqa: F401 (re-exported: the solvers' path helpers)
+    arclength,
+    path_length,
+    resample_by_count,
+    resample_by_spacing,
+    turning_per_metre,
+)
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
-# Status codes stored with results (and, for solved ones, in the dataset as solver ids).
-OK = "ok"
+
+class Status(StrEnum):
+    """Per-query result codes of ``PlanBatch.status``; a ``str`` subclass, so each member equals
+    (and prints as) its value: ``Status.OK == "ok"``."""
+
+    OK = "ok"
+    NOT_RUN = "not_run"  # no solver has tried it yet
+    UNREACHABLE = "unreachable"  # an end not free / out of bounds, or no free connection
+    INVALID_QUERY = "invalid_query"  # an end not free for the footprint (neural)
+    TIMEOUT = "timeout"  # no solution within the time budget (OMPL)
+    NOT_CONVERGED = "not_converged"  # the descent did not reach the goal
+    COLLISION = "collision"  # the path collides and repair failed (neural)
+    INVALID = "invalid"  # the chain's fcl validation rejected the path
+    UNSOLVED = "unsolved"  # the chain ran out of solvers
+
+
+OK = Status.OK
 
 
 @dataclass(frozen=True)
@@ -36,6 +62,8 @@ class SpeedModel:
         check(self.v_max > 0, "v_max", f"must be > 0 m/s, got {self.v_max}")
         check(self.d_min > 0, "d_min", f"must be > 0 m, got {self.d_min}")
         check(self.d_max > self.d_min, "d_max", f"must be > d_min ({self.d_min}), got {self.d_max}")
+        check_ranges(self, {"v_max": (0, 100, "(]")}, unit="m/s")
+        check_ranges(self, {"d_min": (0, 10, "(]"), "d_max": (0, 100, "(]")}, unit="m")
 
     def speed_from_distance(self, d: np.ndarray, radius: float) -> np.ndarray:
         if self.uniform:
@@ -58,62 +86,74 @@ class SpeedModel:
     def path_cost(
         self, world: World, footprint: Footprint, path: np.ndarray, spacing: float = 0.01
     ) -> float:
-        """Travel time (s) of a path: the integral of ds / S (midpoint rule, ``spacing`` m)."""
-        p = resample_by_spacing(path, spacing)
-        if len(p) < 2:
+        """Travel time (s) of one path [M, 2]: :func:`path_metrics`'s cost (0 for M < 2)."""
+        if len(path) < 2:
             return 0.0
-        mid = 0.5 * (p[1:] + p[:-1])
-        ds = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        return float((ds / self.speed(world, footprint, mid)).sum())
+        return float(path_metrics(world, footprint, self, [path], spacing, clearance=False)[0][0])
 
 
-def path_length(path: np.ndarray) -> float:
-    """Length (m) of a polyline [M, 2]."""
-    p = np.asarray(path, dtype=np.float64)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+def path_metrics(
+    world: World,
+    footprint: Footprint,
+    speed: SpeedModel,
+    paths: list[np.ndarray],
+    spacing: float = 0.01,
+    clearance: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Travel time (s), length (m) and minimum clearance (m) of each path, vectorised.
 
-
-def arclength(path: np.ndarray) -> np.ndarray:
-    """Cumulative arc length [M] (m) along a polyline [M, 2], starting at 0."""
-    p = np.asarray(path, dtype=np.float64)
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
-
-
-def resample_by_count(path: np.ndarray, count: int) -> np.ndarray:
-    """``count`` points [count, 2] evenly spaced in arc length along the polyline (ends kept)."""
-    p = np.asarray(path, dtype=np.float64)
-    s = arclength(p)
-    if s[-1] <= 0:
-        return np.repeat(p[:1], count, axis=0)
-    t = np.linspace(0.0, s[-1], count)
-    return np.stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])], 1)
-
-
-def resample_by_spacing(path: np.ndarray, spacing: float) -> np.ndarray:
-    """Points along the polyline at most ``spacing`` m apart (ends kept)."""
-    p = np.asarray(path, dtype=np.float64)
-    n = max(int(np.ceil(path_length(p) / spacing)) + 1, 2)
-    return resample_by_count(p, n)
-
-
-def turning_per_metre(path: np.ndarray) -> float:
-    """Total absolute heading change divided by length (deg/m): a smoothness measure."""
-    p = np.asarray(path, dtype=np.float64)
-    d = np.diff(p, axis=0)
-    d = d[np.linalg.norm(d, axis=1) > 1e-9]
-    if len(d) < 2:
-        return 0.0
-    h = np.arctan2(d[:, 1], d[:, 0])
-    dh = np.abs((np.diff(h) + np.pi) % (2 * np.pi) - np.pi)
-    return float(np.degrees(dh.sum()) / max(path_length(p), 1e-9))
+    The one path-cost integrator (``SpeedModel.path_cost`` is its single-path form). Each
+    segment is split into pieces of at most ``spacing`` m; the cost is the midpoint rule of
+    ds / S, the clearance the footprint's clearance on the bilinear SDF grid at the piece ends
+    (heading = segment direction for a box); NaN when ``clearance`` is False (callers that
+    have an exact fcl clearance skip it). Paths of fewer than 2 points: inf, NaN, NaN.
+    """
+    n = len(paths)
+    cost = np.full(n, np.inf)
+    length = np.full(n, np.nan)
+    clear = np.full(n, np.nan)
+    keep = [k for k in range(n) if len(paths[k]) >= 2]
+    if not keep:
+        return cost, length, clear
+    a = np.concatenate([paths[k][:-1] for k in keep]).astype(np.float64)
+    b = np.concatenate([paths[k][1:] for k in keep]).astype(np.float64)
+    owner = np.concatenate([np.full(len(paths[k]) - 1, q) for q, k in enumerate(keep)])
+    seg = b - a
+    ds = np.linalg.norm(seg, axis=1)
+    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
+    rep = np.repeat(np.arange(len(a)), m)
+    first = np.cumsum(m) - m
+    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
+    mid = a[rep] + seg[rep] * t[:, None]
+    piece = ds[rep] / m[rep]
+    s = speed.speed(world, footprint, mid)
+    per_seg = np.bincount(rep, weights=piece / s, minlength=len(a))
+    kk = np.asarray(keep)
+    cost[kk] = np.bincount(owner, weights=per_seg, minlength=len(keep))
+    length[kk] = np.bincount(owner, weights=ds, minlength=len(keep))
+    if not clearance:
+        return cost, length, clear
+    # Clearance at the piece ends (the midpoints shifted by half a piece, plus the last point).
+    ends = np.concatenate([a[rep] + seg[rep] * (t - 0.5 / m[rep])[:, None], b])
+    end_owner = np.concatenate([owner[rep], owner])
+    if footprint.kind == "disc":
+        c = footprint.clearance(world, ends, exact=False)
+    else:
+        yaw = np.arctan2(seg[:, 1], seg[:, 0])
+        yaw = np.concatenate([yaw[rep], yaw])
+        c = footprint.clearance(world, np.concatenate([ends, yaw[:, None]], 1), exact=False)
+    out = np.full(len(keep), np.inf)
+    np.minimum.at(out, end_owner, c)
+    clear[kk] = out
+    return cost, length, clear
 
 
 @dataclass
 class PlanBatch:
     """Results of planning N queries. ``paths[i]`` is ``[M_i, 2]`` (empty ``[0, 2]`` if failed).
 
-    ``status[i]`` is ``"ok"`` or a short failure code (``"unreachable"``, ``"timeout"``,
-    ``"collision"``, ``"not_converged"``, ...); ``reason[i]`` a human-readable sentence.
+    ``status[i]`` is a :class:`Status` (``"ok"`` or a short failure code: ``"unreachable"``,
+    ``"timeout"``, ``"collision"``, ``"not_converged"``, ...); ``reason[i]`` a sentence.
     Costs are travel times (s) under the solver's speed model, lengths in m, clearances in m
     (signed, footprint accounted), ``iterations`` solver-specific, ``seconds`` wall time per query
     (batch time shared evenly where the solver is batched).
@@ -142,7 +182,7 @@ class PlanBatch:
         return cls(
             solver=solver,
             paths=[np.zeros((0, 2)) for _ in range(n)],
-            status=np.array(["not_run"] * n, dtype=object),
+            status=np.array([Status.NOT_RUN] * n, dtype=object),
             reason=[""] * n,
             cost=np.full(n, np.inf),
             length=np.full(n, np.nan),

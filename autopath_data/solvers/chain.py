@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from autopath_data.config import check
-from autopath_data.solvers.base import OK, PlanBatch, Solver, SpeedModel, resample_by_spacing
-from autopath_data.solvers.fmm import path_metrics
+from autopath_data.geometry import resample_by_spacing
+from autopath_data.solvers.base import PlanBatch, Solver, SpeedModel, Status, path_metrics
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -112,8 +112,8 @@ class SolverChain:
             elif cs[q] != cg[q]:
                 why = "start and goal lie in different free components"
             if why:
-                out.status[q], out.reason[q] = "unreachable", why
-        remaining = np.nonzero(out.status != "unreachable")[0]
+                out.status[q], out.reason[q] = Status.UNREACHABLE, why
+        remaining = np.nonzero(out.status != Status.UNREACHABLE)[0]
         out.seconds[:] = (time.perf_counter() - t0) / n
         validator = self._validator(world, footprint) if len(remaining) else None
         for k, solver in enumerate(self.solvers):
@@ -127,14 +127,14 @@ class SolverChain:
             t2 = time.perf_counter()
             good_q, good_p, checks = [], [], []
             for m, q in enumerate(remaining):
-                if b.status[m] != OK:
+                if b.status[m] != Status.OK:
                     out.status[q] = b.status[m]
                     reasons[q].append(f"{stats['name']}: {b.status[m]} ({b.reason[m]})")
                     continue
                 path = resample_by_spacing(b.paths[m], self.spacing)
                 ok, why, chk = validator.validate(path, starts[q], goals[q])
                 if not ok:
-                    out.status[q] = "invalid"
+                    out.status[q] = Status.INVALID
                     reasons[q].append(f"{stats['name']}: invalid: {why}")
                     continue
                 good_q.append(q)
@@ -150,7 +150,7 @@ class SolverChain:
                 for j, q in enumerate(good_q):
                     m = int(np.nonzero(remaining == q)[0][0])
                     out.paths[q] = good_p[j]
-                    out.status[q] = OK
+                    out.status[q] = Status.OK
                     out.reason[q] = ""
                     out.cost[q], out.length[q] = cost[j], length[j]
                     fcl_c = getattr(checks[j], "min_clearance", None)
@@ -164,6 +164,6 @@ class SolverChain:
             remaining = remaining[solver_index[remaining] < 0]
         for q in remaining:
             out.reason[q] = "; ".join(reasons[q]) or "no solver ran"
-            if out.status[q] == "not_run":
-                out.status[q] = "unsolved"
+            if out.status[q] == Status.NOT_RUN:
+                out.status[q] = Status.UNSOLVED
         return out

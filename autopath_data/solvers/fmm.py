@@ -17,8 +17,14 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-from autopath_data.config import check
-from autopath_data.solvers.base import OK, PlanBatch, SpeedModel
+from autopath_data.config import check, check_ranges
+from autopath_data.geometry import cell_corners, grid_cell
+from autopath_data.solvers.base import (  # path_metrics: also importable from here
+    PlanBatch,
+    SpeedModel,
+    Status,
+    path_metrics,
+)
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -72,6 +78,17 @@ class FmmConfig:
         check(self.snap >= 0, "snap", f"must be >= 0 cells, got {self.snap}")
         check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
         check(self.cost_spacing > 0, "cost_spacing", f"must be > 0 m, got {self.cost_spacing}")
+        check_ranges(
+            self,
+            {"max_step": (0, 100, "(]"), "clearance_gain": (0, 100), "snap": (0, 1000)},
+            unit="cells",
+        )
+        check_ranges(self, {"max_steps": (0, 10**7)})
+        check_ranges(
+            self,
+            {"goal_tol": (0, 10), "margin": (0, 10), "cost_spacing": (1e-4, 10)},
+            unit="m",
+        )
 
 
 @dataclass
@@ -87,72 +104,13 @@ class TimeField:
 
 def bilinear(world: World, table: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Bilinear interpolation [N, C] of a node table [ny*nx, C] at world points [N, 2]."""
-    res, nx = world.resolution, world.nx
-    fx = np.clip((points[:, 0] - world.bounds[0]) / res, 0.0, nx - 1.000001)
-    fy = np.clip((points[:, 1] - world.bounds[1]) / res, 0.0, world.ny - 1.000001)
-    i = fx.astype(np.int64)
-    j = fy.astype(np.int64)
-    tx = (fx - i)[:, None]
-    ty = (fy - j)[:, None]
+    nx = world.nx
+    i, j, tx, ty = grid_cell(points, world.origin, world.resolution, world.shape)
+    tx, ty = tx[:, None], ty[:, None]
     b = j * nx + i
     v0 = table[b] * (1 - tx) + table[b + 1] * tx
     v1 = table[b + nx] * (1 - tx) + table[b + nx + 1] * tx
     return v0 * (1 - ty) + v1 * ty
-
-
-def path_metrics(
-    world: World,
-    footprint: Footprint,
-    speed: SpeedModel,
-    paths: list[np.ndarray],
-    spacing: float = 0.01,
-    clearance: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Travel time (s), length (m) and minimum clearance (m) of each path, vectorised.
-
-    Each segment is split into pieces of at most ``spacing`` m; the cost is the midpoint rule
-    of ds / S, the clearance the footprint's clearance on the bilinear SDF grid at the piece
-    ends (heading = segment direction for a box); NaN when ``clearance`` is False (callers
-    that have an exact fcl clearance skip it).
-    """
-    n = len(paths)
-    cost = np.full(n, np.inf)
-    length = np.full(n, np.nan)
-    clear = np.full(n, np.nan)
-    keep = [k for k in range(n) if len(paths[k]) >= 2]
-    if not keep:
-        return cost, length, clear
-    a = np.concatenate([paths[k][:-1] for k in keep]).astype(np.float64)
-    b = np.concatenate([paths[k][1:] for k in keep]).astype(np.float64)
-    owner = np.concatenate([np.full(len(paths[k]) - 1, q) for q, k in enumerate(keep)])
-    seg = b - a
-    ds = np.linalg.norm(seg, axis=1)
-    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
-    rep = np.repeat(np.arange(len(a)), m)
-    first = np.cumsum(m) - m
-    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
-    mid = a[rep] + seg[rep] * t[:, None]
-    piece = ds[rep] / m[rep]
-    s = speed.speed(world, footprint, mid)
-    per_seg = np.bincount(rep, weights=piece / s, minlength=len(a))
-    kk = np.asarray(keep)
-    cost[kk] = np.bincount(owner, weights=per_seg, minlength=len(keep))
-    length[kk] = np.bincount(owner, weights=ds, minlength=len(keep))
-    if not clearance:
-        return cost, length, clear
-    # Clearance at the piece ends (the midpoints shifted by half a piece, plus the last point).
-    ends = np.concatenate([a[rep] + seg[rep] * (t - 0.5 / m[rep])[:, None], b])
-    end_owner = np.concatenate([owner[rep], owner])
-    if footprint.kind == "disc":
-        c = footprint.clearance(world, ends, exact=False)
-    else:
-        yaw = np.arctan2(seg[:, 1], seg[:, 0])
-        yaw = np.concatenate([yaw[rep], yaw])
-        c = footprint.clearance(world, np.concatenate([ends, yaw[:, None]], 1), exact=False)
-    out = np.full(len(keep), np.inf)
-    np.minimum.at(out, end_owner, c)
-    clear[kk] = out
-    return cost, length, clear
 
 
 class FmmSolver:
@@ -258,11 +216,7 @@ class FmmSolver:
     @staticmethod
     def _start_time(world: World, tf: TimeField, starts: np.ndarray) -> np.ndarray:
         """T at starts [K, 2] (s), bilinear over the reached corners of each cell only."""
-        res, nx = world.resolution, world.nx
-        fx = np.clip((starts[:, 0] - world.bounds[0]) / res, 0.0, nx - 1.000001)
-        fy = np.clip((starts[:, 1] - world.bounds[1]) / res, 0.0, world.ny - 1.000001)
-        i, j = fx.astype(np.int64), fy.astype(np.int64)
-        tx, ty = fx - i, fy - j
+        i, j, tx, ty = grid_cell(starts, world.origin, world.resolution, world.shape)
         num = np.zeros(len(starts))
         den = np.zeros(len(starts))
         for di, dj, wgt in (
@@ -278,28 +232,16 @@ class FmmSolver:
         with np.errstate(invalid="ignore", divide="ignore"):
             out = np.where(den > 0, num / np.maximum(den, 1e-300), np.inf)
         # A start exactly on a reached node of zero weight elsewhere: fall back to the nearest.
-        zero = (den == 0) & (
-            tf.reachable[j, i]
-            | tf.reachable[j, i + 1]
-            | tf.reachable[j + 1, i]
-            | tf.reachable[j + 1, i + 1]
-        )
+        zero = (den == 0) & cell_corners(tf.reachable, i, j).any(1)
         if zero.any():
-            cand = np.stack([tf.T[j, i], tf.T[j, i + 1], tf.T[j + 1, i], tf.T[j + 1, i + 1]], 1)[
-                zero
-            ]
-            out[zero] = cand.min(1)
+            out[zero] = cell_corners(tf.T, i, j)[zero].min(1)
         return out + tf.offset
 
     @staticmethod
     def _start_reachable(world: World, tf: TimeField, starts: np.ndarray) -> np.ndarray:
         """True where at least one corner of the start's grid cell is reached by the FMM."""
-        res, nx = world.resolution, world.nx
-        fx = np.clip((starts[:, 0] - world.bounds[0]) / res, 0.0, nx - 1.000001)
-        fy = np.clip((starts[:, 1] - world.bounds[1]) / res, 0.0, world.ny - 1.000001)
-        i, j = fx.astype(np.int64), fy.astype(np.int64)
-        r = tf.reachable
-        return r[j, i] | r[j, i + 1] | r[j + 1, i] | r[j + 1, i + 1]
+        i, j, _, _ = grid_cell(starts, world.origin, world.resolution, world.shape)
+        return cell_corners(tf.reachable, i, j).any(1)
 
     # ---------------------------------------------------------------- descent
     def _descend(self, world: World, tf: TimeField, starts: np.ndarray, radius: float):
@@ -452,7 +394,7 @@ class FmmSolver:
                     fail[q] = "no free path from start to goal (FMM time infinite)"
                 todo = todo[ok]
             for q, why in fail.items():
-                batch.status[q] = "unreachable"
+                batch.status[q] = Status.UNREACHABLE
                 batch.reason[q] = why
             if len(todo):
                 fmm_time[todo] = self._start_time(world, tf, starts[todo])
@@ -464,12 +406,12 @@ class FmmSolver:
                     batch.iterations[q] = steps[m]
                     if conv[m]:
                         batch.paths[q] = paths[m]
-                        batch.status[q] = OK
+                        batch.status[q] = Status.OK
                         batch.cost[q] = cost[m]
                         batch.length[q] = length[m]
                         batch.min_clearance[q] = clear[m]
                     else:
-                        batch.status[q] = "not_converged"
+                        batch.status[q] = Status.NOT_CONVERGED
                         batch.reason[q] = f"descent did not reach the goal in {steps[m]} steps"
             batch.seconds[sel] = (time.perf_counter() - t0) / len(sel)
         batch.seconds += setup / n

@@ -26,15 +26,9 @@ from typing import Literal
 import numpy as np
 import torch
 
-from autopath_data.config import check, to_dict
-from autopath_data.solvers.base import (
-    OK,
-    PlanBatch,
-    SpeedModel,
-    path_length,
-    resample_by_count,
-    resample_by_spacing,
-)
+from autopath_data.config import check, check_range, check_ranges, to_dict
+from autopath_data.geometry import path_length, resample_by_count, resample_by_spacing
+from autopath_data.solvers.base import PlanBatch, SpeedModel, Status
 from autopath_data.solvers.neural_model import (
     GridSpeed,
     Sampler,
@@ -250,6 +244,49 @@ class NeuralConfig:
             f"must be an integer >= 0 (0 = leave torch's setting), got {self.threads!r}",
         )
         check(isinstance(self.speed, SpeedModel), "speed", "must be a SpeedModel")
+        # upper bounds: network size, training and planning budgets (docs/reliability.md)
+        check_ranges(
+            self,
+            {
+                "frequencies": (1, 4096),
+                "width": (1, 4096),
+                "layers": (1, 64),
+                "steps": (1, 10**7),
+                "batch": (1, 2**20),
+                "epoch_steps": (1, 10**7),
+                "max_steps": (1, 10**6),
+                "batch_queries": (1, 2**20),
+                "repair_beam": (1, 64),
+                "repair_depth": (0, 16),
+                "stall_steps": (0, 10**6),
+                "relax_iters": (0, 10**5),
+                "relax_points": (3, 10**4),
+                "threads": (0, 1024),
+                "seed": (0, 2**63, "[)"),
+                "max_train_seconds": (0, 10**6),
+                "fourier_scale": (0, 1000, "(]"),
+                "smooth_beta": (0, 10**4, "(]"),
+                "lr": (0, 10, "(]"),
+                "laplace_h": (0, 1, "(]"),
+                "step": (1e-5, 1),
+                "max_step_m": (1e-4, 100),
+                "meet": (0, 1000, "(]"),
+                "repair_radius": (0, 10, "(]"),
+                "check_spacing": (1e-4, 10),
+                "near_goal_radius": (0, 10, "(]"),
+                "hinge_length": (0, 10, "(]"),
+                "relax_lr": (0, 1),
+                "weight_decay": (0, 10),
+                "viscosity": (0, 10),
+                "hinge_weight": (0, 1000),
+                "clamp_margin_m": (0, 10),
+                "repair_growth": (1, 100),
+                "reload_factor": (1, 100, "(]"),
+            },
+        )
+        check(len(self.repair_vias) <= 64, "repair_vias", "must have at most 64 rounds")
+        for i, k in enumerate(self.repair_vias):
+            check_range(k, f"repair_vias[{i}]", 1, 10**4)
 
     def training_key(self) -> str:
         """Hash (16 hex) of the fields that determine the trained weights."""
@@ -549,7 +586,7 @@ class NeuralTimeField:
             out.iterations[i] = iters[i]
             if bad_ends[i]:
                 out.status[i], out.reason[i] = (
-                    "invalid_query",
+                    Status.INVALID_QUERY,
                     "start or goal is not free for the footprint",
                 )
                 continue
@@ -558,12 +595,12 @@ class NeuralTimeField:
             if first >= 0:
                 failed[i] = path
                 if met[i]:
-                    out.status[i] = "collision"
+                    out.status[i] = Status.COLLISION
                     out.reason[i] = (
                         "the descended path collides and jump-point repair found no free path"
                     )
                 else:
-                    out.status[i] = "not_converged"
+                    out.status[i] = Status.NOT_CONVERGED
                     why = (
                         f"did not meet within {c.max_steps} steps"
                         if iters[i] >= c.max_steps
@@ -588,12 +625,13 @@ class NeuralTimeField:
         replaces an accepted one only when it is collision-free and its exact cost is lower;
         ``failed`` ({index: colliding path}) are repaired this way when they come out free."""
         c = self.config
-        idx = [i for i in range(len(out.status)) if out.status[i] == OK and len(out.paths[i]) > 1]
-        idx += [i for i in failed if out.status[i] != OK]
+        ok = out.status == Status.OK
+        idx = [i for i in range(len(out.status)) if ok[i] and len(out.paths[i]) > 1]
+        idx += [i for i in failed if not ok[i]]
         if not idx:
             return
         k = c.relax_points
-        src = [out.paths[i] if out.status[i] == OK else failed[i] for i in idx]
+        src = [out.paths[i] if ok[i] else failed[i] for i in idx]
         pts = np.stack([resample_by_count(p, k) for p in src])
         q0 = torch.as_tensor((pts - fld.lo) / fld.scale, dtype=torch.float32, device=self.device)
         x = q0[:, 1:-1].clone().requires_grad_(True)
@@ -624,7 +662,7 @@ class NeuralTimeField:
             if first >= 0:
                 continue
             cost = c.speed.path_cost(world, footprint, path)
-            if out.status[i] != OK:
+            if out.status[i] != Status.OK:
                 self._accept(out, i, path, clr, world, footprint, c.speed)
                 out.reason[i] = "repaired by relaxing the colliding path"
             elif cost < out.cost[i]:
@@ -635,7 +673,7 @@ class NeuralTimeField:
 
     def _accept(self, out, i, path, clr, world, footprint, sm) -> None:
         out.paths[i] = path
-        out.status[i], out.reason[i] = OK, ""
+        out.status[i], out.reason[i] = Status.OK, ""
         out.cost[i] = sm.path_cost(world, footprint, path)
         out.length[i] = path_length(path)
         out.min_clearance[i] = clr

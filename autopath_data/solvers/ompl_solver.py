@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 import numpy as np
 
-from autopath_data.config import check
-from autopath_data.solvers.base import OK, PlanBatch, SpeedModel
-from autopath_data.solvers.fmm import path_metrics
+from autopath_data.config import check, check_ranges
+from autopath_data.geometry import scalar_bilinear
+from autopath_data.solvers.base import PlanBatch, SpeedModel, Status, path_metrics
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -88,27 +89,13 @@ class OmplConfig:
         )
         check(self.cost_step > 0, "cost_step", f"must be > 0 m, got {self.cost_step}")
         check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
-
-
-class _ScalarSdf:
-    """Bilinear SDF for single points in plain Python (the validity checker's hot path)."""
-
-    def __init__(self, world: World):
-        self.x0, self.y0 = world.bounds[0], world.bounds[1]
-        self.inv = 1.0 / world.resolution
-        self.nx, self.ny = world.nx, world.ny
-        self.g = world.sdf.astype(np.float64).ravel().tolist()
-
-    def __call__(self, x: float, y: float) -> float:
-        fx = min(max((x - self.x0) * self.inv, 0.0), self.nx - 1.000001)
-        fy = min(max((y - self.y0) * self.inv, 0.0), self.ny - 1.000001)
-        i, j = int(fx), int(fy)
-        tx, ty = fx - i, fy - j
-        b = j * self.nx + i
-        g = self.g
-        v0 = g[b] + (g[b + 1] - g[b]) * tx
-        v1 = g[b + self.nx] + (g[b + self.nx + 1] - g[b + self.nx]) * tx
-        return v0 + (v1 - v0) * ty
+        check_ranges(self, {"time_budget": (0, 3600, "(]"), "simplify_budget": (0, 3600)}, unit="s")
+        check_ranges(
+            self,
+            {"margin": (0, 10), "clearance_weight": (0, 100), "cost_step": (1e-4, 10)},
+            unit="m",
+        )
+        check_ranges(self, {"seed": (0, 2**31, "[)")})  # OMPL's RNG takes a 32-bit seed
 
 
 def _import_ompl():
@@ -119,7 +106,7 @@ def _import_ompl():
     return ob, og, ou
 
 
-def _make_objective(ob, si, cfg: OmplConfig, sdf: _ScalarSdf, radius: float):
+def _make_objective(ob, si, cfg: OmplConfig, sdf: Callable[[float, float], float], radius: float):
     """A Python OptimizationObjective (motionCost/stateCost; the StateCostIntegral hook is dead)."""
     sp = cfg.speed
     step = cfg.cost_step
@@ -196,11 +183,11 @@ class OmplSolver:
         if x1 - x0 <= 2 * r or y1 - y0 <= 2 * r:
             for q in range(n):
                 batch.status[q], batch.reason[q] = (
-                    "unreachable",
+                    Status.UNREACHABLE,
                     "world narrower than the footprint",
                 )
             return batch
-        sdf = _ScalarSdf(world)
+        sdf = scalar_bilinear(world.sdf, world.origin, world.resolution)  # the validity's hot path
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
         bounds.setLow(0, x0 + r)
@@ -236,7 +223,7 @@ class OmplSolver:
             elif sdf(sx, sy) < need:
                 why = f"start not free: SDF {sdf(sx, sy):.3f} m < required {need:.3f} m"
             if why:
-                batch.status[q], batch.reason[q] = "unreachable", why
+                batch.status[q], batch.reason[q] = Status.UNREACHABLE, why
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
             ss.clear()
@@ -245,7 +232,7 @@ class OmplSolver:
             ss.setStartAndGoalStates(a, b)
             status = ss.solve(cfg.time_budget)
             if not ss.haveExactSolutionPath():
-                batch.status[q] = "timeout"
+                batch.status[q] = Status.TIMEOUT
                 batch.reason[q] = (
                     f"{cfg.planner}: no exact solution in {cfg.time_budget:g} s "
                     f"({status.asString()})"
@@ -269,7 +256,7 @@ class OmplSolver:
             paths.append(p)
             solved.append(q)
             batch.paths[q] = p
-            batch.status[q] = OK
+            batch.status[q] = Status.OK
             batch.iterations[q] = m
             batch.seconds[q] = time.perf_counter() - t0
         if solved:

@@ -1,8 +1,10 @@
 """``autopath-train``: Stage I maximum-likelihood training and evaluation of the path prior.
 
-``autopath-train stage1 --data DS --out DIR [--epochs E] [--batch B] [--device D] [--resume]
-[--set key=value ...]`` trains; ``autopath-train eval --ckpt C --data DS [--json]`` reports the
-validation NLL and the geometric checks on held-out worlds. Bad input: exit 2, one line.
+``autopath-train stage1 DS --out DIR [--epochs E] [--batch B] [--device D] [--resume]
+[--set key=value ...] [--no-progress]`` trains; ``autopath-train eval DS --ckpt C [--json]``
+reports the validation NLL and the geometric checks on held-out worlds. The dataset may also be
+given as ``--data DS`` (the older spelling) and ``--quiet`` is ``--no-progress``. Parsing, errors
+and exit statuses come from :mod:`autopath_data.cli`; bad input: exit 2, one line.
 """
 
 from __future__ import annotations
@@ -12,8 +14,70 @@ import json
 import sys
 from pathlib import Path
 
-from autopath_data.config import apply_overrides, build, to_dict
-from autopath_data.errors import AutoPathError, ConfigError
+from autopath_data.cli import (
+    add_command,
+    add_dataset,
+    add_no_progress,
+    root_parser,
+    run_main,
+    subcommands,
+)
+from autopath_data.config import apply_overrides, build, check_range, to_dict
+from autopath_data.errors import ConfigError
+
+PROG = "autopath-train"
+
+# Upper bounds of the training / evaluation settings (docs/reliability.md, "Bounded inputs");
+# the config classes check the lower bounds. (lo, hi) closed, (lo, hi, "(]") open at lo.
+STAGE1_RANGES = {
+    "epochs": (1, 10**6),
+    "max_steps": (0, 10**9),
+    "batch_size": (1, 2**20),
+    "lr": (0, 10, "(]"),
+    "warmup_steps": (0, 10**9),
+    "weight_decay": (0, 10),
+    "w_ent": (0, 1000),
+    "w_l2": (0, 1000),
+    "grad_clip": (0, 10**6),
+    "num_workers": (0, 256),
+    "threads": (0, 1024),
+    "eval_every": (0, 10**9),
+    "ckpt_every": (0, 10**9),
+    "val_max_batches": (0, 10**9),
+    "seed": (0, 2**63, "[)"),
+}
+EVAL_RANGES = {
+    "samples": (1, 10**4),
+    "path_points": (2, 10**4),
+    "max_pairs": (0, 10**7),
+    "batch_size": (1, 2**20),
+    "collision_margin": (-10, 10),
+    "seed": (0, 2**63, "[)"),
+}
+
+
+def _bound(cfg, prefix: str, ranges: dict) -> None:
+    """ConfigError("prefix.key", "must be in [lo, hi], got X") for a setting out of range."""
+    for key, spec in ranges.items():
+        if hasattr(cfg, key):
+            br = spec[2] if len(spec) > 2 else "[]"
+            check_range(
+                getattr(cfg, key),
+                f"{prefix}.{key}",
+                spec[0],
+                spec[1],
+                lo_open=br[0] == "(",
+                hi_open=br[1] == ")",
+            )
+
+
+def _check_out_dir(out: str) -> None:
+    """OUT is created (with its parents) by the trainer; refuse only a file in its way."""
+    for p in (Path(out), *Path(out).parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ConfigError("--out", f"{out}: {p} exists and is not a directory")
+            break
 
 
 def _stage1(args: argparse.Namespace) -> int:
@@ -29,11 +93,13 @@ def _stage1(args: argparse.Namespace) -> int:
             data[key] = val
     if args.max_steps is not None:
         data["max_steps"] = args.max_steps
-    if args.quiet:
+    if args.no_progress:
         data["progress"] = False
     cfg = build(Stage1Config, apply_overrides(data, args.set or []), field="stage1")
+    _bound(cfg, "stage1", STAGE1_RANGES)
+    _check_out_dir(args.out)
     resolve_device(cfg.device)  # fail fast, before opening the dataset
-    splits = load_pairs(args.data, cfg.val_fraction, cfg.seed)
+    splits = load_pairs(args.dataset, cfg.val_fraction, cfg.seed)
     res = train_stage1(splits, cfg, args.out, resume=args.resume)
     last = res.history[-1] if res.history else {}
     print(
@@ -53,9 +119,11 @@ def _eval(args: argparse.Namespace) -> int:
     )
 
     device = resolve_device(args.device)
+    if Path(args.ckpt).is_dir():
+        raise ConfigError("--ckpt", f"{args.ckpt} is a directory, expected a checkpoint file")
     ck = load_checkpoint(args.ckpt, map_location=device)
     tcfg = ck["config"]
-    splits = load_pairs(args.data, tcfg["val_fraction"], tcfg["seed"])
+    splits = load_pairs(args.dataset, tcfg["val_fraction"], tcfg["seed"])
     model = model_from_checkpoint(ck, device)
     model.action_space = splits.action_space
     ecfg = build(
@@ -71,6 +139,7 @@ def _eval(args: argparse.Namespace) -> int:
         ),
         field="eval",
     )
+    _bound(ecfg, "eval", EVAL_RANGES)
     report = evaluate_prior(
         model, splits.val, SdfWindow.from_metadata(splits.metadata), ecfg, device, splits.train
     )
@@ -85,47 +154,124 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, exit 2
-        print(f"{self.prog}: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="autopath-train", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-    s = sub.add_parser("stage1", help="maximum-likelihood training on a dataset")
-    s.add_argument("--data", required=True, help="dataset store (path or URL)")
-    s.add_argument("--out", required=True, help="checkpoint folder (last.pt, best.pt)")
-    s.add_argument("--epochs", type=int)
-    s.add_argument("--batch", type=int)
-    s.add_argument("--max-steps", type=int, dest="max_steps")
-    s.add_argument("--device", help="auto, cpu or cuda")
-    s.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="Stage1Config override")
-    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser = root_parser(
+        PROG,
+        "Stage I maximum-likelihood training and evaluation of the AutoPath path prior.",
+        epilog="example:\n  autopath-train stage1 data/paper --out runs/prior --epochs 5",
+    )
+    sub = subcommands(parser)
+    s = add_command(
+        sub,
+        "stage1",
+        help="Train the path prior by maximum likelihood on a dataset.",
+        description="Train the path prior by maximum likelihood on a dataset (split by world "
+        "into train and validation); checkpoints go to DIR/last.pt and DIR/best.pt.",
+        example=(
+            "autopath-train stage1 data/paper --out runs/prior --epochs 5 --batch 256",
+            "autopath-train stage1 data/paper --out runs/prior --resume",
+        ),
+    )
+    add_dataset(s, option="--data")
+    s.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="Checkpoint folder (last.pt, best.pt), created when missing.",
+    )
+    s.add_argument(
+        "--epochs",
+        type=int,
+        metavar="E",
+        help="Training epochs; the default is Stage1Config's (10), or the checkpoint's with "
+        "--resume.",
+    )
+    s.add_argument(
+        "--batch",
+        type=int,
+        metavar="B",
+        help="Batch size; the default is Stage1Config's (256), or the checkpoint's with --resume.",
+    )
+    s.add_argument(
+        "--max-steps",
+        type=int,
+        dest="max_steps",
+        metavar="N",
+        help="Stop after N optimiser steps in all; the default is Stage1Config's (0: run every "
+        "epoch), or the checkpoint's with --resume.",
+    )
+    s.add_argument(
+        "--device",
+        metavar="DEVICE",
+        help="Where to train: auto, cpu or cuda; the default is Stage1Config's (auto), or the "
+        "checkpoint's with --resume.",
+    )
+    s.add_argument(
+        "--resume",
+        action="store_true",
+        help="Continue from DIR/last.pt with its settings (flags given here override them).",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="Override a Stage1Config value (a TOML value), e.g. lr=3e-4; repeatable.",
+    )
+    add_no_progress(s, "--quiet")
     s.set_defaults(func=_stage1)
-    e = sub.add_parser("eval", help="NLL and geometric checks on held-out worlds")
-    e.add_argument("--ckpt", required=True)
-    e.add_argument("--data", required=True)
-    e.add_argument("--device", default="cpu", help="auto, cpu or cuda")
-    e.add_argument("--samples", type=int, default=16, help="M sampled paths per state")
-    e.add_argument("--max-pairs", type=int, default=2000, dest="max_pairs")
-    e.add_argument("--margin", type=float, default=0.1, help="collision margin (m)")
-    e.add_argument("--set", action="append", metavar="KEY=VALUE", help="EvalConfig override")
-    e.add_argument("--json", action="store_true")
+    e = add_command(
+        sub,
+        "eval",
+        help="Report the validation NLL and geometric checks on held-out worlds.",
+        description="Report the validation NLL and the geometric checks of sampled paths on "
+        "the held-out worlds of the dataset (the checkpoint's split).",
+        example="autopath-train eval data/paper --ckpt runs/prior/best.pt --samples 16",
+    )
+    add_dataset(e, option="--data")
+    e.add_argument(
+        "--ckpt",
+        required=True,
+        metavar="FILE",
+        help="Checkpoint written by 'autopath-train stage1' (last.pt or best.pt).",
+    )
+    e.add_argument(
+        "--device", default="cpu", metavar="DEVICE", help="Where to run: auto, cpu or cuda."
+    )
+    e.add_argument(
+        "--samples",
+        type=int,
+        default=16,
+        metavar="M",
+        help="Paths sampled per state (M).",
+    )
+    e.add_argument(
+        "--max-pairs",
+        type=int,
+        default=2000,
+        dest="max_pairs",
+        metavar="N",
+        help="Held-out pairs checked; 0 checks them all.",
+    )
+    e.add_argument(
+        "--margin",
+        type=float,
+        default=0.1,
+        metavar="METRES",
+        help="Collision margin: a path point collides where the SDF is below it.",
+    )
+    e.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="Override an EvalConfig value (a TOML value), e.g. path_points=32; repeatable.",
+    )
+    e.add_argument("--json", action="store_true", help="Print the report as JSON.")
     e.set_defaults(func=_eval)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except (AutoPathError, ConfigError) as e:
-        print(f"autopath-train: error: {e}", file=sys.stderr)
-        return 2
+    return run_main(PROG, build_parser(), argv)
 
 
 if __name__ == "__main__":

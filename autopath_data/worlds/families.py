@@ -16,11 +16,21 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from autopath_data.config import build, check, to_dict
+from autopath_data.config import build, check, check_range, check_ranges, to_dict
 from autopath_data.errors import ConfigError, WorldError
 from autopath_data.worlds import barn, rosmap
 from autopath_data.worlds.footprint import Footprint
-from autopath_data.worlds.world import DEFAULT_RESOLUTION, World
+from autopath_data.worlds.world import (
+    DEFAULT_RESOLUTION,
+    MAX_GRID_NODES,
+    MAX_RESOLUTION,
+    MIN_RESOLUTION,
+    World,
+    grid_shape,
+)
+
+# Procedural worlds span [0, size]^2 m (docs/reliability.md, "Bounded inputs").
+MAX_WORLD_SIZE = 1000.0
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -110,6 +120,7 @@ def connected_fraction(labels: np.ndarray) -> tuple[float, int]:
 
 def _check_size(size: float) -> None:
     check(size > 0 and np.isfinite(size), "size", f"must be > 0 m, got {size}")
+    check_range(size, "size", 0, MAX_WORLD_SIZE, lo_open=True, unit="m")
 
 
 def _check_range(lo: float, hi: float, name_lo: str, name_hi: str) -> None:
@@ -157,6 +168,17 @@ class RandomDenseConfig:
         check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
         check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
         check(self.max_tries >= 1, "max_tries", "must be >= 1")
+        check_ranges(
+            self,
+            {
+                "radius_max": (0, 100, "(]"),
+                "side_max": (0, 100, "(]"),
+                "wall_thickness": (0, 10, "(]"),
+                "robot_radius": (0, 10, "(]"),
+            },
+            unit="m",
+        )
+        check_ranges(self, {"max_obstacles": (0, 10**6), "max_tries": (1, 10**4)})
 
 
 def _random_dense_layout(cfg: RandomDenseConfig, rng: np.random.Generator):
@@ -239,6 +261,10 @@ class RectsConfig:
             self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
         )
         check(self.max_tries >= 1, "max_tries", "must be >= 1")
+        check_ranges(self, {"n": (0, 500), "max_tries": (1, 10**6)})
+        check_range(self.wall_thickness, "wall_thickness", 0, 10, lo_open=True, unit="m")
+        if self.min_gap is not None:
+            check_range(self.min_gap, "min_gap", 0, self.size, unit="m")
 
 
 def _place_rects(cfg: RectsConfig, rng: np.random.Generator, gap: float, tries: int):
@@ -340,6 +366,19 @@ class CellularConfig:
         check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
         check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
         check(self.max_tries >= 1, "max_tries", "must be >= 1")
+        check_ranges(
+            self, {"smooth_min": (0, 100), "smooth_max": (0, 100), "max_tries": (1, 10**4)}
+        )
+        check_range(self.robot_radius, "robot_radius", 0, 10, lo_open=True, unit="m")
+        # the connectivity raster has (size / cell * ceil(cell / 0.05))^2 cells
+        n = int(round(self.size / self.cell))
+        fine = n * max(int(np.ceil(self.cell / 0.05)), 1)
+        check(
+            fine * fine <= MAX_GRID_NODES,
+            "cell",
+            f"the connectivity raster would have {fine} x {fine} cells, more than "
+            f"{MAX_GRID_NODES:_} (lower size)",
+        )
 
 
 _KERNEL8 = np.array([[1, 1, 1], [1, 0, 1], [1, 1, 1]], dtype=np.int16)
@@ -430,6 +469,17 @@ class RoomsConfig:
         )
         check(0 <= self.jitter < 0.5, "jitter", f"must be in [0, 0.5), got {self.jitter}")
         check(0 <= self.extra_door_prob <= 1, "extra_door_prob", "must be in [0, 1]")
+        check_ranges(self, {"rows": (1, 100), "cols": (1, 100)})
+        check_ranges(
+            self,
+            {
+                "wall_thickness": (0, 10, "(]"),
+                "robot_radius": (0, 10, "(]"),
+                "door_width": (0, self.size, "(]"),
+                "corridor_width": (0, self.size, "(]"),
+            },
+            unit="m",
+        )
         check(
             self.corridor_width >= 2 * self.robot_radius + self.wall_thickness,
             "corridor_width",
@@ -515,44 +565,142 @@ def _build_rooms(cfg: RoomsConfig, seed: int, resolution: float) -> World:
 # ------------------------------------------------------------------------------ registry
 
 
+def _square(cfg: Any) -> tuple[float, float, float, float]:
+    """Bounds of a procedural world: ``[0, size] x [0, size]`` m."""
+    return (0.0, 0.0, float(cfg.size), float(cfg.size))
+
+
 @dataclass(frozen=True)
 class Family:
-    """A registered family: its config class, its builder and a one-line description."""
+    """A registered family: its config class, ``builder(config, seed, resolution) -> World``,
+    a one-line description and, when the bounds follow from the config alone (procedural
+    worlds), ``bounds(config)`` so that a huge grid is refused before anything is built."""
 
     config: type
     builder: Callable[[Any, int, float], World]
     description: str
+    bounds: Callable[[Any], tuple[float, float, float, float]] | None = None
+
+    def parse(self, params: Any = None, field: str = "world.params") -> Any:
+        """The typed config from a params table (or the config itself, returned as is)."""
+        if isinstance(params, self.config):
+            return params
+        return build(self.config, params or {}, field=field)
+
+    def check_grid(self, cfg: Any, resolution: float, field: str = "resolution") -> None:
+        """ConfigError(field, ...) when the world's grid would be too large (known bounds only)."""
+        if self.bounds is None:
+            return
+        try:
+            grid_shape(self.bounds(cfg), float(resolution))
+        except WorldError as e:
+            raise ConfigError(field, str(e)) from None
 
 
-FAMILIES: dict[str, Family] = {
-    "random_dense": Family(
-        RandomDenseConfig,
-        _build_random_dense,
-        "paper's random dense static: circles and yawed boxes",
-    ),
-    "rects": Family(RectsConfig, _build_rects, "PC-Planner 2D: N axis-aligned rectangles, min gap"),
-    "cellular": Family(CellularConfig, _build_cellular, "BARN-style cellular automaton, connected"),
-    "rooms": Family(RoomsConfig, _build_rooms, "rooms joined by doors, optional corridor"),
-    "barn": Family(barn.BarnConfig, barn.build_barn, "the 300 real BARN worlds (seed = index)"),
-    "rosmap": Family(
-        rosmap.RosMapConfig, rosmap.build_rosmap, "ROS map_server PGM + YAML (params.path)"
-    ),
-}
+FAMILIES: dict[str, Family] = {}
 
 
-def family_config(family: str, params: dict[str, Any] | None = None) -> Any:
-    """The validated config dataclass of ``family`` built from ``params``."""
+def register_family(
+    name: str,
+    config: type,
+    builder: Callable[[Any, int, float], World] | None = None,
+    *,
+    description: str = "",
+    bounds: Callable[[Any], tuple[float, float, float, float]] | None = None,
+    replace: bool = False,
+) -> Any:
+    """Register world family ``name``; returns its :class:`Family`.
+
+    Without ``builder`` it returns a decorator registering the decorated function. A recipe's
+    ``world.family`` may then name it, with ``[world.params]`` keys of ``config``. ValueError
+    for a name already registered (unless ``replace``).
+    """
+    if builder is None:
+
+        def decorate(fn: Callable[[Any, int, float], World]) -> Callable[[Any, int, float], World]:
+            register_family(
+                name, config, fn, description=description, bounds=bounds, replace=replace
+            )
+            return fn
+
+        return decorate
+    if not name:
+        raise ValueError("a family needs a name")
+    if name in FAMILIES and not replace:
+        raise ValueError(f"family {name!r} is already registered")
+    FAMILIES[name] = entry = Family(config, builder, description, bounds)
+    return entry
+
+
+def unregister_family(name: str) -> None:
+    """Remove family ``name`` (no error if it is not registered)."""
+    FAMILIES.pop(name, None)
+
+
+# The built-in families, one call each (this order is the order ``FAMILIES`` lists them in).
+register_family(
+    "random_dense",
+    RandomDenseConfig,
+    _build_random_dense,
+    description="paper's random dense static: circles and yawed boxes",
+    bounds=_square,
+)
+register_family(
+    "rects",
+    RectsConfig,
+    _build_rects,
+    description="PC-Planner 2D: N axis-aligned rectangles, min gap",
+    bounds=_square,
+)
+register_family(
+    "cellular",
+    CellularConfig,
+    _build_cellular,
+    description="BARN-style cellular automaton, connected",
+    bounds=_square,
+)
+register_family(
+    "rooms",
+    RoomsConfig,
+    _build_rooms,
+    description="rooms joined by doors, optional corridor",
+    bounds=_square,
+)
+register_family(
+    "barn", barn.BarnConfig, barn.build_barn, description="the 300 real BARN worlds (seed = index)"
+)
+register_family(
+    "rosmap",
+    rosmap.RosMapConfig,
+    rosmap.build_rosmap,
+    description="ROS map_server PGM + YAML (params.path)",
+)
+
+
+def family_entry(family: str, field: str = "world.family") -> Family:
+    """The registered family; ConfigError(field, "unknown family ... (known: ...)") if none."""
+    if family not in FAMILIES:
+        raise ConfigError(
+            field, f"unknown family {family!r} (known: {', '.join(sorted(FAMILIES))})"
+        )
+    return FAMILIES[family]
+
+
+def family_config(family: str, params: Any = None) -> Any:
+    """The validated config dataclass of ``family`` built from ``params`` (a table, or already
+    the family's config)."""
     if family not in FAMILIES:
         raise ConfigError(
             "world.family", f"unknown family {family!r} (known: {', '.join(FAMILIES)})"
         )
-    return build(FAMILIES[family].config, params or {}, field="world.params")
+    return FAMILIES[family].parse(params)
 
 
 def make_world(
-    family: str, params: dict[str, Any] | None, seed: int, resolution: float = DEFAULT_RESOLUTION
+    family: str, params: Any, seed: int, resolution: float = DEFAULT_RESOLUTION
 ) -> World:
-    """Build the world of ``family`` from ``params`` and ``seed`` (deterministic).
+    """Build the world of ``family`` from ``params`` (a table or the family's config) and
+    ``seed`` (deterministic).
 
     ``resolution`` (m) is the SDF / occupancy grid spacing. Raises ConfigError for an unknown
     family, bad params or seed, WorldError when the world cannot be built or loaded.
@@ -560,8 +708,12 @@ def make_world(
     cfg = family_config(family, params)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigError("seed", f"must be an integer >= 0, got {seed!r}")
+    check_range(int(seed), "seed", 0, 2**63, hi_open=True)
     if not (isinstance(resolution, (int, float)) and resolution > 0):
         raise ConfigError("resolution", f"must be > 0 m, got {resolution!r}")
-    world = FAMILIES[family].builder(cfg, int(seed), float(resolution))
+    check_range(resolution, "resolution", MIN_RESOLUTION, MAX_RESOLUTION, unit="m")
+    entry = FAMILIES[family]
+    entry.check_grid(cfg, resolution)  # procedural worlds: a huge grid fails before building
+    world = entry.builder(cfg, int(seed), float(resolution))
     world.family, world.seed, world.params = family, int(seed), to_dict(cfg)
     return world

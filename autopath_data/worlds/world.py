@@ -25,9 +25,52 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from autopath_data.errors import WorldError
+from autopath_data.geometry import grid_cell
 from autopath_data.worlds.primitives import box_corners, box_sdf, circle_sdf, polygon_sdf
 
 DEFAULT_RESOLUTION = 0.04
+# Bounds on a world's grid (docs/reliability.md, "Bounded inputs"): checked from the bounds and
+# the resolution before any grid is allocated (each node costs about 40 bytes while building).
+MIN_RESOLUTION = 1e-3  # m
+MAX_RESOLUTION = 10.0  # m
+MAX_GRID_NODES = 10**8  # nx * ny
+MAX_COORDINATE = 1e6  # m, |bounds| and |primitive coordinates|
+
+
+def grid_shape(bounds: tuple[float, float, float, float], resolution: float) -> tuple[int, int]:
+    """Grid shape (ny, nx) of ``bounds`` at ``resolution``, computed without allocating.
+
+    WorldError unless the bounds are finite within +-MAX_COORDINATE m with xmax > xmin and
+    ymax > ymin, the resolution is in [MIN_RESOLUTION, MAX_RESOLUTION] m and nx * ny <=
+    MAX_GRID_NODES.
+    """
+    try:
+        xmin, ymin, xmax, ymax = (float(v) for v in bounds)
+    except (TypeError, ValueError) as e:
+        raise WorldError(
+            f"bounds must be 4 numbers (xmin, ymin, xmax, ymax), got {bounds!r}"
+        ) from e
+    if not (np.isfinite([xmin, ymin, xmax, ymax]).all() and xmax > xmin and ymax > ymin):
+        raise WorldError(f"bounds must be finite with xmax > xmin and ymax > ymin, got {bounds}")
+    if max(abs(xmin), abs(ymin), abs(xmax), abs(ymax)) > MAX_COORDINATE:
+        raise WorldError(f"bounds must lie within +-{MAX_COORDINATE:g} m, got {bounds}")
+    try:
+        res = float(resolution)
+    except (TypeError, ValueError):
+        res = float("nan")
+    if not (np.isfinite(res) and MIN_RESOLUTION <= res <= MAX_RESOLUTION):
+        raise WorldError(
+            f"resolution must be in [{MIN_RESOLUTION:g}, {MAX_RESOLUTION:g}] m, got {resolution}"
+        )
+    nx = int(round((xmax - xmin) / res)) + 1
+    ny = int(round((ymax - ymin) / res)) + 1
+    if nx * ny > MAX_GRID_NODES:
+        raise WorldError(
+            f"grid of {nx} x {ny} = {nx * ny:_} nodes ({xmax - xmin:g} x {ymax - ymin:g} m at "
+            f"{res:g} m) exceeds {MAX_GRID_NODES:_} nodes; use a coarser resolution or a "
+            "smaller world"
+        )
+    return ny, nx
 
 
 def _as2d(a: Any, cols: int) -> np.ndarray:
@@ -68,17 +111,21 @@ class World:
             )
         if not (self.resolution > 0):
             raise WorldError(f"resolution must be > 0 m, got {self.resolution}")
+        ny, nx = grid_shape((xmin, ymin, xmax, ymax), self.resolution)  # before any allocation
         self.bounds = (xmin, ymin, xmax, ymax)
         self.resolution = float(self.resolution)
         self.circles = _as2d(self.circles, 3)
         self.boxes = _as2d(self.boxes, 5)
         self.polygons = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in self.polygons]
+        if not all(np.isfinite(p).all() for p in self.polygons):
+            raise WorldError("polygon vertices must be finite (got NaN/Inf)")
+        if not (np.isfinite(self.exact_band) and 0 <= self.exact_band <= 100):
+            raise WorldError(f"exact_band must be in [0, 100] m, got {self.exact_band}")
         if np.any(self.circles[:, 2] <= 0) or np.any(self.boxes[:, 2:4] <= 0):
             raise WorldError("circle radii and box sides must be > 0")
         if any(len(p) < 3 for p in self.polygons):
             raise WorldError("a polygon needs at least 3 vertices")
-        self.nx = int(round((xmax - xmin) / self.resolution)) + 1
-        self.ny = int(round((ymax - ymin) / self.resolution)) + 1
+        self.nx, self.ny = nx, ny
         self.xs = xmin + self.resolution * np.arange(self.nx)
         self.ys = ymin + self.resolution * np.arange(self.ny)
         self._build_grids()
@@ -239,12 +286,8 @@ class World:
         )
 
     def _cell(self, points: np.ndarray):
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        fx = np.clip((p[:, 0] - self.bounds[0]) / self.resolution, 0.0, self.nx - 1.000001)
-        fy = np.clip((p[:, 1] - self.bounds[1]) / self.resolution, 0.0, self.ny - 1.000001)
-        i = np.floor(fx).astype(np.int64)
-        j = np.floor(fy).astype(np.int64)
-        return i, j, fx - i, fy - j
+        """(i, j, tx, ty) of world points [N, 2] on the node grid (``geometry.grid_cell``)."""
+        return grid_cell(points, self.origin, self.resolution, self.shape)
 
     def interpolate_sdf(self, points: np.ndarray) -> np.ndarray:
         """Bilinear interpolation [N] (m) of the SDF grid at world points [N, 2].

@@ -1,0 +1,300 @@
+"""Store ownership and the one-writer lease.
+
+Rules, the same for a plain path and for any fsspec URL (``local://``, ``memory://``,
+``s3://`` ...):
+
+- a fresh store is made only where nothing is, or in an empty folder;
+- ``--overwrite`` and ``--resume`` act only on a store this toolkit made (a ``zarr.json``
+  whose attributes hold our root metadata); anything else is refused and left as it was;
+- one writer at a time: a run holds a lease, the object ``autopath.lock`` at the store's
+  root, holding the run's id, a token for this invocation, the host, the pid and a heartbeat
+  (seconds since the epoch, refreshed every ``HEARTBEAT_S`` by a thread of the driver). A
+  second run on a held store is refused naming the holder. A lease is *stale* when its holder
+  is a process of this host that no longer runs, or its heartbeat is older than ``STALE_S``;
+  only a stale lease can be broken, and only when asked (``--break-lease``).
+
+Workers check the lease (``verify_lease``) before they write a shard and again before its
+marker, so a run whose lease was broken stops writing instead of mixing two runs.
+
+Creating the lease is atomic on local disks (``O_CREAT | O_EXCL``) and on fsspec stores that
+support exclusive creation (mode ``"xb"``: local, memory); elsewhere it is written and read
+back, which narrows but cannot close the window between two writers starting together.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import threading
+import time
+import uuid
+from dataclasses import asdict, dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from autopath_data.errors import DatasetError
+
+LEASE_KEY = "autopath.lock"
+HEARTBEAT_S = 5.0
+STALE_S = 60.0
+
+
+class StoreState(StrEnum):
+    ABSENT = "absent"  # nothing at the location
+    EMPTY = "empty"  # an empty folder / prefix (a lease of ours may be there)
+    OURS = "ours"  # a store this toolkit made
+    FOREIGN = "foreign"  # anything else: never written to, never deleted
+    FILE = "file"  # a plain file
+
+
+def new_id() -> str:
+    return uuid.uuid4().hex
+
+
+def store_state(loc) -> StoreState:
+    """What is at ``loc`` (a ``reader.Location``)."""
+    from autopath_data.dataset.schema import ATTR_KEY
+
+    if loc.remote:
+        fs = loc.fs
+        if not fs.exists(loc.root) and not fs.exists(f"{loc.root}/zarr.json"):
+            return StoreState.ABSENT
+        if fs.isfile(loc.root):
+            return StoreState.FILE
+    else:
+        if not os.path.lexists(loc.root):
+            return StoreState.ABSENT
+        if not os.path.isdir(loc.root):
+            return StoreState.FILE
+    names = [n for n in loc.list("") if n != LEASE_KEY]
+    if not names:
+        return StoreState.EMPTY
+    raw = loc.get("zarr.json")
+    if raw is None:
+        return StoreState.FOREIGN
+    try:
+        attrs = json.loads(raw).get("attributes", {})
+    except (ValueError, AttributeError):
+        return StoreState.FOREIGN
+    meta = attrs.get(ATTR_KEY) if isinstance(attrs, dict) else None
+    return StoreState.OURS if isinstance(meta, dict) and "format" in meta else StoreState.FOREIGN
+
+
+def describe(loc, state: StoreState) -> str:
+    return {
+        StoreState.FOREIGN: f"{loc.url}: exists and is not an AutoPath dataset; leaving it alone",
+        StoreState.FILE: f"{loc.url}: exists and is a file, not a dataset folder",
+    }.get(state, f"{loc.url}: {state}")
+
+
+def clear_store(loc) -> None:
+    """Delete every object of our store except the lease (the caller holds it)."""
+    if store_state(loc) not in (StoreState.OURS, StoreState.EMPTY):
+        raise DatasetError(describe(loc, store_state(loc)))
+    # zarr.json first: an interrupted clear leaves a folder that is no longer "ours" but holds
+    # only our files; a later run refuses it rather than reading half a store.
+    loc.delete("zarr.json")
+    for name in loc.list(""):
+        if name == LEASE_KEY:
+            continue
+        p = f"{loc.root}/{name}"
+        if loc.remote:
+            loc.fs.rm(p, recursive=True)
+        elif os.path.isdir(p) and not os.path.islink(p):
+            import shutil
+
+            shutil.rmtree(p)
+        else:
+            os.remove(p)
+
+
+# ------------------------------------------------------------------ the lease
+@dataclass(frozen=True)
+class LeaseInfo:
+    """The content of ``autopath.lock``."""
+
+    run_id: str
+    token: str
+    host: str
+    pid: int
+    started: float
+    heartbeat: float
+
+    def age(self, now: float | None = None) -> float:
+        return (time.time() if now is None else now) - self.heartbeat
+
+    def stale_reason(self, stale_after: float = STALE_S) -> str | None:
+        """Why the lease is stale, or None while its holder may still be running."""
+        if self.host == socket.gethostname() and not _pid_alive(self.pid):
+            return f"pid {self.pid} no longer runs on this host"
+        if self.age() > stale_after:
+            return f"no heartbeat for {self.age():.0f} s"
+        return None
+
+    def holder(self) -> str:
+        return (
+            f"run {self.run_id[:12]} (host {self.host}, pid {self.pid}, "
+            f"heartbeat {max(self.age(), 0.0):.0f} s ago)"
+        )
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def read_lease(loc) -> LeaseInfo | None:
+    raw = loc.get(LEASE_KEY)
+    if raw is None:
+        return None
+    try:
+        d = json.loads(raw)
+        return LeaseInfo(
+            run_id=str(d["run_id"]),
+            token=str(d["token"]),
+            host=str(d["host"]),
+            pid=int(d["pid"]),
+            started=float(d["started"]),
+            heartbeat=float(d["heartbeat"]),
+        )
+    except (ValueError, KeyError, TypeError):
+        # An unreadable lock is still a lock: never assume nobody holds it.
+        return LeaseInfo("unreadable", "?", "?", -1, 0.0, 0.0)
+
+
+def in_use(loc, held: LeaseInfo) -> str:
+    return f"{loc.url}: in use by {held.holder()}; one writer at a time (wait for it or stop it)"
+
+
+def _create_exclusive(loc, data: bytes) -> bool:
+    """Create the lease object only if absent; False if it exists."""
+    if not loc.remote:
+        Path(loc.root).mkdir(parents=True, exist_ok=True)
+        try:
+            fd = os.open(os.path.join(loc.root, LEASE_KEY), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        return True
+    path = f"{loc.root}/{LEASE_KEY}"
+    try:
+        loc.fs.makedirs(loc.root, exist_ok=True)
+    except (OSError, NotImplementedError):
+        pass
+    try:
+        with loc.fs.open(path, "xb") as f:
+            f.write(data)
+        return True
+    except FileExistsError:
+        return False
+    except (ValueError, NotImplementedError, TypeError):
+        pass  # no exclusive create on this filesystem: write, then read back
+    if loc.fs.exists(path):
+        return False
+    loc.fs.pipe(path, data)
+    time.sleep(0.2)
+    return loc.get(LEASE_KEY) == data
+
+
+class Lease:
+    """A held lease on a store; ``release()`` (or the context manager) gives it back.
+
+    ``Lease.acquire(loc, run_id)`` raises ``DatasetError`` naming the holder when another run
+    holds the store; ``break_stale=True`` takes over a stale lease (never a live one).
+    """
+
+    def __init__(self, loc, info: LeaseInfo):
+        self.location, self.info = loc, info
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    @property
+    def token(self) -> str:
+        return self.info.token
+
+    @classmethod
+    def acquire(
+        cls, loc, run_id: str, break_stale: bool = False, stale_after: float = STALE_S
+    ) -> Lease:
+        now = time.time()
+        info = LeaseInfo(run_id, new_id(), socket.gethostname(), os.getpid(), now, now)
+        data = json.dumps(asdict(info)).encode()
+        for _ in range(2):
+            try:
+                if _create_exclusive(loc, data):
+                    return cls(loc, info)
+            except OSError as e:
+                raise DatasetError(f"{loc.url}: cannot create the lease: {e}") from None
+            held = read_lease(loc)
+            if held is None:
+                continue  # released between our two looks
+            why = held.stale_reason(stale_after)
+            if why is None:
+                raise DatasetError(in_use(loc, held))
+            if not break_stale:
+                raise DatasetError(
+                    f"{loc.url}: locked by {held.holder()}, which looks stale ({why}); "
+                    f"pass --break-lease to take the store over"
+                )
+            loc.delete(LEASE_KEY)
+        raise DatasetError(f"{loc.url}: could not take the lease (another writer races for it)")
+
+    def refresh(self) -> None:
+        """Write a new heartbeat if the lease is still ours."""
+        held = read_lease(self.location)
+        if held is None or held.token != self.token:
+            return
+        self.info = LeaseInfo(**{**asdict(self.info), "heartbeat": time.time()})
+        self.location.put(LEASE_KEY, json.dumps(asdict(self.info)).encode())
+
+    def set_run_id(self, run_id: str) -> None:
+        """Record the run id once the store's metadata has one (``--resume``)."""
+        self.info = LeaseInfo(**{**asdict(self.info), "run_id": run_id})
+        self.refresh()
+
+    def start_heartbeat(self, every: float = HEARTBEAT_S) -> None:
+        def beat() -> None:
+            while not self._stop.wait(every):
+                try:
+                    self.refresh()
+                except Exception:  # noqa: BLE001 - a missed beat is retried; never kill the run
+                    pass
+
+        self._thread = threading.Thread(target=beat, name="autopath-lease", daemon=True)
+        self._thread.start()
+
+    def release(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2)
+        held = read_lease(self.location)
+        if held is not None and held.token == self.token:
+            self.location.delete(LEASE_KEY)
+
+    def __enter__(self) -> Lease:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+
+class LeaseLost(DatasetError):
+    """This writer's lease was broken or replaced: it must stop writing."""
+
+
+def verify_lease(loc, token: str) -> None:
+    """Raise ``LeaseLost`` unless the store's lease still carries ``token``."""
+    held = read_lease(loc)
+    if held is None or held.token != token:
+        who = "nobody" if held is None else held.holder()
+        raise LeaseLost(f"{loc.url}: this run's lease is gone (now held by {who}); stopping")
