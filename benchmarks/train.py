@@ -22,7 +22,13 @@ from pathlib import Path
 import torch
 
 from autopath_data.config import apply_overrides, build, to_dict
-from autopath_data.train.evaluate import EvalConfig, SdfWindow, evaluate_prior, format_report
+from autopath_data.train.evaluate import (
+    EvalConfig,
+    SdfWindow,
+    evaluate_prior,
+    footprint_radius,
+    format_report,
+)
 from autopath_data.train.stage1 import (
     Stage1Config,
     load_checkpoint,
@@ -56,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target-gain", type=float, default=2.0)
     ap.add_argument("--eval-pairs", type=int, default=2000)
     ap.add_argument("--samples", type=int, default=16)
-    ap.add_argument("--margin", type=float, default=0.1)
+    ap.add_argument("--margin", type=float, default=None, help="default: the footprint radius")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default="", help="write the report here")
     args = ap.parse_args(argv)
@@ -97,7 +103,14 @@ def main(argv: list[str] | None = None) -> int:
     model = model_from_checkpoint(best, device)  # the lowest validation NLL
     model.action_space = splits.action_space
     ecfg = EvalConfig(collision_margin=args.margin, samples=args.samples, max_pairs=args.eval_pairs)
-    rep = evaluate_prior(model, splits.val, SdfWindow.from_metadata(splits.metadata), ecfg, device)
+    rep = evaluate_prior(
+        model,
+        splits.val,
+        SdfWindow.from_metadata(splits.metadata),
+        ecfg,
+        device,
+        footprint_radius=footprint_radius(splits.metadata),
+    )
     rep["marginal_nll"] = marginal
     rep["best_step"] = int(best["step"])
     print(format_report(rep))

@@ -21,6 +21,7 @@ from autopath_data.canonical import (
     sample_pairs,
     sample_pairs_batch,
 )
+from autopath_data.canonical.sdf import bounds_sdf, frame_points
 from autopath_data.config import build
 from autopath_data.errors import ConfigError
 from autopath_data.worlds.world import World
@@ -278,6 +279,16 @@ def test_rigid_motion_invariance(phi, tx, ty):
         assert np.abs(a["action"] - b["action"]).max() < 1e-3
         assert np.allclose(a["rho"], b["rho"], atol=1e-4)
         diff = np.abs(a["sdf"].astype(int) - b["sdf"].astype(int))
+        if mode == "map":
+            # Space outside a world's bounds is occupied, and the moved world's axis-aligned
+            # bounds contain the rotated original ones: where the original bounds are farther
+            # than the obstacles, both read the obstacles' SDF alone; compare there.
+            pose = a["pose"].astype(np.float64)
+            xy = frame_points(pose, a["frame_yaw"] - pose[:, 2], cfg)
+            to_edge = bounds_sdf(w.bounds, xy.reshape(-1, 2)).reshape(xy.shape[:-1])
+            metres = cfg.codec.decode(a["sdf"])
+            diff = diff[to_edge > metres + 2 * cfg.codec.quantum]
+            assert diff.size > 0.3 * a["sdf"].size
         assert np.mean(diff <= 1) >= 0.99, mode
 
 
@@ -338,3 +349,21 @@ def test_round_trip_on_real_fmm_paths():
     a0 = SPACE.encode(seg, 32, 6, rounds=0)
     m0, x0 = round_trip_distances(SPACE, a0, seg)
     assert np.quantile(mx, 0.99) < np.quantile(x0, 0.99)
+
+
+def test_map_mode_treats_outside_the_world_as_occupied():
+    """A pose at the edge of an empty, wall-less world looking out: every window cell beyond
+    the bounds reads minus its distance to the box (hand-computed), none the clamped 0.00 m."""
+    w = World(bounds=(0.0, 0.0, 4.0, 4.0), resolution=0.05)  # no obstacles, no walls
+    cfg = build(CanonicalConfig, {"mode": "map"})
+    pose = np.array([[3.5, 2.0, 0.0]])  # 0.5 m from the right edge, facing +x
+    d = map_sdf(w, pose, 0.0, cfg)[0]
+    xy = frame_points(pose, 0.0, cfg)[0]
+    outside = xy[..., 0] > 4.0
+    assert outside.any()
+    expect = -(xy[..., 0] - 4.0)  # |y - 2| <= 2.1 puts a few corner cells past y = 0 / 4 too
+    sel = outside & (np.abs(xy[..., 1] - 2.0) <= 2.0)
+    assert np.allclose(d[sel], np.clip(expect[sel], cfg.codec.lo, cfg.codec.hi), atol=1e-5)
+    inside = (xy[..., 0] < 4.0) & (np.abs(xy[..., 1] - 2.0) < 2.0)
+    edge = np.minimum.reduce([xy[..., 0], 4.0 - xy[..., 0], xy[..., 1], 4.0 - xy[..., 1]])
+    assert np.allclose(d[inside], np.clip(edge[inside], cfg.codec.lo, cfg.codec.hi), atol=1e-5)

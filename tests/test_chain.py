@@ -99,7 +99,7 @@ def test_different_components_unreachable() -> None:
 def test_fmm_then_ompl_chain(world: World) -> None:
     starts = np.array([[0.6, 0.6], [3.4, 3.5]])
     goals = np.array([[3.4, 0.6], [0.6, 0.8]])
-    chain = SolverChain([FmmSolver(), OmplSolver(OmplConfig(time_budget=0.2))])
+    chain = SolverChain([FmmSolver(), OmplSolver(OmplConfig(iterations=5000))])
     b = chain.plan(world, starts, goals, DISC)
     assert b.ok.all() and (b.extra["solver_index"] == 0).all()
     assert b.extra["per_solver"][1]["attempted"] == 0
@@ -107,7 +107,7 @@ def test_fmm_then_ompl_chain(world: World) -> None:
 
 def test_registry() -> None:
     assert {"fmm", "ompl", "neural"} <= set(SOLVERS)
-    s = make_solver("ompl", {"planner": "BITstar", "time_budget": 0.5}, "solver.ompl")
+    s = make_solver("ompl", {"planner": "BITstar", "iterations": 2000}, "solver.ompl")
     assert isinstance(s, OmplSolver) and s.config.planner == "BITstar"
     with pytest.raises(ConfigError, match="solver.chain"):
         make_solver("astar", {})

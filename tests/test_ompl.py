@@ -17,7 +17,7 @@ DISC = Footprint(radius=0.2)
 def test_empty_space_straight_after_simplify() -> None:
     w = World(bounds=(0, 0, 4, 4), resolution=0.05)
     v = 1.2
-    s = OmplSolver(OmplConfig(time_budget=0.2, speed=SpeedModel(v_max=v)))
+    s = OmplSolver(OmplConfig(iterations=5000, speed=SpeedModel(v_max=v)))
     starts = np.array([[0.5, 0.5], [3.5, 0.6]])
     goals = np.array([[3.3, 3.1], [0.6, 3.4]])
     b = s.plan(w, starts, goals, DISC)
@@ -39,7 +39,7 @@ def test_cluttered_solves_reachable_queries() -> None:
     pts = pts[w.in_bounds(pts, margin=0.25)]  # the whole disc inside the bounds
     pts = pts[rng.choice(len(pts), 40, replace=False)]
     starts, goals = pts[:20], pts[20:]
-    b = OmplSolver(OmplConfig(time_budget=0.2, simplify_budget=0.02)).plan(w, starts, goals, DISC)
+    b = OmplSolver(OmplConfig(iterations=5000)).plan(w, starts, goals, DISC)
     assert b.ok.mean() >= 0.99
     assert (b.min_clearance[b.ok] >= 0.0).all()  # SDF-based, margin 0.01 m in validity
     for q in np.nonzero(b.ok)[0]:
@@ -55,7 +55,7 @@ def test_unreachable_and_timeout() -> None:
     w = World(bounds=(0, 0, 4, 4), boxes=wall, resolution=0.05)
     starts = np.array([[1.95, 1.0], [0.8, 1.0]])
     goals = np.array([[3.2, 3.0], [3.2, 3.0]])
-    b = OmplSolver(OmplConfig(time_budget=0.05)).plan(w, starts, goals, DISC)
+    b = OmplSolver(OmplConfig(iterations=50)).plan(w, starts, goals, DISC)
     assert b.status[0] == "unreachable" and "start not free" in b.reason[0]
     assert b.status[1] == "timeout" and "no exact solution" in b.reason[1]
     assert len(b.paths[1]) == 0 and np.isinf(b.cost[1])
@@ -63,10 +63,30 @@ def test_unreachable_and_timeout() -> None:
 
 def test_length_clearance_objective_and_bad_config() -> None:
     w = World(bounds=(0, 0, 4, 4), circles=np.array([[2.0, 2.0, 0.5]]), resolution=0.05)
-    cfg = OmplConfig(planner="RRTstar", objective="length_clearance", time_budget=0.1)
+    cfg = OmplConfig(planner="RRTstar", objective="length_clearance", iterations=300)
     b = OmplSolver(cfg).plan(w, np.array([[0.5, 2.0]]), np.array([[3.5, 2.0]]), DISC)
     assert b.status[0] == OK and b.length[0] > 3.0
     with pytest.raises(ConfigError, match="planner"):
         OmplConfig(planner="PRM")  # its roadmap thread deadlocks on the Python checker
     with pytest.raises(ConfigError, match="time_budget"):
         OmplConfig(time_budget=0.0)
+
+
+@pytest.mark.parametrize("planner", ["RRTConnect", "RRT"])
+def test_queries_are_reproducible_in_any_order(planner) -> None:
+    """Each query reseeds OMPL from (seed, start, goal) and stops on an iteration count: the
+    same query gives the same path whatever was planned before it in this process."""
+    w = World(bounds=(0, 0, 4, 4), circles=np.array([[2.0, 2.0, 0.6]]), resolution=0.05)
+    starts = np.array([[0.5, 0.5], [0.5, 3.5], [3.5, 0.6]])
+    goals = np.array([[3.5, 3.5], [3.5, 0.5], [0.6, 3.4]])
+    solver = OmplSolver(OmplConfig(planner=planner, iterations=1500))
+    a = solver.plan(w, starts, goals, DISC)
+    b = solver.plan(w, starts[::-1], goals[::-1], DISC)
+    c = solver.plan(w, starts[1:2], goals[1:2], DISC)
+    assert list(a.status) == [OK] * 3
+    for q in range(3):
+        assert np.array_equal(a.paths[q], b.paths[2 - q])
+    assert np.array_equal(a.paths[1], c.paths[0])
+    other = OmplSolver(OmplConfig(planner=planner, iterations=1500, seed=1))
+    d = other.plan(w, starts, goals, DISC)
+    assert any(not np.array_equal(a.paths[q], d.paths[q]) for q in range(3))

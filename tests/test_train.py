@@ -18,6 +18,7 @@ from autopath_data.train.evaluate import (
     EvalConfig,
     SdfWindow,
     evaluate_prior,
+    footprint_radius,
     path_checks,
     straight_paths,
 )
@@ -309,8 +310,17 @@ def test_path_checks_see_a_wall_across_the_straight_line():
 def test_evaluate_prior_report(small_splits):
     res = train_stage1(small_splits, tiny_cfg(max_steps=20))
     ecfg = EvalConfig(samples=4, max_pairs=40)
-    rep = evaluate_prior(res.model, small_splits.val, cfg=ecfg, train=small_splits.train)
+    with pytest.raises(ConfigError, match="collision_margin"):  # no footprint, no margin
+        evaluate_prior(res.model, small_splits.val, cfg=ecfg)
+    radius = footprint_radius({"footprint": {"kind": "disc", "radius": 0.2}})
+    assert radius == 0.2
+    box = {"kind": "box", "length": 0.6, "width": 0.8}
+    assert footprint_radius({"footprint": box}) == pytest.approx(0.5)
+    rep = evaluate_prior(
+        res.model, small_splits.val, cfg=ecfg, train=small_splits.train, footprint_radius=radius
+    )
     assert rep["pairs_checked"] == 40
+    assert rep["collision_margin"] == radius  # the real footprint, not a smaller margin
     for k in ("mean", "best_of_m", "straight", "expert"):
         assert 0 <= rep[f"{k}_collision"] <= 1
     assert rep["best_of_m_collision"] <= rep["sample_collision"] + 1e-9

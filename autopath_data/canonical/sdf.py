@@ -19,7 +19,8 @@ to the codec range [lo, hi]. Arrays are [N, ny, nx] float32 (row = y), cell cent
 ``map_sdf`` (mode ``map``, ablations): the world's SDF (``World.interpolate_sdf``: bilinear
 interpolation of the exact values at the world's grid nodes; fast, off by at most
 ``resolution / sqrt(2)`` on medial ridges and in thin obstacles) sampled at the cell centres
-placed in the world, clipped the same way.
+placed in the world, clipped the same way; space outside the world's bounds counts as
+occupied (the signed distance to the bounds box caps the value), like the walls around it.
 """
 
 from __future__ import annotations
@@ -186,8 +187,28 @@ def frame_points(poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
     return np.stack([wx, wy], -1)
 
 
+def bounds_sdf(bounds, points: np.ndarray) -> np.ndarray:
+    """Signed distance (m) [N] of world points [N, 2] to the outside of the box ``bounds``
+    (x0, y0, x1, y1): > 0 inside (the distance to the nearest edge), < 0 outside (minus the
+    Euclidean distance to the box): space outside the world is an obstacle."""
+    x0, y0, x1, y1 = (float(v) for v in bounds)
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    dx = np.maximum(x0 - p[:, 0], p[:, 0] - x1)  # > 0 outside along x
+    dy = np.maximum(y0 - p[:, 1], p[:, 1] - y1)
+    outside = np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0))
+    inside = -np.maximum(dx, dy)
+    return np.where((dx > 0) | (dy > 0), -outside, inside)
+
+
 def map_sdf(world: World, poses: np.ndarray, psi, config: CanonicalConfig) -> np.ndarray:
-    """``map`` mode: the world SDF at the window cell centres, [N, ny, nx] float32 (m), clipped."""
-    pts = frame_points(poses, psi, config)
-    d = world.interpolate_sdf(pts.reshape(-1, 2)).reshape(pts.shape[:-1])
+    """``map`` mode: the world SDF at the window cell centres, [N, ny, nx] float32 (m), clipped.
+
+    Space outside the world's bounds is occupied, like a wall around it: the value is the
+    smaller of the world's SDF and the signed distance to the bounds (``bounds_sdf``), so a
+    window that reaches past the edge reads negative there instead of a clamped edge value.
+    """
+    fp = frame_points(poses, psi, config)
+    pts = fp.reshape(-1, 2)
+    d = np.minimum(world.interpolate_sdf(pts), bounds_sdf(world.bounds, pts))
+    d = d.reshape(fp.shape[:-1])
     return np.clip(d, config.codec.lo, config.codec.hi).astype(np.float32)

@@ -51,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
         example=(
             "autopath-gen run paper --paths 2000 --out out/demo --workers 2",
             "autopath-gen run rooms --paths 50000 --out data/rooms "
-            "--set solver.ompl.time_budget=0.5",
+            "--set solver.ompl.iterations=5000",
             "autopath-gen run paper --paths 2000 --out out/demo --resume",
         ),
     )

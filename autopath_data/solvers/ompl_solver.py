@@ -38,20 +38,36 @@ PlannerName = Literal[
     "KPIECE1",
 ]
 PLANNERS = get_args(PlannerName)
-_SEEDED: list[int] = []
+
+
+def query_seed(seed: int, start: np.ndarray, goal: np.ndarray) -> int:
+    """OMPL's RNG seed for one query: a 32-bit hash of (seed, start, goal), never 0."""
+    import hashlib
+
+    h = hashlib.blake2b(digest_size=4)
+    h.update(int(seed).to_bytes(8, "little"))
+    h.update(np.asarray([start, goal], dtype="<f8").tobytes())
+    return int.from_bytes(h.digest(), "little") or 1
 
 
 @dataclass(frozen=True)
 class OmplConfig:
-    """OMPL settings. ``time_budget`` / ``simplify_budget``: s per query. ``resolution``: motion
-    check step as a fraction of the space extent, capped at half a grid cell. ``seed``: OMPL's
-    global RNG seed, applied once per process (OMPL allows no reseeding)."""
+    """OMPL settings.
+
+    Reproducible by construction: each query reseeds OMPL's RNG from (``seed``, start, goal),
+    and the planner stops after ``iterations`` planner iterations (termination-condition
+    checks), not after a wall-clock time, so a query gives the same path in any process, worker
+    count or machine load. ``time_budget`` (s) is only a safety cap: a query that reaches it is
+    reported as a timeout (the one outcome that depends on the machine). ``simplify``: OMPL's
+    ``simplifyMax`` (deterministic) on the solution. ``resolution``: motion check step as a
+    fraction of the space extent, capped at half a grid cell.
+    """
 
     planner: PlannerName = "RRTConnect"
     objective: Literal["travel_time", "length_clearance"] = "travel_time"
-    time_budget: float = 1.0
+    iterations: int = 20_000
+    time_budget: float = 30.0
     simplify: bool = True
-    simplify_budget: float = 0.1
     smooth: bool = False
     resolution: float = 0.005
     margin: float = 0.01
@@ -74,11 +90,6 @@ class OmplConfig:
         )
         check(self.time_budget > 0, "time_budget", f"must be > 0 s, got {self.time_budget}")
         check(
-            self.simplify_budget >= 0,
-            "simplify_budget",
-            f"must be >= 0 s, got {self.simplify_budget}",
-        )
-        check(
             0 < self.resolution <= 0.1, "resolution", f"must be in (0, 0.1], got {self.resolution}"
         )
         check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
@@ -89,7 +100,8 @@ class OmplConfig:
         )
         check(self.cost_step > 0, "cost_step", f"must be > 0 m, got {self.cost_step}")
         check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
-        check_ranges(self, {"time_budget": (0, 3600, "(]"), "simplify_budget": (0, 3600)}, unit="s")
+        check_ranges(self, {"time_budget": (0, 3600, "(]")}, unit="s")
+        check_ranges(self, {"iterations": (1, 10**9)})
         check_ranges(
             self,
             {"margin": (0, 10), "clearance_weight": (0, 100), "cost_step": (1e-4, 10)},
@@ -168,9 +180,6 @@ class OmplSolver:
             "info": ou.LogLevel.LOG_INFO,
         }
         ou.setLogLevel(level[cfg.log_level])
-        if not _SEEDED:
-            ou.RNG.setSeed(cfg.seed)
-            _SEEDED.append(cfg.seed)
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
         n = len(starts)
@@ -206,7 +215,6 @@ class OmplSolver:
         si.setStateValidityCheckingResolution(min(cfg.resolution, 0.5 * world.resolution / extent))
         objective = _make_objective(ob, si, cfg, sdf, r)
         ss.setOptimizationObjective(objective)
-        ss.setPlanner(getattr(og, cfg.planner)(si))
         inb = world.in_bounds(starts, r), world.in_bounds(goals, r)
         paths: list[np.ndarray] = []
         solved: list[int] = []
@@ -226,22 +234,45 @@ class OmplSolver:
                 batch.status[q], batch.reason[q] = Status.UNREACHABLE, why
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
+            # Reseed, then build the planner: every RNG it and the simplifier draw from starts
+            # from this query's seed, whatever ran before in this process. (OMPL logs that the
+            # seed changes after generation started: that is the point, so quiet it here.)
+            ou.setLogLevel(ou.LogLevel.LOG_NONE)
+            ou.RNG.setSeed(query_seed(cfg.seed, starts[q], goals[q]))
+            ou.setLogLevel(level[cfg.log_level])
             ss.clear()
+            ss.setPlanner(getattr(og, cfg.planner)(si))
             a, b = space.allocState(), space.allocState()
             a[0], a[1], b[0], b[1] = sx, sy, gx, gy
             ss.setStartAndGoalStates(a, b)
-            status = ss.solve(cfg.time_budget)
+            calls = [0]
+            deadline = t0 + cfg.time_budget
+
+            def stop(calls=calls, deadline=deadline) -> bool:
+                calls[0] += 1
+                # The clock is read rarely: only the safety cap depends on it.
+                return calls[0] > cfg.iterations or (
+                    calls[0] % 256 == 0 and time.perf_counter() > deadline
+                )
+
+            status = ss.solve(ob.PlannerTerminationCondition(stop))
             if not ss.haveExactSolutionPath():
+                capped = calls[0] <= cfg.iterations
                 batch.status[q] = Status.TIMEOUT
                 batch.reason[q] = (
-                    f"{cfg.planner}: no exact solution in {cfg.time_budget:g} s "
-                    f"({status.asString()})"
+                    f"{cfg.planner}: no exact solution in "
+                    + (
+                        f"{cfg.time_budget:g} s (safety cap)"
+                        if capped
+                        else f"{cfg.iterations} iterations"
+                    )
+                    + f" ({status.asString()})"
                 )
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
-            if cfg.simplify and cfg.simplify_budget > 0:
-                ss.simplifySolution(cfg.simplify_budget)
             path = ss.getSolutionPath()
+            if cfg.simplify:
+                ss.getPathSimplifier().simplifyMax(path)
             if cfg.smooth:
                 ss.getPathSimplifier().smoothBSpline(path, 3)
             m = path.getStateCount()

@@ -59,7 +59,7 @@ EVAL_RANGES = {
 def _bound(cfg, prefix: str, ranges: dict) -> None:
     """ConfigError("prefix.key", "must be in [lo, hi], got X") for a setting out of range."""
     for key, spec in ranges.items():
-        if hasattr(cfg, key):
+        if getattr(cfg, key, None) is not None:
             br = spec[2] if len(spec) > 2 else "[]"
             check_range(
                 getattr(cfg, key),
@@ -110,7 +110,13 @@ def _stage1(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from autopath_data.train.evaluate import EvalConfig, SdfWindow, evaluate_prior, format_report
+    from autopath_data.train.evaluate import (
+        EvalConfig,
+        SdfWindow,
+        evaluate_prior,
+        footprint_radius,
+        format_report,
+    )
     from autopath_data.train.stage1 import (
         load_checkpoint,
         load_pairs,
@@ -141,7 +147,13 @@ def _eval(args: argparse.Namespace) -> int:
     )
     _bound(ecfg, "eval", EVAL_RANGES)
     report = evaluate_prior(
-        model, splits.val, SdfWindow.from_metadata(splits.metadata), ecfg, device, splits.train
+        model,
+        splits.val,
+        SdfWindow.from_metadata(splits.metadata),
+        ecfg,
+        device,
+        splits.train,
+        footprint_radius=footprint_radius(splits.metadata),
     )
     report["same_dataset"] = ck["fingerprint"] == splits.fingerprint
     report["step"] = int(ck["step"])
@@ -255,9 +267,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument(
         "--margin",
         type=float,
-        default=0.1,
+        default=None,
         metavar="METRES",
-        help="Collision margin: a path point collides where the SDF is below it.",
+        help="Collision margin: a path point collides where the SDF is below it. "
+        "Default: the dataset's footprint (its circumscribed radius).",
     )
     e.add_argument(
         "--set",

@@ -3,7 +3,9 @@
 For every held-out pair the paths are checked against the pair's own stored canonical SDF
 (decoded, metres), bilinearly sampled along the path: a path *collides* when the SDF falls
 below ``collision_margin`` (m) at any path point inside the SDF window (points outside the
-window are unknown and not counted). The local goal is at (rho, 0) in the canonical frame.
+window are unknown and not counted). The margin is the robot's footprint (its circumscribed
+radius, from the dataset metadata) unless set: the path is the robot centre's. The local goal
+is at (rho, 0) in the canonical frame.
 Reported beside each other: the prior's mean path (tanh(mu)), the best of M sampled paths
 (collision-free if any sample is; among those, the one closest to the goal), the stored expert
 action decoded the same way (a data sanity check) and the straight segment (0, 0) -> (rho, 0).
@@ -21,7 +23,8 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Subset
 
-from autopath_data.config import check
+from autopath_data.config import build, check
+from autopath_data.errors import ConfigError
 from autopath_data.train.model import GaussianPathPrior
 from autopath_data.train.stage1 import (
     eval_loader,
@@ -29,6 +32,7 @@ from autopath_data.train.stage1 import (
     state_of,
     validation_nll,
 )
+from autopath_data.worlds.footprint import Footprint
 
 
 @dataclass(frozen=True)
@@ -74,10 +78,11 @@ class SdfWindow:
 
 @dataclass(frozen=True)
 class EvalConfig:
-    """``collision_margin`` (m): a path point collides when SDF < margin; ``samples``: M;
-    ``path_points``: points per decoded path; ``max_pairs``: held-out pairs checked (0: all)."""
+    """``collision_margin`` (m): a path point collides when SDF < margin (None: the dataset's
+    footprint, its circumscribed radius); ``samples``: M; ``path_points``: points per decoded
+    path; ``max_pairs``: held-out pairs checked (0: all)."""
 
-    collision_margin: float = 0.1
+    collision_margin: float | None = None
     samples: int = 16
     path_points: int = 64
     max_pairs: int = 2000
@@ -90,7 +95,19 @@ class EvalConfig:
         check(self.path_points >= 2, "path_points", f"must be >= 2, got {self.path_points}")
         check(self.max_pairs >= 0, "max_pairs", f"must be >= 0, got {self.max_pairs}")
         check(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
-        check(math.isfinite(self.collision_margin), "collision_margin", "must be finite")
+        check(
+            self.collision_margin is None or math.isfinite(self.collision_margin),
+            "collision_margin",
+            "must be finite",
+        )
+
+
+def footprint_radius(metadata: Mapping[str, Any]) -> float:
+    """The dataset's robot footprint (metadata ``footprint``): its circumscribed radius (m)."""
+    fp = metadata.get("footprint")
+    if not isinstance(fp, Mapping):
+        raise ConfigError("footprint", "the dataset metadata names no footprint")
+    return float(build(Footprint, dict(fp), field="footprint").circumscribed_radius)
 
 
 def straight_paths(rho: torch.Tensor, count: int) -> torch.Tensor:
@@ -131,10 +148,18 @@ def evaluate_prior(
     cfg: EvalConfig | None = None,
     device: str | torch.device = "cpu",
     train=None,
+    footprint_radius: float | None = None,
 ) -> dict[str, Any]:
     """Validation NLL and geometric checks on ``val`` (a pair dataset); ``train`` adds the
-    marginal-Gaussian NLL baseline. Returns a flat dict of floats (rates in [0, 1], m)."""
+    marginal-Gaussian NLL baseline. ``footprint_radius`` (m): the dataset's robot (see
+    ``footprint_radius``), the collision margin unless ``cfg`` sets one. Returns a flat dict of
+    floats (rates in [0, 1], m)."""
     cfg = cfg or EvalConfig()
+    if cfg.collision_margin is None and footprint_radius is None:
+        raise ConfigError(
+            "eval.collision_margin", "not set and no footprint given (pass footprint_radius)"
+        )
+    margin = float(cfg.collision_margin if cfg.collision_margin is not None else footprint_radius)
     window = window or SdfWindow()
     device = torch.device(device)
     model = model.to(device).eval()
@@ -163,21 +188,19 @@ def evaluate_prior(
         b = rho.shape[0]
         checks = {
             "mean": path_checks(
-                window, sdf, model.decode(model.mean_action(state), kp), rho, cfg.collision_margin
+                window, sdf, model.decode(model.mean_action(state), kp), rho, margin
             ),
-            "straight": path_checks(
-                window, sdf, straight_paths(rho, kp), rho, cfg.collision_margin
-            ),
+            "straight": path_checks(window, sdf, straight_paths(rho, kp), rho, margin),
             "expert": path_checks(
                 window,
                 sdf,
                 model.decode(batch["action"].to(device).float(), kp),
                 rho,
-                cfg.collision_margin,
+                margin,
             ),
         }
         samp = model.sample(state, m, generator=gen)  # [B, M, 2n]
-        sc = path_checks(window, sdf, model.decode(samp, kp), rho, cfg.collision_margin)
+        sc = path_checks(window, sdf, model.decode(samp, kp), rho, margin)
         free = ~sc["collide"]
         any_free = free.any(-1)
         err = torch.where(free, sc["end_error"], torch.full_like(sc["end_error"], math.inf))
@@ -198,7 +221,7 @@ def evaluate_prior(
     report.update({k: v / max(n, 1) for k, v in acc.items()})
     report["pairs_checked"] = n
     report["samples"] = m
-    report["collision_margin"] = cfg.collision_margin
+    report["collision_margin"] = margin
     report["mean_collision_free"] = 1.0 - report.get("mean_collision", 1.0)
     report["beats_straight"] = bool(
         report.get("mean_collision", 1.0) < report.get("straight_collision", 0.0)
