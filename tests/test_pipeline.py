@@ -581,3 +581,24 @@ def test_workers_end_when_the_driver_is_killed(tiny, tmp_path):
     before = _markers(out)
     time.sleep(1.5)
     assert _markers(out) == before
+
+
+def test_ompl_chain_is_reproducible_for_any_worker_count(tiny, tmp_path):
+    """The fallback forced: every path from OMPL, seeded per query, iteration budgets."""
+    chain = ('solver.chain=["ompl"]', "solver.ompl.iterations=5000")
+    outs = []
+    for workers in (1, 2):
+        out = tmp_path / f"ompl{workers}"
+        res = run(
+            RunOptions(
+                recipe=str(tiny),
+                n_paths=24,
+                out=str(out),
+                workers=workers,
+                overrides=chain,
+                progress=False,
+            )
+        )
+        assert res["solver_mix"] == {"ompl": 24}
+        outs.append(out)
+    assert_same_arrays(*outs)
