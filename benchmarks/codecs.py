@@ -16,7 +16,8 @@ import time
 import numpy as np
 import zarr
 
-from autopath_data.dataset.writer import make_compressors, make_filters
+from autopath_data.dataset.layout import make_compressors, make_filters
+from autopath_data.worlds.families import make_world
 
 
 def realistic_sdf_codes(
@@ -24,14 +25,7 @@ def realistic_sdf_codes(
 ) -> np.ndarray:
     """uint8 [n, 105, 105] codes of canonical-frame SDF crops of random worlds."""
     rng = np.random.default_rng(seed)
-    try:
-        from autopath_data.worlds.families import make_world
-
-        worlds = [make_world("random_dense", {"size": 10.0, "density": 0.2}, s) for s in range(4)]
-    except Exception:  # families not available: the synthetic worlds
-        from autopath_data.dataset.writer import synthetic_worlds
-
-        worlds = synthetic_worlds(4, seed, size=10.0)
+    worlds = [make_world("random_dense", {"size": 10.0, "density": 0.2}, s) for s in range(4)]
     xs = (np.arange(105) + 0.5) * 0.04
     ys = (np.arange(105) - 52) * 0.04
     gx, gy = np.meshgrid(xs, ys)

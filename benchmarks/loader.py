@@ -17,6 +17,7 @@ import argparse
 import importlib.util
 import resource
 import shutil
+import sys
 import tempfile
 import time
 import warnings
@@ -26,7 +27,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from autopath_data.dataset import open_dataset, write_synthetic_dataset
+from autopath_data.dataset import open_dataset
 from autopath_data.dataset.chunks import ChunkRowReader
 from autopath_data.dataset.torch_data import AutoPathIterableDataset, AutoPathLoader
 
@@ -108,6 +109,9 @@ def main() -> None:
             )
             bc = importlib.util.module_from_spec(spec)
             spec.loader.exec_module(bc)
+            sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+            from fixtures import write_synthetic_dataset  # the test suite's synthetic store
+
             t = time.perf_counter()
             write_synthetic_dataset(
                 store,

@@ -22,7 +22,7 @@ import numpy as np
 RECIPES = ("paper", "rects", "cellular", "rooms", "barn")
 
 
-def make(out: Path, recipes: list[str], n_paths: int) -> None:
+def make(out: Path, recipes: list[str], n_paths: int, extra: tuple[str, ...] = ()) -> None:
     from autopath_data.pipeline.runner import RunOptions, run
 
     pps = max(1, n_paths // 6)
@@ -31,6 +31,7 @@ def make(out: Path, recipes: list[str], n_paths: int) -> None:
             f"run.paths_per_shard={pps}",
             f"run.paths_per_world={2 * pps}",
             f"run.starts_per_goal={min(50, pps)}",
+            *extra,
         )
         res = run(
             RunOptions(
@@ -107,12 +108,13 @@ def main() -> int:
     m.add_argument("out", type=Path)
     m.add_argument("--paths", type=int, default=600)
     m.add_argument("--recipes", nargs="*", default=list(RECIPES))
+    m.add_argument("--set", action="append", default=[], help="extra override, e.g. solver.chain")
     c = sub.add_parser("compare")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
     args = ap.parse_args()
     if args.cmd == "make":
-        make(args.out, args.recipes, args.paths)
+        make(args.out, args.recipes, args.paths, tuple(args.set))
         return 0
     return compare(args.before, args.after)
 

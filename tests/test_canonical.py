@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 import torch
+import zarr
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy import ndimage
 
 from autopath_data.canonical import (
     CanonicalConfig,
@@ -367,3 +369,220 @@ def test_map_mode_treats_outside_the_world_as_occupied():
     inside = (xy[..., 0] < 4.0) & (np.abs(xy[..., 1] - 2.0) < 2.0)
     edge = np.minimum.reduce([xy[..., 0], 4.0 - xy[..., 0], xy[..., 1], 4.0 - xy[..., 1]])
     assert np.allclose(d[inside], np.clip(edge[inside], cfg.codec.lo, cfg.codec.hi), atol=1e-5)
+
+
+# ------------------------------------------------------------------ action feasibility (#13)
+def corner_scene():
+    """A box (x 1..2, y 0.25..1.5) and an expert path turning around its lower-right corner
+    at 1 cm clearance for a 0.2 m disc: valid under fcl, but the spline fit of the turn (within
+    the 2 cm / 5 cm fit tolerances) cuts the corner."""
+    w = World(bounds=(-1, -2, 5, 4), boxes=[[1.5, 0.875, 1.0, 1.25, 0.0]])
+    c = 0.21
+    a = np.linspace(-np.pi / 2, 0, 30)[1:]
+    path = np.concatenate([
+        np.stack([np.linspace(-0.5, 2.0, 60), np.full(60, 0.25 - c)], -1),
+        np.stack([2.0 + c * np.cos(a), 0.25 + c * np.sin(a)], -1),
+        np.stack([np.full(60, 2.0 + c), np.linspace(0.25, 3.0, 60)], -1)[1:],
+    ])  # fmt: skip
+    return w, path
+
+
+def decoded_clearance(world: World, out, radius: float, count: int = 4000) -> np.ndarray:
+    """Oracle: min exact signed distance minus the radius along each stored action's spline,
+    decoded from the stored (float32) action, pose and frame yaw at ``count`` parameters."""
+    d = SPACE.path(out["action"].astype(np.float64), count)
+    fy = out["frame_yaw"].astype(np.float64)
+    c, s = np.cos(fy)[:, None], np.sin(fy)[:, None]
+    x = out["pose"][:, 0:1] + c * d[..., 0] - s * d[..., 1]
+    y = out["pose"][:, 1:2] + s * d[..., 0] + c * d[..., 1]
+    sd = world.exact_signed_distance(np.stack([x, y], -1).reshape(-1, 2)).reshape(x.shape)
+    return sd.min(1) - radius
+
+
+def test_action_that_cuts_a_corner_is_rejected_and_a_free_one_kept():
+    from autopath_data.canonical.pairs import ACTION_TOL, actions_free
+    from autopath_data.worlds.collision import PathValidator
+    from autopath_data.worlds.footprint import Footprint
+
+    w, path = corner_scene()
+    fp = Footprint(radius=0.2)
+    v = PathValidator(w, fp)
+    ok, _, chk = v.validate(path, path[0], path[-1])
+    assert ok and 0 < chk.min_clearance < 0.011  # the expert itself is fcl-free
+    off = CanonicalConfig(poses_per_path=6)
+    a, sa = sample_pairs(w, path, np.random.default_rng(0), off)
+    clr = decoded_clearance(w, a, fp.radius)
+    assert len(clr) == 6 and np.all(a["manifold_flags"] == 0)  # every fit within tolerance
+    cut = clr < 0
+    assert cut.sum() >= 2 and np.any(clr > 0.005)  # some stored actions collide, some don't
+    free = actions_free(v, SPACE, a["action"], a["pose"][:, :2], a["frame_yaw"], 0.1)
+    assert np.array_equal(free, ~cut)
+    on = CanonicalConfig(poses_per_path=6, check_actions=True)
+    b, sb = sample_pairs(w, path, np.random.default_rng(0), on, validator=v, check_spacing=0.1)
+    assert sb["action_collision"] == cut.sum() and sb["kept"] == len(b["rho"]) == (~cut).sum()
+    assert np.all(decoded_clearance(w, b, fp.radius) >= 0)
+    for f in ("action", "pose", "frame_yaw", "rho", "sdf", "local_goal"):
+        assert np.array_equal(b[f], a[f][~cut]), f
+    assert np.all(b["prev_action"][0] == 0)  # prev_action: the previous *kept* pose
+    assert np.array_equal(b["prev_action"][1:], b["action"][:-1])
+    # a straight action past the corner at 0.117 m (< the radius) vs one 0.32 m below it
+    segs = np.stack([np.linspace(0, 1, 50)[:, None] * g for g in ([3.0, 0.2], [3.0, -0.2])])
+    yaw = np.arctan2(segs[:, -1, 1], segs[:, -1, 0])
+    act = SPACE.encode(np.stack([to_fs(s_, y_) for s_, y_ in zip(segs, yaw, strict=True)]))
+    got = actions_free(v, SPACE, act, np.zeros((2, 2)), yaw, 0.1)
+    assert got.tolist() == [False, True]
+    assert ACTION_TOL <= 1e-3
+    with pytest.raises(ConfigError, match="check_actions"):
+        sample_pairs(w, path, np.random.default_rng(0), on)  # no validator
+
+
+def to_fs(seg: np.ndarray, yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return seg @ np.array([[c, -s], [s, c]])
+
+
+def test_action_check_is_exact_against_a_dense_oracle():
+    """Random decoded actions in a dense world: accepted ones are free along the whole spline
+    (oracle: exact SDF at 4000 parameters); rejected ones come within ACTION_TOL of an
+    obstacle (the polyline bound's growth) or leave the bounds."""
+    from autopath_data.canonical.pairs import ACTION_TOL, action_polylines, actions_free
+    from autopath_data.worlds.collision import PathValidator
+    from autopath_data.worlds.families import make_world
+    from autopath_data.worlds.footprint import Footprint
+
+    world = make_world("random_dense", {"size": 8.0, "density": 0.05}, 5)
+    fp = Footprint(radius=0.2)
+    v = PathValidator(world, fp)
+    rng = np.random.default_rng(4)
+    n = 300
+    act = rng.uniform(-0.9, 0.9, (n, SPACE.dim))
+    act[:, : SPACE.n] = rng.uniform(-0.2, 0.95, (n, SPACE.n))  # long, curved actions
+    origin = rng.uniform(1.5, 6.5, (n, 2))
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    out = {"action": act, "pose": np.c_[origin, yaw], "frame_yaw": yaw}
+    free = actions_free(v, SPACE, act, origin, yaw, 0.1)
+    clr = decoded_clearance(world, out, fp.radius)
+    assert 0.1 < free.mean() < 0.9
+    assert np.all(clr[free] >= 0)
+    paths, dev = action_polylines(SPACE, act, origin, yaw, 0.1)
+    assert np.all(dev <= ACTION_TOL + 1e-12)
+    chords = np.concatenate([np.linalg.norm(np.diff(p, axis=0), axis=1) for p in paths])
+    assert chords.max() <= 0.1 * 1.01  # the speed is sampled at 16 points per knot interval
+    inside = np.array([world.in_bounds(p, margin=fp.radius).all() for p in paths])
+    # the oracle's samples are <= ~2 mm apart: its minimum overstates the true one slightly
+    assert np.all(clr[~free & inside] < ACTION_TOL + 0.003)
+
+
+# ------------------------------------------------------------------ heading sampling (#13)
+def test_heading_settings_validation_and_default_draws_nothing():
+    from autopath_data.canonical.pairs import sample_headings
+
+    for bad in ({"heading": "random"}, {"heading_spread": -0.1}, {"heading_spread": 4.0},
+                {"heading_tangent_weight": 1.5}, {"check_actions": 1}):  # fmt: skip
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            build(CanonicalConfig, bad, "canonical")
+    cfg = CanonicalConfig()
+    assert (cfg.heading, cfg.heading_spread, cfg.check_actions) == ("tangent", 0.0, False)
+    t = np.array([0.1, -2.0, 3.0])
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    assert sample_headings(t, rng, cfg) is t and rng.bit_generator.state == state
+    mix1 = CanonicalConfig(heading="mixture", heading_tangent_weight=1.0)
+    assert np.allclose(sample_headings(t, rng, mix1), t)  # draws, but keeps the tangent
+    zero = np.zeros(20000)
+    uni = sample_headings(zero, np.random.default_rng(1), CanonicalConfig(heading="uniform"))
+    assert np.all((uni >= -np.pi) & (uni < np.pi))
+    assert abs(np.mean(np.abs(uni) > np.pi / 4) - 0.75) < 0.02  # psi uniform: 3/4 partly blind
+    noisy = sample_headings(zero, np.random.default_rng(2), CanonicalConfig(heading_spread=0.2))
+    assert abs(np.std(noisy) - 0.2) < 0.01
+
+
+@pytest.mark.parametrize("mode", ["uniform", "mixture"])
+def test_sampled_heading_changes_only_the_scan(mode):
+    """Same seed, headings sampled: positions, local goals, frame (goal-aligned) and actions are
+    those of the tangent run; the stored pose yaw is the sampled heading, the SDF is the same
+    in the window's part both scans see and empty in the new blind sector."""
+    from autopath_data.canonical.lidar import blind_window_fraction
+
+    w, path = scene()
+    base = CanonicalConfig(poses_per_path=12)
+    cfg = CanonicalConfig(poses_per_path=12, heading=mode, heading_spread=0.15)
+    a, _ = sample_pairs(w, path, np.random.default_rng(2), base)
+    b, _ = sample_pairs(w, path, np.random.default_rng(2), cfg)
+    assert len(a["rho"]) == len(b["rho"]) == 12
+    for f in ("action", "prev_action", "rho", "local_goal", "frame_yaw", "arclength"):
+        assert np.array_equal(a[f], b[f]), f
+    assert np.array_equal(a["pose"][:, :2], b["pose"][:, :2])
+    rel = b["local_goal"] - b["pose"][:, :2]
+    assert np.allclose(np.arctan2(rel[:, 1], rel[:, 0]), b["frame_yaw"], atol=1e-5)
+    dyaw = wrap(b["pose"][:, 2].astype(float) - a["pose"][:, 2])
+    assert np.mean(np.abs(dyaw) > 0.05) > 0.5  # the stored yaw is the sampled heading
+    # the window's cells by their bearing from the robot in each scan's robot frame
+    xs, ys = base.cell_centres()
+    bear = np.arctan2(*np.meshgrid(ys, xs, indexing="ij"))
+    half = math.radians(135.0)
+    psi_a = wrap(a["frame_yaw"].astype(float) - a["pose"][:, 2])
+    psi_b = wrap(b["frame_yaw"].astype(float) - b["pose"][:, 2])
+    occ_a, occ_b = base.codec.decode(a["sdf"]) < 0, base.codec.decode(b["sdf"]) < 0
+    near = np.ones((3, 3), bool)  # within one cell (beams hit the surfaces at other points)
+    both = matched = unseen = 0
+    for k in range(12):
+        ra, rb = np.abs(wrap(bear + psi_a[k])), np.abs(wrap(bear + psi_b[k]))
+        seen = (ra < half - 0.03) & (rb < half - 0.03)  # away from the sector edges
+        for p, q in ((occ_a[k], occ_b[k]), (occ_b[k], occ_a[k])):
+            both += (p & seen).sum()
+            matched += (p & seen & ndimage.binary_dilation(q, near)).sum()
+        blind = rb > half + 0.03
+        assert not (occ_b[k] & blind).any()  # nothing is seen in the blind sector
+        unseen += (occ_a[k] & blind).sum()
+    assert both > 400 and matched / both > 0.99  # the same obstacles at the same cells
+    assert unseen > 0  # ... and obstacles the tangent heading saw fell into the blind sector
+    assert np.mean(blind_window_fraction(cfg.lidar, psi_b, cfg) > 0) > np.mean(
+        blind_window_fraction(base.lidar, psi_a, base) > 0
+    )
+
+
+def test_full_circle_lidar_sdf_does_not_depend_on_the_sampled_heading():
+    w, path = scene()
+    lid = LidarConfig(fov_deg=360.0)
+    tangent = CanonicalConfig(poses_per_path=8, lidar=lid)
+    uniform = CanonicalConfig(poses_per_path=8, lidar=lid, heading="uniform")
+    a, _ = sample_pairs(w, path, np.random.default_rng(3), tangent)
+    b, _ = sample_pairs(w, path, np.random.default_rng(3), uniform)
+    assert np.mean(np.abs(wrap(b["pose"][:, 2].astype(float) - a["pose"][:, 2])) > 0.05) > 0.5
+    err = np.abs(SdfCodec().decode(a["sdf"]) - SdfCodec().decode(b["sdf"]))
+    # beams sample the surfaces at other points: agreement within the beam discretisation
+    assert np.mean(err <= 1e-6) >= 0.6 and np.mean(err <= 3 * 0.04 + 1e-6) >= 0.99
+    assert np.array_equal(a["action"], b["action"])
+
+
+def wrap(x):
+    return (np.asarray(x, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_pipeline_checks_actions_and_samples_headings(tmp_path):
+    """A small paper-recipe run with both settings on: the unit summaries count
+    ``action_collision`` (only when the check runs), every stored action decodes collision-free
+    in its world, the stored yaw is the sampled heading and F_s stays goal-aligned."""
+    from autopath_data.pipeline.recipe import load_recipe
+    from autopath_data.pipeline.runner import RunOptions, run
+
+    size = ("run.paths_per_shard=12", "run.paths_per_world=24", "run.starts_per_goal=12")
+    on = (*size, "canonical.check_actions=true", 'canonical.heading="mixture"',
+          "canonical.heading_spread=0.157", "canonical.heading_tangent_weight=0.5")  # fmt: skip
+    got = {}
+    for tag, ov in (("off", size), ("on", on)):
+        res = run(RunOptions(recipe="paper", n_paths=24, out=str(tmp_path / tag), workers=1,
+                             overrides=ov, progress=False))  # fmt: skip
+        assert res["paths"] == 24
+        got[tag] = res
+    assert all("action_collision" not in u["canonical_pose_rejects"] for u in got["off"]["units"])
+    assert all("action_collision" in u["canonical_pose_rejects"] for u in got["on"]["units"])
+    g = zarr.open_group(str(tmp_path / "on"), mode="r")
+    out = {k: g[f"samples/{k}"][...] for k in ("action", "pose", "frame_yaw", "local_goal")}
+    world = load_recipe("paper", on, n_paths=24).make_world(0)
+    assert np.all(decoded_clearance(world, out, 0.2) >= 0)
+    rel = out["local_goal"] - out["pose"][:, :2]
+    assert np.allclose(np.arctan2(rel[:, 1], rel[:, 0]), out["frame_yaw"], atol=1e-5)
+    psi = wrap(out["frame_yaw"].astype(float) - out["pose"][:, 2])
+    assert np.mean(np.abs(psi) > math.pi / 4) > 0.25  # mixture: ~half the windows partly blind

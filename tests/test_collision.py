@@ -17,6 +17,7 @@ from autopath_data.worlds.collision import (
     PathValidator,
     check_path,
     check_paths,
+    grown,
     triangulate,
 )
 from autopath_data.worlds.families import make_world
@@ -228,3 +229,29 @@ def test_validator_reasons():
     assert vb.validate(good, good[0], good[-1])[0]
     ok, reason, _ = v.validate(np.zeros((0, 2)), good[0], good[-1])
     assert not ok and "path" in reason
+
+
+def test_check_free_grows_the_footprint_and_keeps_the_bounds():
+    """``check_free``: no query ends, the footprint grown by ``inflate`` for fcl and bounds."""
+    world = World((0, 0, 10, 10), circles=[[5.0, 5.0, 0.5]])
+    v = PathValidator(world, DISC)
+    past = np.array([[4.0, 5.0 - 0.5 - 0.2 - 0.01], [6.0, 5.0 - 0.71]])  # 1 cm below the disc
+    ok, reason, res = v.check_free(past)
+    assert ok and reason == "ok" and res is not None and not res.collision
+    ok, reason, res = v.check_free(past, inflate=0.02)  # grown by 2 cm: touches
+    assert not ok and reason == "collision at segment 0" and res.first_index == 0
+    edge = np.array([[1.0, 0.2], [3.0, 0.2]])  # the disc exactly on the bounds margin
+    assert v.check_free(edge)[0]
+    assert v.check_free(edge - [0.0, 5e-6])[0]  # float32-sized excursion: tolerated
+    ok, reason, _ = v.check_free(edge - [0.0, 1e-3])
+    assert not ok and reason == "out of bounds at point 0"
+    assert not v.check_free(edge, inflate=1e-3)[0]
+    assert not v.check_free(np.zeros((0, 2)))[0]
+    box = Footprint("box", length=0.5, width=0.3)
+    assert grown(box, 0.1) == Footprint("box", length=0.7, width=0.5)
+    assert grown(DISC, 0.0) is DISC and grown(DISC, 0.05).radius == pytest.approx(0.25)
+    with pytest.raises(ConfigError, match="inflate"):
+        grown(DISC, -0.01)
+    vb = PathValidator(world, box)
+    near = np.array([[3.0, 5.0], [4.1, 5.0]])  # the box's front 0.15 m from the circle
+    assert vb.check_free(near)[0] and not vb.check_free(near, inflate=0.2)[0]

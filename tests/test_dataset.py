@@ -13,18 +13,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
+from fixtures import synthetic_shard, synthetic_worlds, write_synthetic_dataset, writer_metadata
 
-from autopath_data.dataset import (
-    DatasetLayout,
-    DatasetWriter,
-    open_dataset,
-    synthetic_shard,
-    synthetic_worlds,
-    write_synthetic_dataset,
-)
-from autopath_data.dataset.schema import PATH_FIELDS, SAMPLE_FIELDS, array_specs
+from autopath_data.dataset import DatasetLayout, DatasetWriter, open_dataset
+from autopath_data.dataset.validate import validate_dataset
 from autopath_data.errors import DatasetError
-from autopath_data.inspect.dataset_cmd import validate_dataset
+from autopath_data.fields import PATH_FIELDS, SAMPLE_FIELDS, field_specs
 
 ROOT = Path(__file__).resolve().parents[1]
 LAYOUT = dict(n_shards=3, samples_per_shard=128, paths_per_shard=8, worlds_per_shard=1)
@@ -54,7 +48,7 @@ def _all_arrays(path: str) -> dict[str, np.ndarray]:
 
 
 def test_plain_zarr_reads_documented_layout(store):
-    specs = {k: v for k, v in array_specs().items() if "{" not in k}
+    specs = {k: v for k, v in field_specs().items() if "{" not in k}
     code = f"""
         import json, sys, zarr
         assert "autopath_data" not in sys.modules
@@ -74,8 +68,7 @@ def test_plain_zarr_reads_documented_layout(store):
     n, p, w = 3 * 128, 3 * 8, 3
     sym = {"N": n, "P": p, "W": w, "D": 12, "Gy": 105, "Gx": 105, "K": 64}
     for name, spec in specs.items():
-        want = [sym[d] if isinstance(d, str) else d for d in spec["shape"]]
-        assert got[name] == [spec["dtype"], want], name
+        assert got[name] == [str(spec.dtype), list(spec.shape_in(sym))], name
     assert got["attrs"] == "1.0.0"
     assert got["world0_circles"] == [3, 3]
 
@@ -144,7 +137,7 @@ def test_packaged_schema_is_identical():
 
 def test_bad_input_is_refused(tmp_path):
     lay = DatasetLayout(n_shards=2, samples_per_shard=16, paths_per_shard=4, worlds_per_shard=1)
-    w = DatasetWriter.create(tmp_path / "a.zarr", lay, {})
+    w = DatasetWriter.create(tmp_path / "a.zarr", lay, writer_metadata())
     smp, pth = synthetic_shard(lay, 0)
     with pytest.raises(DatasetError, match="samples/rho"):
         w.write_shard(0, {**smp, "rho": smp["rho"][:5]}, pth, synthetic_worlds(1))
@@ -153,9 +146,14 @@ def test_bad_input_is_refused(tmp_path):
     with pytest.raises(DatasetError, match="missing"):
         w.write_shard(0, {k: v for k, v in smp.items() if k != "pose"}, pth, synthetic_worlds(1))
     with pytest.raises(DatasetError, match="exists"):
-        DatasetWriter.create(tmp_path / "a.zarr", lay, {})
+        DatasetWriter.create(tmp_path / "a.zarr", lay, writer_metadata())
     with pytest.raises(DatasetError, match="action_dim"):
-        DatasetWriter.create(tmp_path / "b.zarr", DatasetLayout(1, 4, 1, 1, action_dim=8), {})
+        DatasetWriter.create(
+            tmp_path / "b.zarr", DatasetLayout(1, 4, 1, 1, action_dim=8), writer_metadata()
+        )
+    with pytest.raises(DatasetError, match="metadata.canonical"):  # no defaults: the caller's
+        DatasetWriter.create(tmp_path / "c.zarr", lay, {"solvers": ["fmm"]})
+    assert not (tmp_path / "c.zarr").exists()
     with pytest.raises(DatasetError, match="incomplete shards"):
         w.finalize()
 
@@ -168,7 +166,7 @@ def test_foreign_store_and_wrong_major_version_refused(tmp_path, store):
     with pytest.raises(DatasetError, match="not a zarr"):
         open_dataset(tmp_path)
     with pytest.raises(DatasetError, match="not an AutoPath"):
-        DatasetWriter.create(foreign, DatasetLayout(1, 4, 1, 1), {}, overwrite=True)
+        DatasetWriter.create(foreign, DatasetLayout(1, 4, 1, 1), writer_metadata(), overwrite=True)
     v2 = tmp_path / "v2.zarr"
     write_synthetic_dataset(v2, n_shards=1, samples_per_shard=8, paths_per_shard=2, finalize=False)
     meta = json.loads((v2 / "zarr.json").read_text())
@@ -194,7 +192,9 @@ def test_memory_url_round_trip():
 WRITER = """
 import os, signal, sys
 import numpy as np
-from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard, synthetic_worlds
+sys.path.insert(0, "tests")
+from fixtures import synthetic_shard, synthetic_worlds
+from autopath_data.dataset import DatasetWriter
 path, shards, kill_after = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], int(sys.argv[3])
 w = DatasetWriter.open_existing(path)
 lay = w.layout
@@ -217,9 +217,7 @@ for i, s in enumerate(shards):
 
 
 def _create(path) -> DatasetWriter:
-    return DatasetWriter.create(
-        path, DatasetLayout(**LAYOUT), {"solvers": ["fmm", "neural", "ompl"]}
-    )
+    return DatasetWriter.create(path, DatasetLayout(**LAYOUT), writer_metadata())
 
 
 def test_concurrent_writers_and_kill_resume(tmp_path, store):
@@ -286,7 +284,7 @@ def _copy_store(store, tmp_path, name="bad.zarr") -> Path:
 
 
 def test_read_markers_never_raise_on_garbled_markers(tmp_path, store):
-    from autopath_data.dataset.reader import Location, read_markers
+    from autopath_data.dataset.store import Location, read_markers
 
     bad = _copy_store(store, tmp_path)
     man = bad / "manifest"
@@ -403,3 +401,134 @@ def test_reader_sizes_from_arrays_not_metadata_counts(tmp_path, store):
     ds = open_dataset(p, allow_incomplete=True)
     assert ds.completed_shards() == [0, 1] and len(ds.select()) == 32
     assert ds.world(1).family == "synthetic"
+
+
+# ------------------------------------------------------- one field spec (issue 14)
+def test_field_spec_drives_every_field_list():
+    from autopath_data import fields as schema
+    from autopath_data.canonical.config import CanonicalConfig
+    from autopath_data.canonical.pairs import FIELDS, _empty
+    from autopath_data.dataset import torch_data
+    from autopath_data.dataset.metadata import MAX_SHARD_SDF_BYTES
+    from autopath_data.pipeline import plan, unit
+    from autopath_data.train.stage1 import STATE_KEYS
+
+    samples = schema.fields("samples")
+    assert SAMPLE_FIELDS == tuple(s.name for s in samples)
+    assert STATE_KEYS == ("sdf", "rho", "prev_action") == schema.STATE_FIELDS
+    assert torch_data.READ_FIELDS == tuple(s.name for s in samples if s.loader)
+    assert torch_data.READ_FIELDS[0] == "sdf" and "sdf" not in torch_data.SMALL_FIELDS
+    assert unit.SAMPLE_KEYS == tuple(s.name for s in samples if s.index is None)
+    # canonical pairs read the same spec: dtypes and empty shapes (plus manifold_flags, which
+    # the unit uses and does not store)
+    cfg = CanonicalConfig()
+    dims = {"D": cfg.action.dim, "Gy": cfg.grid[0], "Gx": cfg.grid[1]}
+    empty = _empty(cfg)
+    assert set(FIELDS) - {"manifold_flags"} == set(SAMPLE_FIELDS)
+    for s in samples:
+        assert np.dtype(FIELDS[s.name]) == s.dtype, s.name
+        assert empty[s.name].shape == (0, *s.row_shape_in(dims)), s.name
+    assert MAX_SHARD_SDF_BYTES == plan.MAX_SHARD_SDF_BYTES
+
+
+def test_bounds_from_the_spec():
+    from autopath_data.fields import Bounds
+
+    spec = field_specs()
+    act, prev, rho = (spec[f"samples/{f}"].bounds for f in ("action", "prev_action", "rho"))
+    assert (act.describe(), prev.describe(), rho.describe()) == (
+        "outside (-1, 1)",
+        "outside [-1, 1]",
+        "<= 0",
+    )
+    v = np.array([-1.0, -0.5, 1.0, np.nan, np.inf, 0.0])
+    assert act.outside(v).tolist() == [True, False, True, False, False, False]
+    assert prev.outside(v).sum() == 0 and rho.outside(v).tolist()[:2] == [True, True]
+    assert Bounds.parse({"maximum": 2}).describe() == "> 2" and prev.closure() == (-1, 1)
+
+
+def test_validate_checks_values_against_the_spec(tmp_path, store):
+    from autopath_data.dataset.store import digest
+
+    bad = _copy_store(store, tmp_path)
+    for name, shard, value in (
+        ("samples/action", 0, 1.0),
+        ("samples/rho", 1, -0.5),
+        ("paths/solver_id", 2, 7),
+    ):
+        per = LAYOUT["samples_per_shard" if name.startswith("samples") else "paths_per_shard"]
+        a = zarr.open_array(str(bad / name), mode="r+")
+        v = np.asarray(a[shard * per : (shard + 1) * per])
+        v.reshape(per, -1)[3, 0] = value
+        a[shard * per : (shard + 1) * per] = v
+        marker = bad / "manifest" / f"shard-{shard:06d}.json"
+        m = json.loads(marker.read_text())
+        m["sha256"][name] = digest(v)  # a writer of bad values, not damage on disk
+        marker.write_text(json.dumps(m))
+    assert validate_dataset(str(bad)) == [
+        "shard 000000: samples/action: 1 values outside (-1, 1)",
+        "shard 000001: samples/rho: 1 values <= 0",
+        "shard 000002: paths/solver_id: indices outside [0, 3)",
+    ]
+
+
+ADD_FIELD = """
+import json, sys
+import numpy as np
+sys.path.insert(0, sys.argv[2])
+from fixtures import write_synthetic_dataset
+from autopath_data import fields as schema
+from autopath_data.dataset import open_dataset
+from autopath_data.dataset.hdf5 import export_hdf5, read_hdf5
+from autopath_data.dataset.validate import validate_dataset
+from autopath_data.dataset.torch_data import AutoPathTorchDataset
+assert schema.__file__.startswith(sys.argv[3]), schema.__file__
+p = sys.argv[1]
+write_synthetic_dataset(p, n_shards=2, samples_per_shard=16, paths_per_shard=4)
+ds = open_dataset(p)
+v = ds[0:16]["heading_error"]
+assert v.shape == (16, 2) and v.dtype == np.float32 and np.abs(v).max() < 0.5, v
+assert "samples/heading_error" in ds.metadata["stats"]
+assert ds.samples["heading_error"].attrs["units"] == "rad"
+assert validate_dataset(p) == []
+b = AutoPathTorchDataset(p, batched=True).__getitems__([0, 17])
+assert tuple(b["heading_error"].shape) == (2, 2)
+export_hdf5(p, p + ".h5")
+assert read_hdf5(p + ".h5")[1]["samples/heading_error"].shape == (32, 2)
+print("ok")
+"""
+
+
+def test_a_new_stored_field_is_one_schema_entry(tmp_path):
+    """Adding an array spec to the schema file is all the writer, reader, stats, validate,
+    loaders, HDF5 export and test fixtures need (a copy of the package with one more field)."""
+    import shutil
+
+    pkg = tmp_path / "pkg"
+    shutil.copytree(
+        ROOT / "autopath_data", pkg / "autopath_data", ignore=shutil.ignore_patterns("__pycache__")
+    )
+    f = pkg / "autopath_data" / "schemas" / "autopath-dataset-v1.json"
+    schema = json.loads(f.read_text())
+    schema["arrays"] = {
+        **schema["arrays"],
+        "samples/heading_error": {
+            "dtype": "float32",
+            "shape": ["N", 2],
+            "units": "rad",
+            "frame": "world",
+            "meaning": "A test field.",
+            "roles": ["loader"],
+            "bounds": {"minimum": -0.5, "maximum": 0.5},
+        },
+    }
+    f.write_text(json.dumps(schema))
+    r = subprocess.run(
+        [sys.executable, "-c", ADD_FIELD, str(tmp_path / "x.zarr"), str(ROOT / "tests"), str(pkg)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env={**__import__("os").environ, "PYTHONPATH": str(pkg)},
+    )
+    assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-3000:]

@@ -6,8 +6,9 @@ import h5py
 import numpy as np
 import pytest
 import zarr
+from fixtures import write_synthetic_dataset
 
-from autopath_data.dataset import open_dataset, write_synthetic_dataset
+from autopath_data.dataset import open_dataset
 from autopath_data.dataset.hdf5 import export_hdf5, read_hdf5
 from autopath_data.errors import DatasetError
 

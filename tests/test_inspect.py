@@ -6,9 +6,9 @@ import json
 import shutil
 
 import pytest
+from fixtures import write_synthetic_dataset
 from PIL import Image
 
-from autopath_data.dataset import write_synthetic_dataset
 from autopath_data.inspect.cli import main
 from autopath_data.inspect.plots import SHOW_SIZE, STATS_SIZE
 
@@ -43,9 +43,12 @@ def test_validate_exit_codes(store, tmp_path, capsys):
     assert main(["validate", str(tmp_path)]) == 2  # not a store: cannot be checked
 
 
-def test_stats_and_show_pngs(store, tmp_path):
+def test_stats_and_show_pngs(store, tmp_path, capsys):
     st, sh = tmp_path / "stats.png", tmp_path / "show.png"
     assert main(["stats", store, "--out", str(st)]) == 0
+    out = capsys.readouterr().out
+    assert "diversity: near-duplicate windows" in out and "featureless" in out
+    assert "goals per world min" in out
     assert main(["show", store, "--index", "70", "--out", str(sh)]) == 0
     with Image.open(st) as im:
         assert im.format == "PNG" and im.size == STATS_SIZE
@@ -140,7 +143,7 @@ def test_validate_refuses_a_store_that_never_finalized(tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out)
     assert rep["ok"] and rep["partial"] and rep["finalized"] is False
     # the library reports it as a problem too
-    from autopath_data.inspect.dataset_cmd import validate_dataset
+    from autopath_data.dataset.validate import validate_dataset
 
     assert any("not finalized" in q for q in validate_dataset(p))
     assert validate_dataset(p, allow_incomplete=True) == []
@@ -187,14 +190,14 @@ def test_garbled_and_foreign_markers_are_reported_not_fatal(tmp_path, capsys):
 
 
 def test_many_missing_shards_are_summarised(store, tmp_path, capsys):
-    from autopath_data.inspect.dataset_cmd import _report_missing
+    from autopath_data.dataset.validate import report_missing
 
-    lines = _report_missing("shard", {0, 1}, 10**9, "incomplete (no manifest marker)")
+    lines = report_missing("shard", {0, 1}, 10**9, "incomplete (no manifest marker)")
     assert lines == [
         "shards: 999_999_998 of 1_000_000_000 incomplete (no manifest marker): 000002, 000003, "
         "000004, 000005, 000006, 000007, 000008, 000009, 000010, 000011, ..."
     ]
-    assert _report_missing("world", {1}, 3, "missing") == [
+    assert report_missing("world", {1}, 3, "missing") == [
         "world 000000: missing",
         "world 000002: missing",
     ]

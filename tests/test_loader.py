@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import torch
 import zarr
+from fixtures import synthetic_shard, synthetic_worlds, write_synthetic_dataset, writer_metadata
 from torch.utils.data import DataLoader
 
-from autopath_data.dataset import open_dataset, write_synthetic_dataset
+from autopath_data.dataset import DatasetLayout, DatasetWriter, open_dataset
 from autopath_data.dataset.chunks import ChunkRowReader
-from autopath_data.dataset.reader import Location
+from autopath_data.dataset.store import Location
 from autopath_data.dataset.torch_data import (
     AutoPathIterableDataset,
     AutoPathLoader,
@@ -287,15 +288,12 @@ def test_empty_shard_index_entry_raises_in_fast_reader(tmp_path, store):
 
 def _unfinished(tmp_path) -> str:
     """A run killed before finalize: shards 0 and 2 written and marked, shard 1 never."""
-    from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard
-    from autopath_data.dataset.writer import synthetic_worlds
-
     p = str(tmp_path / "run.zarr")
     lay = DatasetLayout(
         n_shards=3, samples_per_shard=64, paths_per_shard=4, worlds_per_shard=1,
         chunk_bytes=32 * 11025,
     )  # fmt: skip
-    w = DatasetWriter.create(p, lay, {"solvers": ["fmm", "neural", "ompl"]})
+    w = DatasetWriter.create(p, lay, writer_metadata())
     worlds = synthetic_worlds(3)
     for s in (0, 2):
         smp, pth = synthetic_shard(lay, s)
@@ -384,7 +382,6 @@ def test_absurd_layout_counts_are_refused(tmp_path, store, key):
 
 def _write_stage1(path, checksum=True, monkeypatch=None) -> str:
     """A Stage I store (prev_action all zeros) written by the real writer."""
-    from autopath_data.dataset import DatasetLayout, DatasetWriter, synthetic_shard
     from autopath_data.dataset import writer as wmod
 
     if not checksum:  # an older store: no crc32c codec
@@ -394,8 +391,8 @@ def _write_stage1(path, checksum=True, monkeypatch=None) -> str:
         n_shards=2, samples_per_shard=64, paths_per_shard=4, worlds_per_shard=1,
         chunk_bytes=32 * 11025,
     )  # fmt: skip
-    w = DatasetWriter.create(path, lay, {"solvers": ["fmm"]})
-    worlds = wmod.synthetic_worlds(2)
+    w = DatasetWriter.create(path, lay, writer_metadata(["fmm"]))
+    worlds = synthetic_worlds(2)
     for s in range(2):
         smp, pth = synthetic_shard(lay, s)
         smp["prev_action"][:] = 0

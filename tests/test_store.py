@@ -9,16 +9,11 @@ import time
 from functools import partial
 
 import pytest
+from fixtures import synthetic_shard, synthetic_worlds, write_synthetic_dataset, writer_metadata
 
 from autopath_data.dataset import store as st
-from autopath_data.dataset.reader import Location
-from autopath_data.dataset.writer import (
-    DatasetLayout,
-    DatasetWriter,
-    synthetic_shard,
-    synthetic_worlds,
-    write_synthetic_dataset,
-)
+from autopath_data.dataset.store import Location
+from autopath_data.dataset.writer import DatasetLayout, DatasetWriter
 from autopath_data.errors import DatasetError
 
 
@@ -151,7 +146,7 @@ def test_a_writer_whose_lease_is_lost_writes_nothing_more(tmp_path):
     lay = DatasetLayout(n_shards=2, samples_per_shard=8, paths_per_shard=2, worlds_per_shard=1)
     loc = Location(str(tmp_path / "lost"))
     lease = st.Lease.acquire(loc, run_id="9" * 32)
-    w = DatasetWriter.create(loc.url, lay, {"solvers": ["fmm"]}, lease=lease)
+    w = DatasetWriter.create(loc.url, lay, writer_metadata(["fmm"]), lease=lease)
     assert w.run_id == "9" * 32
     w.guard = partial(st.verify_lease, loc, lease.token)
     worlds = synthetic_worlds(2)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from fixtures import synthetic_pairs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch.distributions import Independent, Normal, TanhTransform, TransformedDistribution
@@ -37,7 +38,6 @@ from autopath_data.train.stage1 import (
     marginal_gaussian_nll,
     model_from_checkpoint,
     splits_from_tensors,
-    synthetic_pairs,
     train_stage1,
     validation_nll,
 )

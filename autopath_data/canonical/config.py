@@ -142,8 +142,17 @@ class CanonicalConfig:
     between decoded and expert points exceeds ``fit_tol_mean`` / ``fit_tol_max`` (m).
     ``fit_iterations`` / ``fit_rounds``: the encoder's LM steps and its re-pairing rounds for
     poorly fitted segments (``PolarActionSpace.encode``).
-    The robot heading at a pose is the path tangent: the direction of
+    The path tangent at a pose is the direction of
     ``path(s + heading_delta) - path(s - heading_delta)`` (ends clamped to the path).
+    ``heading``: how the robot's yaw at a pose is drawn (the stored ``pose`` yaw, the yaw the
+    LiDAR is cast from; F_s stays goal-aligned, so only the scan depends on it):
+    ``"tangent"`` (default) the tangent, plus von Mises noise of scale ``heading_spread``
+    (rad, concentration 1 / spread^2; 0 = exactly the tangent, no draw); ``"uniform"``
+    U[-pi, pi); ``"mixture"`` the (noisy) tangent with probability ``heading_tangent_weight``,
+    else uniform.
+    ``check_actions``: decode every kept action, place it in the world (pose, frame yaw) and
+    sweep the footprint along it with the path validator's fcl check; a colliding one is
+    rejected (``action_collision``). Off by default (the datasets of before).
     """
 
     window: tuple[float, float, float, float] = (0.0, -2.1, 4.2, 2.1)
@@ -164,6 +173,10 @@ class CanonicalConfig:
     out_of_manifold: Literal["reject", "clip"] = "reject"
     heading_delta: float = 0.05
     min_path_length: float = 0.1
+    heading: Literal["tangent", "uniform", "mixture"] = "tangent"
+    heading_spread: float = 0.0
+    heading_tangent_weight: float = 0.5
+    check_actions: bool = False
 
     def __post_init__(self) -> None:
         for i, v in enumerate(self.window):
@@ -222,6 +235,18 @@ class CanonicalConfig:
                 "min_path_length": (0, 10**4, "(]"),
             },
             unit="m",
+        )
+        check(
+            self.heading in ("tangent", "uniform", "mixture"),
+            "heading",
+            f"must be 'tangent', 'uniform' or 'mixture', got {self.heading!r}",
+        )
+        check_range(self.heading_spread, "heading_spread", 0, math.pi, unit="rad")
+        check_range(self.heading_tangent_weight, "heading_tangent_weight", 0, 1)
+        check(
+            isinstance(self.check_actions, (bool, np.bool_)),
+            "check_actions",
+            f"must be true or false, got {self.check_actions!r}",
         )
         # the action space's own class checks only positivity: bound its size here
         check_range(self.action.n, "action.n", 1, 64)

@@ -11,6 +11,10 @@ reads ``inf``. ``points`` turns ranges into robot-frame points [N, B, 2], NaN fo
 The canonical transform traces with ``window`` set: only beams pointing into the window's half
 plane and only up to the window's reach (4.70 m by default) are traced, the rest read ``inf``;
 ``range_max`` is still respected.
+
+Blind sector: with ``fov_deg`` < 360 the robot-frame directions outside [-fov/2, fov/2] return
+nothing (90 deg behind the robot for the Hokuyo). :func:`blind_window_fraction` says how much
+of a goal-aligned window falls in it, from ``psi`` (the goal direction in the robot frame).
 """
 
 from __future__ import annotations
@@ -190,3 +194,24 @@ class Lidar:
         r = np.where(np.isfinite(r), r, np.nan)
         c, s = np.cos(self.angles).astype(np.float32), np.sin(self.angles).astype(np.float32)
         return np.stack([r * c, r * s], -1)
+
+
+def blind_window_fraction(lidar: LidarConfig, psi, config) -> np.ndarray:
+    """Fraction [N] of the goal-aligned window's cells (``config``: a ``CanonicalConfig``)
+    whose centre lies in the LiDAR's blind sector, for goal directions ``psi`` [N] (rad,
+    robot frame; stored pairs: ``frame_yaw - pose yaw``). A cell at F_s bearing b is seen
+    from the robot at b + psi; it is blind when that is outside [-fov/2, fov/2]. With the
+    default window (bearings -89.5 .. 89.5 deg at the cell centres) and a 270 deg LiDAR the
+    fraction is > 0 exactly when |psi| > about 45.5 deg.
+    """
+    psi = np.asarray(psi, dtype=np.float64).reshape(-1)
+    if lidar.fov_deg >= 360.0:
+        return np.zeros(len(psi))
+    xs, ys = config.cell_centres()
+    b = np.arctan2(*np.meshgrid(ys, xs, indexing="ij")).ravel()  # F_s bearings [ny * nx]
+    half = math.radians(0.5 * lidar.fov_deg)
+    out = np.empty(len(psi))
+    for k in range(0, len(psi), 256):  # bounded memory
+        a = (b[None] + psi[k : k + 256, None] + math.pi) % (2 * math.pi) - math.pi
+        out[k : k + 256] = (np.abs(a) > half).mean(1)
+    return out

@@ -2,23 +2,33 @@
 
 Per path of arc length S (world frame, m): K = ``poses_per_path`` arc lengths are drawn
 stratified, ``s_k = (k + u_k) / K * max(S - rho_min, 0)``, u_k ~ U[0, 1), with
-L_k ~ U[rho_min, rho_max]; the pose sits at ``path(s_k)`` heading along the path tangent
-(``CanonicalConfig.heading_delta``), the local goal at ``path(min(s_k + L_k, S))`` (the final
-goal when nearer), ``rho = |local_goal - pose|`` and ``psi`` = bearing of the local goal minus
-the robot yaw. F_s: origin at the pose, x towards the local goal (or along the heading when
-``goal_aligned`` is False); ``frame_yaw`` is its yaw in the world. The expert segment is the
-path from s_k to the local goal, expressed in F_s; its action is ``PolarActionSpace.encode``.
-``prev_action`` is the action of the previous kept pose of the same path (zeros for the first).
-Draws per path, in path order: u[K] then L[K]; noise / dropout of the LiDAR after all paths.
+L_k ~ U[rho_min, rho_max]; the pose sits at ``path(s_k)``, the local goal at
+``path(min(s_k + L_k, S))`` (the final goal when nearer), ``rho = |local_goal - pose|``.
+The robot's yaw at the pose (the stored ``pose`` yaw, the one the LiDAR is cast from) is the
+path tangent (``CanonicalConfig.heading_delta``) or drawn around / independently of it
+(``CanonicalConfig.heading``, :func:`sample_headings`); ``psi`` = bearing of the local goal
+minus that yaw. F_s: origin at the pose, x towards the local goal (or along the robot's yaw
+when ``goal_aligned`` is False); ``frame_yaw`` is its yaw in the world. The expert segment is
+the path from s_k to the local goal, expressed in F_s; its action is ``PolarActionSpace.encode``
+(with ``goal_aligned`` it does not depend on the yaw). With ``check_actions`` every kept
+action is decoded, placed in the world and swept by fcl (:func:`actions_free`); a colliding
+one drops its pose (``action_collision``). ``prev_action`` is the action of the previous kept
+pose of the same path (zeros for the first).
+Draws per path, in path order: u[K] then L[K]; then the headings of all poses of paths long
+enough (:func:`sample_headings`; none by default); noise / dropout of the LiDAR last.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from autopath_data.canonical.action import PolarActionSpace, _curve
 from autopath_data.canonical.config import CanonicalConfig
 from autopath_data.canonical.lidar import Lidar
 from autopath_data.canonical.sdf import canonical_sdf, map_sdf
+from autopath_data.fields import fields
 from autopath_data.geometry import to_frame, wrap_angle
 from autopath_data.worlds.world import World
 
@@ -27,26 +37,114 @@ FLAG_OUTSIDE_CONE = 2
 FLAG_FIT = 4
 REASONS = {FLAG_TOO_LONG: "too_long", FLAG_OUTSIDE_CONE: "outside_cone", FLAG_FIT: "fit_error"}
 
-FIELDS = {
-    "sdf": np.uint8, "rho": np.float32, "prev_action": np.float32, "action": np.float32,
-    "pose": np.float32, "frame_yaw": np.float32, "local_goal": np.float32,
-    "arclength": np.float32, "path_index": np.int64, "world_index": np.int32,
-    "manifold_flags": np.uint8,
-}  # fmt: skip
+# The stored pair fields and their dtypes come from the one field spec (the schema's
+# ``samples/*`` arrays); ``manifold_flags`` is the unit's, used for rejects and not stored.
+FIELDS = {s.name: s.dtype for s in fields("samples")} | {"manifold_flags": np.dtype(np.uint8)}
 
 
 def _empty(config: CanonicalConfig) -> dict[str, np.ndarray]:
-    ny, nx = config.grid
-    d = config.action.dim
-    shapes = {"sdf": (0, ny, nx), "prev_action": (0, d), "action": (0, d), "pose": (0, 3),
-              "local_goal": (0, 2)}  # fmt: skip
-    return {k: np.zeros(shapes.get(k, (0,)), dtype=t) for k, t in FIELDS.items()}
+    dims = {"D": config.action.dim, "Gy": config.grid[0], "Gx": config.grid[1]}
+    shapes = {s.name: s.row_shape_in(dims) for s in fields("samples")}
+    return {k: np.zeros((0, *shapes.get(k, ())), dtype=t) for k, t in FIELDS.items()}
+
+
+# The decoded spline is checked as a polyline whose chords are at most ``spacing`` long and
+# within ACTION_TOL (m) of the curve; the footprint is grown by that bound (see actions_free).
+ACTION_TOL = 1e-3
 
 
 def new_stats() -> dict[str, int]:
     """Counters: poses drawn, kept, and poses dropped or flagged by reason."""
     return {"poses": 0, "kept": 0, "path_too_short": 0, "degenerate": 0, "too_long": 0,
-            "outside_cone": 0, "fit_error": 0, "clipped": 0}  # fmt: skip
+            "outside_cone": 0, "fit_error": 0, "clipped": 0, "action_collision": 0}  # fmt: skip
+
+
+def sample_headings(
+    tangent: np.ndarray, rng: np.random.Generator, config: CanonicalConfig
+) -> np.ndarray:
+    """Robot yaws [N] (rad, world) at poses whose path tangents are ``tangent`` [N].
+
+    ``heading = "tangent"``: the tangent, plus von Mises noise of concentration
+    ``1 / heading_spread^2`` when ``heading_spread`` > 0 (draws vm[N]); ``"uniform"``:
+    U[-pi, pi) (draws u[N]); ``"mixture"``: the (noisy) tangent with probability
+    ``heading_tangent_weight``, else uniform (draws pick[N], vm[N] if spread > 0, u[N]).
+    The default (tangent, spread 0) returns ``tangent`` itself and draws nothing.
+    """
+    cfg = config
+    n = len(tangent)
+    spread = float(cfg.heading_spread)
+    if cfg.heading == "tangent" and spread == 0.0:
+        return tangent
+    if cfg.heading == "uniform":
+        return rng.uniform(-math.pi, math.pi, n)
+    pick = rng.random(n) < cfg.heading_tangent_weight if cfg.heading == "mixture" else None
+    noisy = tangent + rng.vonmises(0.0, 1.0 / spread**2, n) if spread > 0 else tangent
+    if pick is None:
+        return wrap_angle(noisy)
+    return wrap_angle(np.where(pick, noisy, rng.uniform(-math.pi, math.pi, n)))
+
+
+def action_polylines(
+    space: PolarActionSpace,
+    action: np.ndarray,
+    origin: np.ndarray,
+    frame_yaw: np.ndarray,
+    spacing: float,
+    tol: float = ACTION_TOL,
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """World polylines of decoded actions and how far the splines stray from them (m).
+
+    ``action`` [B, 2n] (a_norm in F_s), ``origin`` [B, 2] (world, m), ``frame_yaw`` [B] (rad).
+    Each spline is sampled at ``n m + 1`` parameters evenly in [0, n] (the knots among them),
+    m the smallest count per knot interval with chords <= ``spacing`` (by the largest speed
+    |C'| seen at 16 samples per interval) and the bound ``max|C''| / (8 m^2)`` <= ``tol``
+    (which alone makes the check exact; the chord length only matches the expert paths'
+    resampling, e.g. for a box's poses): C'' is affine on each piece, so
+    its largest norm on a chord's interval is at a knot, and a C^2 curve is within
+    ``h^2 / 8 max|C''|`` of its chord over a parameter step h. Returns (polylines [B] of
+    [n m + 1, 2] world points from the origin, bounds [B] m).
+    """
+    a = np.asarray(action, dtype=np.float64).reshape(-1, space.dim)
+    b, n = len(a), space.n
+    if b == 0:
+        return [], np.zeros(0)
+    ctrl = space.decode(a)
+    d2 = _curve(n, ctrl, np.tile(np.arange(n + 1.0), (b, 1)))[2]
+    m2 = np.linalg.norm(d2, axis=-1).max(-1)  # [B], t-units
+    sub = 16
+    fine = space.path(a, sub * n + 1)
+    speed = np.linalg.norm(np.diff(fine, axis=1), axis=-1).max(-1) * sub  # max |C'|, m / t
+    m = np.maximum(np.ceil(speed / spacing), np.ceil(np.sqrt(m2 / (8.0 * tol))))
+    m = np.clip(m, 1, 10**4).astype(np.int64)
+    o = np.asarray(origin, dtype=np.float64).reshape(b, 2)
+    fy = np.asarray(frame_yaw, dtype=np.float64).reshape(b)
+    c, s = np.cos(fy), np.sin(fy)
+    out = []
+    for k in range(b):
+        p = space.path(a[k], n * int(m[k]) + 1)
+        out.append(o[k] + np.stack([c[k] * p[:, 0] - s[k] * p[:, 1],
+                                    s[k] * p[:, 0] + c[k] * p[:, 1]], -1))  # fmt: skip
+    return out, m2 / (8.0 * m.astype(np.float64) ** 2)
+
+
+def actions_free(
+    validator,
+    space: PolarActionSpace,
+    action: np.ndarray,
+    origin: np.ndarray,
+    frame_yaw: np.ndarray,
+    spacing: float,
+) -> np.ndarray:
+    """bool [B]: the decoded action (world placement as in :func:`action_polylines`) is inside
+    the bounds and collision-free for the footprint under the validator's exact fcl check
+    (``PathValidator.check_free``), the footprint grown by the spline-to-polyline bound so that
+    the swept curve itself is free (exact for a disc up to that <= ``ACTION_TOL`` growth; a
+    box's heading follows the polyline, as for expert paths)."""
+    paths, dev = action_polylines(space, action, origin, frame_yaw, spacing)
+    return np.array(
+        [validator.check_free(p, inflate=float(d))[0] for p, d in zip(paths, dev, strict=True)],
+        dtype=bool,
+    )
 
 
 def sample_pairs(
@@ -57,9 +155,13 @@ def sample_pairs(
     path_index: int = 0,
     world_index: int = 0,
     lidar: Lidar | None = None,
+    validator=None,
+    check_spacing: float = 0.05,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Pairs of one expert path [M, 2] (world, m): (arrays, one row per kept pose; stats)."""
-    return sample_pairs_batch(world, [path], rng, config, [path_index], world_index, lidar)
+    return sample_pairs_batch(
+        world, [path], rng, config, [path_index], world_index, lidar, validator, check_spacing
+    )
 
 
 def sample_pairs_batch(
@@ -70,13 +172,24 @@ def sample_pairs_batch(
     path_indices=None,
     world_index: int = 0,
     lidar: Lidar | None = None,
+    validator=None,
+    check_spacing: float = 0.05,
 ) -> tuple[dict[str, np.ndarray], dict[str, int]]:
     """Pairs of many expert paths of one world, LiDAR / SDF / encoding vectorised over all poses.
 
     Returns (arrays, stats): arrays as in the dataset's pair record plus ``manifold_flags``
     (uint8 bits: 1 too long, 2 outside the cone, 4 poor fit; non-zero only with ``clip``).
+    ``validator`` (a ``PathValidator``: world, footprint, fcl scene) and ``check_spacing``
+    (m, the longest chord of the checked polyline; the pipeline passes the expert paths'
+    resampling spacing) are what ``config.check_actions`` needs.
     """
     cfg = config if config is not None else CanonicalConfig()
+    if cfg.check_actions and validator is None:
+        from autopath_data.errors import ConfigError
+
+        raise ConfigError(
+            "canonical.check_actions", "needs a path validator (footprint, fcl scene)"
+        )
     lidar = lidar if lidar is not None else Lidar(cfg.lidar)
     space = cfg.action
     stats = new_stats()
@@ -123,7 +236,7 @@ def sample_pairs_batch(
     lo_t = np.maximum(s0 - hd, path_start)
     hi_t = np.minimum(s0 + hd, seg_end)  # seg_end <= the path end
     tang = at(hi_t) - at(lo_t)
-    yaw = np.arctan2(tang[:, 1], tang[:, 0])
+    yaw = sample_headings(np.arctan2(tang[:, 1], tang[:, 0]), rng, cfg)
     goal = at(seg_end)
     rel = goal - pos
     rho = np.hypot(rel[:, 0], rel[:, 1])
@@ -152,6 +265,14 @@ def sample_pairs_batch(
         kept = (flags == 0) & ~degenerate
     else:
         kept = ~degenerate
+    if cfg.check_actions:  # on the stored (float32) action, pose and frame yaw
+        cand = np.nonzero(kept)[0]
+        f32 = [np.asarray(v, np.float32).astype(np.float64)
+               for v in (action[cand], pos[cand], wrap_angle(frame_yaw[cand]))]  # fmt: skip
+        free = actions_free(validator, space, *f32, check_spacing)
+        stats["action_collision"] += int((~free).sum())
+        kept[cand[~free]] = False
+    if cfg.out_of_manifold != "reject":
         stats["clipped"] += int((flags[kept] > 0).sum())
     # ---- prev_action: previous kept pose of the same path (poses are in arc-length order)
     prev = np.zeros_like(action)

@@ -1,34 +1,36 @@
 """The AutoPath dataset: a sharded zarr v3 store described by ``schemas/autopath-dataset-v1.json``.
 
-``DatasetWriter`` (crash-safe, one writer per shard), ``open_dataset`` / ``AutoPathDataset``
-(local paths and fsspec URLs), torch loaders in ``torch_data``, HDF5 export in ``hdf5``.
+One module per job:
+
+- the schema file and the field spec (``FieldSpec`` per array, ``fields(group)``) live one stage
+  down, in ``autopath_data.fields``, so canonical pair assembly reads them too;
+- ``store``: locations (paths, fsspec URLs), manifest markers, store ownership, the lease;
+- ``layout``: ``DatasetLayout`` (sizes + storage), ``StorageConfig`` (``[storage]``), codecs;
+- ``metadata``: building and validating the root metadata, provenance;
+- ``writer``: ``DatasetWriter`` (crash-safe, one writer per shard);
+- ``reader``: ``open_dataset`` / ``AutoPathDataset`` (verified reads);
+- ``stats``: streaming per-field statistics (``compute_stats``);
+- ``validate``: ``scan_store``, ``dataset_info``, ``validate_dataset``;
+- ``chunks``, ``torch_data``: fast SDF decode and the torch loaders; ``hdf5``: HDF5 export.
 """
 
+from autopath_data.dataset.layout import DatasetLayout, StorageConfig
+from autopath_data.dataset.metadata import validate_metadata
 from autopath_data.dataset.reader import AutoPathDataset, SampleSelection, decode_sdf, open_dataset
-from autopath_data.dataset.schema import SCHEMA_VERSION, load_schema, validate_metadata
-from autopath_data.dataset.writer import (
-    DatasetLayout,
-    DatasetWriter,
-    StorageConfig,
-    default_canonical,
-    synthetic_shard,
-    synthetic_worlds,
-    write_synthetic_dataset,
-)
+from autopath_data.dataset.writer import DatasetWriter
+from autopath_data.fields import SCHEMA_VERSION, FieldSpec, fields, load_schema
 
 __all__ = [
     "SCHEMA_VERSION",
     "AutoPathDataset",
     "DatasetLayout",
     "DatasetWriter",
+    "FieldSpec",
     "SampleSelection",
     "StorageConfig",
     "decode_sdf",
-    "default_canonical",
+    "fields",
     "load_schema",
     "open_dataset",
-    "synthetic_shard",
-    "synthetic_worlds",
     "validate_metadata",
-    "write_synthetic_dataset",
 ]

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from autopath_data.dataset.reader import Location
+from autopath_data.dataset.store import Location
 from autopath_data.errors import DatasetError
 
 _EMPTY = np.uint64(2**64 - 1)

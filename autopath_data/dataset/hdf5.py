@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from autopath_data.dataset.reader import open_dataset
-from autopath_data.dataset.schema import PATH_FIELDS, SAMPLE_FIELDS
 from autopath_data.errors import DatasetError
+from autopath_data.fields import fields
 
 
 def _attr(v: Any) -> Any:
@@ -44,18 +44,13 @@ def export_hdf5(
     with f:
         f.attrs["format"] = "autopath-dataset-hdf5"
         f.attrs["autopath"] = json.dumps(ds.metadata)
-        for grp, fields, rows in (
-            ("samples", SAMPLE_FIELDS, lay["samples_per_shard"]),
-            ("paths", PATH_FIELDS, lay["paths_per_shard"]),
-        ):
-            for name in fields:
-                z = ds.group[f"{grp}/{name}"]
+        for grp, rows in (("samples", lay["samples_per_shard"]), ("paths", lay["paths_per_shard"])):
+            for spec in fields(grp):
+                z = ds.group[spec.key]
                 chunks = (
                     (max(1, min(z.chunks[0], z.shape[0])), *z.shape[1:]) if z.shape[0] else None
                 )
-                d = f.create_dataset(
-                    f"{grp}/{name}", shape=z.shape, dtype=z.dtype, chunks=chunks, **opts
-                )
+                d = f.create_dataset(spec.key, shape=z.shape, dtype=z.dtype, chunks=chunks, **opts)
                 for k, v in z.attrs.items():
                     d.attrs[k] = _attr(v)
                 for s in range(lay["n_shards"]):

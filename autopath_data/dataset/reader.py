@@ -9,163 +9,21 @@ from __future__ import annotations
 
 import json
 import os
-import warnings
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from autopath_data.dataset.schema import (
-    ATTR_KEY,
-    PATH_FIELDS,
-    SAMPLE_FIELDS,
-    check_version,
+from autopath_data.dataset.store import (  # Location: public API here too
+    Location,
+    digest,
+    open_group,
+    read_markers,
+    shard_key,
 )
 from autopath_data.errors import DatasetError
+from autopath_data.fields import PATH_FIELDS, SAMPLE_FIELDS, field_specs
 
-MANIFEST = "manifest"
-
-
-def _is_url(p: str) -> bool:
-    return "://" in p and not p.startswith("file://")
-
-
-@dataclass
-class Location:
-    """Where a store lives, and how to read/write the small manifest files beside the arrays."""
-
-    url: str
-
-    def __post_init__(self) -> None:
-        self.url = str(self.url)
-        if self.url.startswith("file://"):
-            self.url = self.url[len("file://") :]
-        self.remote = _is_url(self.url)
-        if self.remote:
-            import fsspec
-
-            self.fs, self.root = fsspec.core.url_to_fs(self.url)
-            self.root = self.root.rstrip("/")
-        else:
-            self.url = os.path.abspath(self.url)
-            self.fs, self.root = None, self.url
-
-    def zarr_store(self, read_only: bool):
-        import zarr.storage
-
-        if self.remote:
-            return zarr.storage.FsspecStore.from_url(self.url, read_only=read_only)
-        return zarr.storage.LocalStore(self.url, read_only=read_only)
-
-    def exists(self, key: str = "") -> bool:
-        p = f"{self.root}/{key}" if key else self.root
-        return self.fs.exists(p) if self.remote else os.path.exists(p)
-
-    def put(self, key: str, data: bytes) -> None:
-        """Write ``key`` atomically: temp file + rename locally, a single PUT remotely."""
-        if self.remote:
-            self.fs.pipe(f"{self.root}/{key}", data)
-            return
-        dst = Path(self.root, key)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, dst)
-
-    def get(self, key: str) -> bytes | None:
-        try:
-            if self.remote:
-                return self.fs.cat(f"{self.root}/{key}")
-            return Path(self.root, key).read_bytes()
-        except (FileNotFoundError, NotADirectoryError, IsADirectoryError, KeyError):
-            return None
-
-    def delete(self, key: str) -> None:
-        try:
-            if self.remote:
-                self.fs.rm(f"{self.root}/{key}")
-            else:
-                os.remove(Path(self.root, key))
-        except FileNotFoundError:
-            pass
-
-    def list(self, prefix: str) -> list[str]:
-        """Names (not paths) of the objects directly under ``prefix``."""
-        try:
-            if self.remote:
-                return sorted(
-                    p.rstrip("/").rsplit("/", 1)[-1]
-                    for p in self.fs.ls(f"{self.root}/{prefix}", detail=False)
-                )
-            return sorted(os.listdir(Path(self.root, prefix)))
-        except FileNotFoundError:
-            return []
-
-    def size_bytes(self) -> int:
-        if self.remote:
-            return int(sum(self.fs.du(self.root, total=False).values())) if self.exists() else 0
-        total = 0
-        for dirpath, _, files in os.walk(self.root):
-            total += sum(os.path.getsize(os.path.join(dirpath, f)) for f in files)
-        return total
-
-
-def shard_key(i: int) -> str:
-    return f"{MANIFEST}/shard-{i:06d}.json"
-
-
-def world_key(i: int) -> str:
-    return f"{MANIFEST}/world-{i:06d}.json"
-
-
-def read_markers(loc: Location, kind: str, n: int | None = None) -> dict[int, dict[str, Any]]:
-    """Manifest markers ``{index: marker}`` of ``kind`` 'shard' or 'world'.
-
-    Sized by the files listed under ``manifest/``, never by a count. Never raises on a bad
-    marker: one that is not a JSON object, whose ``index`` is not an int in ``[0, n)`` (``n``:
-    the layout's count, when given) or does not match its file name, is not complete.
-    """
-    out: dict[int, dict[str, Any]] = {}
-    prefix = f"{kind}-"
-    for name in loc.list(MANIFEST):
-        if not (name.startswith(prefix) and name.endswith(".json")):
-            continue
-        try:
-            m = json.loads(loc.get(f"{MANIFEST}/{name}"))
-        except (OSError, TypeError, ValueError, RecursionError):
-            continue  # unreadable marker = not complete
-        i = m.get("index") if isinstance(m, dict) else None
-        if not isinstance(i, int) or isinstance(i, bool) or i < 0 or (n is not None and i >= n):
-            continue
-        if name != f"{kind}-{i:06d}.json":  # a garbled index naming another shard
-            continue
-        out[i] = m
-    return out
-
-
-def open_group(loc: Location, mode: str = "r"):
-    """Open the root zarr group and check it is an AutoPath store of our major version."""
-    import zarr
-
-    if not loc.exists("zarr.json"):
-        raise DatasetError(f"{loc.url}: not a zarr v3 store (no zarr.json)")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        try:
-            g = zarr.open_group(
-                store=loc.zarr_store(read_only=mode == "r"),
-                mode=mode,
-                use_consolidated=False if mode != "r" else None,
-            )
-        except Exception as e:  # zarr raises several types for foreign stores
-            raise DatasetError(f"{loc.url}: cannot open as zarr group: {e}") from e
-    meta = g.attrs.asdict().get(ATTR_KEY)
-    check_version(meta, f"{loc.url}/zarr.json")
-    return g, meta
+__all__ = ["AutoPathDataset", "Location", "SampleSelection", "decode_sdf", "open_dataset"]
 
 
 def decode_sdf(codes: np.ndarray, codec: dict[str, float]) -> np.ndarray:
@@ -373,8 +231,6 @@ class AutoPathDataset:
         """Is an absent object (``whole``) or absent chunks of ``shard`` of array ``name``
         legitimately all fill value? True only if the shard's rows as zarr reads them match
         the SHA-256 in its manifest marker (cached per shard)."""
-        from autopath_data.dataset.writer import digest
-
         shard = int(shard)
         memo = (name, shard, whole)
         if memo in self._absent:
@@ -399,27 +255,26 @@ class AutoPathDataset:
         return ok
 
     def check_values(self, name: str, v: np.ndarray, where: str) -> None:
-        """Raise if index fields leave their range or floats are not finite (actions: outside
-        [-1, 1]). Two reductions per array: NaN and Inf show in the min / max."""
+        """Raise if index fields (rows of paths/ or worlds/) leave their range or floats are not
+        finite (``action`` fields: outside the closure of their bounds, [-1, 1]). Two
+        reductions per array: NaN and Inf show in the min / max."""
         if not v.size:
             return
-        field = name.split("/", 1)[-1]
+        spec = field_specs()[name]
         if v.dtype.kind == "f":
             lo, hi = float(v.min()), float(v.max())
             if not (np.isfinite(lo) and np.isfinite(hi)):
                 bad = int((~np.isfinite(v)).sum())
                 raise DatasetError(f"{self.location.url}: {name}: {where}: {bad} NaN/Inf values")
-            if field in ("action", "prev_action") and (lo < -1.0 or hi > 1.0):
-                raise DatasetError(
-                    f"{self.location.url}: {name}: {where}: values in [{lo:g}, {hi:g}], "
-                    "outside [-1, 1]"
-                )
+            if spec.action and spec.bounds is not None:
+                a, b = spec.bounds.closure()
+                if lo < a or hi > b:
+                    raise DatasetError(
+                        f"{self.location.url}: {name}: {where}: values in [{lo:g}, {hi:g}], "
+                        f"outside [{a:g}, {b:g}]"
+                    )
             return
-        bound = {
-            "samples/path_index": self.n_paths,
-            "samples/world_index": self.n_worlds,
-            "paths/world_index": self.n_worlds,
-        }.get(name)
+        bound = {"paths": self.n_paths, "worlds": self.n_worlds}.get(spec.index)
         if bound is not None:
             lo, hi = int(v.min()), int(v.max())
             if lo < 0 or hi >= bound:
@@ -517,7 +372,8 @@ class AutoPathDataset:
                     f"samples/{f}", shards, lambda a=arr: a.get_orthogonal_selection((index,))
                 )
             self.check_values(f"samples/{f}", v, f"shard(s) {shards[:10].tolist()}")
-            out[f] = decode_sdf(v, self.sdf_codec) if (f == "sdf" and decode) else v
+            sdf_code = field_specs()[f"samples/{f}"].sdf_code
+            out[f] = decode_sdf(v, self.sdf_codec) if (sdf_code and decode) else v
         return out
 
     def __getitem__(self, index) -> dict[str, np.ndarray]:

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from autopath_data.fields import FieldSpec, fields
+
 QUANTILES = (0.01, 0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95, 0.99)
 QUANTILE_KEYS = tuple(f"q{round(q * 100):02d}" for q in QUANTILES)
 
@@ -117,8 +119,25 @@ class CodeStats:
         return out
 
 
-def make_accumulator(name: str, sample_shape: tuple[int, ...], codec: dict[str, float] | None):
-    """Accumulator for field ``name`` whose rows have shape ``sample_shape``."""
-    if name == "samples/sdf" and codec is not None:
+def make_accumulator(spec: FieldSpec, row_shape: tuple[int, ...], codec: dict[str, float] | None):
+    """Accumulator for the field of ``spec`` whose rows have shape ``row_shape``: SDF codes
+    (``sdf_code`` role) in metres through ``codec``, anything else per last-axis component."""
+    if spec.sdf_code and codec is not None:
         return CodeStats(codec["lo"], codec["quantum"])
-    return RunningStats(scalar=len(sample_shape) == 0)
+    return RunningStats(scalar=len(row_shape) == 0)
+
+
+def compute_stats(group, meta: dict[str, Any], shards: list[int]) -> dict[str, Any]:
+    """Per-field stats of ``samples/*`` and ``paths/*`` (zarr ``group``) streamed shard by
+    shard over the complete ``shards``: ``{"samples/rho": {...}, ...}`` in schema order."""
+    lay = meta["layout"]
+    codec = meta["canonical"]["sdf_codec"]
+    out: dict[str, Any] = {}
+    for grp, rows in (("samples", lay["samples_per_shard"]), ("paths", lay["paths_per_shard"])):
+        for spec in fields(grp):
+            arr = group[spec.key]
+            acc = make_accumulator(spec, tuple(arr.shape[1:]), codec)
+            for s in shards:
+                acc.update(arr[s * rows : (s + 1) * rows])
+            out[spec.key] = acc.result()
+    return out

@@ -1,4 +1,9 @@
-"""Store ownership and the one-writer lease.
+"""Where a store lives, its manifest markers, store ownership and the one-writer lease.
+
+``Location`` reads and writes the small objects beside the arrays (markers, the lease) for a
+local path or any fsspec URL; ``open_group`` opens the root group of one of our stores;
+``read_markers`` lists the manifest markers that make a shard or a world complete, and
+``digest`` is the SHA-256 they record for each array's rows.
 
 Rules, the same for a plain path and for any fsspec URL (``local://``, ``memory://``,
 ``s3://`` ...):
@@ -23,22 +28,182 @@ back, which narrows but cannot close the window between two writers starting tog
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import socket
 import threading
 import time
 import uuid
+import warnings
 from dataclasses import asdict, dataclass
 from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from autopath_data.errors import DatasetError
+from autopath_data.fields import ATTR_KEY, check_version
 
 LEASE_KEY = "autopath.lock"
 HEARTBEAT_S = 5.0
 STALE_S = 60.0
+MANIFEST = "manifest"
+
+
+# ------------------------------------------------------------------ locations
+def _is_url(p: str) -> bool:
+    return "://" in p and not p.startswith("file://")
+
+
+@dataclass
+class Location:
+    """Where a store lives, and how to read/write the small manifest files beside the arrays."""
+
+    url: str
+
+    def __post_init__(self) -> None:
+        self.url = str(self.url)
+        if self.url.startswith("file://"):
+            self.url = self.url[len("file://") :]
+        self.remote = _is_url(self.url)
+        if self.remote:
+            import fsspec
+
+            self.fs, self.root = fsspec.core.url_to_fs(self.url)
+            self.root = self.root.rstrip("/")
+        else:
+            self.url = os.path.abspath(self.url)
+            self.fs, self.root = None, self.url
+
+    def zarr_store(self, read_only: bool):
+        import zarr.storage
+
+        if self.remote:
+            return zarr.storage.FsspecStore.from_url(self.url, read_only=read_only)
+        return zarr.storage.LocalStore(self.url, read_only=read_only)
+
+    def exists(self, key: str = "") -> bool:
+        p = f"{self.root}/{key}" if key else self.root
+        return self.fs.exists(p) if self.remote else os.path.exists(p)
+
+    def put(self, key: str, data: bytes) -> None:
+        """Write ``key`` atomically: temp file + rename locally, a single PUT remotely."""
+        if self.remote:
+            self.fs.pipe(f"{self.root}/{key}", data)
+            return
+        dst = Path(self.root, key)
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, dst)
+
+    def get(self, key: str) -> bytes | None:
+        try:
+            if self.remote:
+                return self.fs.cat(f"{self.root}/{key}")
+            return Path(self.root, key).read_bytes()
+        except (FileNotFoundError, NotADirectoryError, IsADirectoryError, KeyError):
+            return None
+
+    def delete(self, key: str) -> None:
+        try:
+            if self.remote:
+                self.fs.rm(f"{self.root}/{key}")
+            else:
+                os.remove(Path(self.root, key))
+        except FileNotFoundError:
+            pass
+
+    def list(self, prefix: str) -> list[str]:
+        """Names (not paths) of the objects directly under ``prefix``."""
+        try:
+            if self.remote:
+                return sorted(
+                    p.rstrip("/").rsplit("/", 1)[-1]
+                    for p in self.fs.ls(f"{self.root}/{prefix}", detail=False)
+                )
+            return sorted(os.listdir(Path(self.root, prefix)))
+        except FileNotFoundError:
+            return []
+
+    def size_bytes(self) -> int:
+        if self.remote:
+            return int(sum(self.fs.du(self.root, total=False).values())) if self.exists() else 0
+        total = 0
+        for dirpath, _, files in os.walk(self.root):
+            total += sum(os.path.getsize(os.path.join(dirpath, f)) for f in files)
+        return total
+
+
+def open_group(loc: Location, mode: str = "r"):
+    """Open the root zarr group and check it is an AutoPath store of our major version."""
+    import zarr
+
+    if not loc.exists("zarr.json"):
+        raise DatasetError(f"{loc.url}: not a zarr v3 store (no zarr.json)")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            g = zarr.open_group(
+                store=loc.zarr_store(read_only=mode == "r"),
+                mode=mode,
+                use_consolidated=False if mode != "r" else None,
+            )
+        except Exception as e:  # zarr raises several types for foreign stores
+            raise DatasetError(f"{loc.url}: cannot open as zarr group: {e}") from e
+    meta = g.attrs.asdict().get(ATTR_KEY)
+    check_version(meta, f"{loc.url}/zarr.json")
+    return g, meta
+
+
+# ------------------------------------------------------------------ markers
+def shard_key(i: int) -> str:
+    return f"{MANIFEST}/shard-{i:06d}.json"
+
+
+def world_key(i: int) -> str:
+    return f"{MANIFEST}/world-{i:06d}.json"
+
+
+def digest(a: np.ndarray) -> str:
+    """SHA-256 (hex) of an array's C-order little-endian bytes, its dtype and shape."""
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def read_markers(loc: Location, kind: str, n: int | None = None) -> dict[int, dict[str, Any]]:
+    """Manifest markers ``{index: marker}`` of ``kind`` 'shard' or 'world'.
+
+    Sized by the files listed under ``manifest/``, never by a count. Never raises on a bad
+    marker: one that is not a JSON object, whose ``index`` is not an int in ``[0, n)`` (``n``:
+    the layout's count, when given) or does not match its file name, is not complete.
+    """
+    out: dict[int, dict[str, Any]] = {}
+    prefix = f"{kind}-"
+    for name in loc.list(MANIFEST):
+        if not (name.startswith(prefix) and name.endswith(".json")):
+            continue
+        try:
+            m = json.loads(loc.get(f"{MANIFEST}/{name}"))
+        except (OSError, TypeError, ValueError, RecursionError):
+            continue  # unreadable marker = not complete
+        i = m.get("index") if isinstance(m, dict) else None
+        if not isinstance(i, int) or isinstance(i, bool) or i < 0 or (n is not None and i >= n):
+            continue
+        if name != f"{kind}-{i:06d}.json":  # a garbled index naming another shard
+            continue
+        out[i] = m
+    return out
+
+
+# ------------------------------------------------------------------ ownership
 
 
 class StoreState(StrEnum):
@@ -53,10 +218,8 @@ def new_id() -> str:
     return uuid.uuid4().hex
 
 
-def store_state(loc) -> StoreState:
-    """What is at ``loc`` (a ``reader.Location``)."""
-    from autopath_data.dataset.schema import ATTR_KEY
-
+def store_state(loc: Location) -> StoreState:
+    """What is at ``loc``."""
     if loc.remote:
         fs = loc.fs
         if not fs.exists(loc.root) and not fs.exists(f"{loc.root}/zarr.json"):

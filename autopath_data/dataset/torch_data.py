@@ -25,8 +25,13 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 from autopath_data.dataset.chunks import ChunkRowReader
 from autopath_data.dataset.reader import AutoPathDataset, SampleSelection, open_dataset
 from autopath_data.errors import DatasetError
+from autopath_data.fields import LOADER_FIELDS, field_specs
 
-READ_FIELDS = ("sdf", "rho", "prev_action", "action", "path_index", "world_index")
+# The samples/ fields the loaders read: the schema's "loader" role. The SDF (``sdf_code``
+# role) is read chunk-aligned and decoded; the small fields are read a shard at a time.
+READ_FIELDS = LOADER_FIELDS
+SMALL_FIELDS = tuple(f for f in READ_FIELDS if not field_specs()[f"samples/{f}"].sdf_code)
+_INDEX_FIELDS = tuple(f for f in SMALL_FIELDS if field_specs()[f"samples/{f}"].index)
 _EPS = 1e-6
 
 
@@ -111,16 +116,14 @@ def to_tensors(
     decode: bool = True,
 ) -> dict[str, torch.Tensor]:
     """Batch dict of numpy rows (sdf uint8 [B, Gy, Gx]) -> batch dict of tensors; with
-    ``decode=False`` the SDF stays uint8 codes under ``sdf_code`` (see ``decode_batch``)."""
-    action = torch.from_numpy(np.ascontiguousarray(rows["action"], dtype=np.float32))
-    prev = (
-        torch.zeros_like(action)
-        if zero_prev
-        else torch.from_numpy(np.ascontiguousarray(rows["prev_action"], dtype=np.float32))
-    )
+    ``decode=False`` the SDF stays uint8 codes under ``sdf_code`` (see ``decode_batch``).
+
+    Every small field of ``SMALL_FIELDS`` as float32 (floats) or int64 (integers), in schema
+    order, plus ``z = atanh(action)`` after ``action`` and the row ``index`` before the index
+    fields; ``prev_action`` zeros when ``zero_prev``."""
     codes = rows["sdf"]
     if decode:
-        sdf = {
+        out = {
             "sdf": decode_sdf_codes(
                 torch.from_numpy(np.ascontiguousarray(codes)).unsqueeze(1),
                 codec,
@@ -128,17 +131,19 @@ def to_tensors(
             )
         }
     else:
-        sdf = {"sdf_code": _sdf_codes(codes)}
-    return {
-        **sdf,
-        "rho": torch.from_numpy(np.ascontiguousarray(rows["rho"], dtype=np.float32)),
-        "prev_action": prev,
-        "action": action,
-        "z": torch.atanh(action.clamp(-1 + _EPS, 1 - _EPS)),
-        "index": torch.from_numpy(np.asarray(index, dtype=np.int64)),
-        "path_index": torch.from_numpy(np.asarray(rows["path_index"], dtype=np.int64)),
-        "world_index": torch.from_numpy(np.asarray(rows["world_index"], dtype=np.int64)),
-    }
+        out = {"sdf_code": _sdf_codes(codes)}
+    row_index = torch.from_numpy(np.asarray(index, dtype=np.int64))
+    for f in SMALL_FIELDS:
+        if f in _INDEX_FIELDS:
+            out.setdefault("index", row_index)
+        kind = np.float32 if rows[f].dtype.kind == "f" else np.int64
+        out[f] = torch.from_numpy(np.ascontiguousarray(rows[f], dtype=kind))
+        if f == "action":
+            out["z"] = torch.atanh(out[f].clamp(-1 + _EPS, 1 - _EPS))
+    out.setdefault("index", row_index)
+    if zero_prev:
+        out["prev_action"] = torch.zeros_like(out["action"])
+    return out
 
 
 class _Lazy:
@@ -295,7 +300,7 @@ class AutoPathTorchDataset(Dataset):
             self._small.clear()
         part = self._small.get(shard)
         if part is None:
-            part = self._lazy.ds.read_shard(shard, READ_FIELDS[1:])
+            part = self._lazy.ds.read_shard(shard, SMALL_FIELDS)
             self._small[shard] = part
             while len(self._small) > self.cache_shards:
                 self._small.popitem(last=False)
@@ -452,11 +457,11 @@ class AutoPathIterableDataset(IterableDataset):
     ) -> dict[str, np.ndarray]:
         if cache.get("shard") != shard:  # small fields: one verified read per shard
             cache.clear()
-            cache.update(ds.read_shard(shard, READ_FIELDS[1:]))
+            cache.update(ds.read_shard(shard, SMALL_FIELDS))
             cache["shard"] = shard
         s0 = shard * self.sps
         rows = {"sdf": self._lazy.read_sdf(s0 + a, s0 + b)}
-        for f in READ_FIELDS[1:]:
+        for f in SMALL_FIELDS:
             rows[f] = cache[f][a:b]
         rows["index"] = np.arange(s0 + a, s0 + b, dtype=np.int64)
         if self.mask is not None:

@@ -9,226 +9,39 @@ written the shard is marked complete by one small JSON object per shard,
 holding the SHA-256 of each array's decoded rows, so a killed writer never leaves a shard
 marked complete and ``validate`` detects flipped or truncated bytes. Worlds are stored per
 world under ``worlds/items/{i:06d}`` with their own markers.
+
+The arrays, their dtypes, shapes and attributes come from the field spec (``schema.fields``).
+``DatasetLayout`` and ``StorageConfig`` live in ``layout`` and are re-exported here.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
-import subprocess
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from autopath_data.config import check
 from autopath_data.dataset import store as st
-from autopath_data.dataset.reader import (
-    Location,
-    open_group,
-    read_markers,
-    shard_key,
-    world_key,
+from autopath_data.dataset.layout import (  # DatasetLayout, StorageConfig: public API here
+    DatasetLayout,
+    StorageConfig,
+    make_compressors,
+    make_filters,
 )
-from autopath_data.dataset.schema import (
-    ATTR_KEY,
-    FORMAT,
-    PATH_FIELDS,
-    SAMPLE_FIELDS,
-    SCHEMA_VERSION,
-    array_specs,
-    expected_shape,
-    validate_metadata,
-)
-from autopath_data.dataset.stats import make_accumulator
+from autopath_data.dataset.metadata import build_metadata, validate_metadata
+from autopath_data.dataset.stats import compute_stats
+from autopath_data.dataset.store import Location, digest, open_group, read_markers, shard_key
 from autopath_data.errors import DatasetError
+from autopath_data.fields import ATTR_KEY, FieldSpec, fields, layout_dims
+
+__all__ = ["WORLD_GRID_QUANTUM", "DatasetLayout", "DatasetWriter", "StorageConfig"]
 
 WORLD_GRID_QUANTUM = 0.001  # m per int16 code of the stored world SDF grid
-
-DEFAULT_CANONICAL: dict[str, Any] = {
-    "sdf_codec": {"lo": -0.5, "hi": 2.0, "quantum": 0.01},
-    "grid": {"shape": [105, 105], "x": [0.0, 4.2], "y": [-2.1, 2.1]},
-    "action_space": {"n": 6, "r_max": 4.0, "theta_min": -np.pi / 2, "theta_max": np.pi / 2},
-}
-
-
-def default_canonical() -> dict[str, Any]:
-    """The paper's canonical parameters (SDF codec, 105x105 window, n=6 polar action space)."""
-    return json.loads(json.dumps(DEFAULT_CANONICAL))
-
-
-def make_filters(spec: str, dtype) -> list:
-    """Array->array filters of a codec spec: ``delta-<compressor>`` delta-codes the flattened
-    chunk first (numcodecs ``Delta``; smooth SDFs then compress ~25 % better with zstd)."""
-    if spec.startswith("delta-"):
-        import numcodecs.zarr3
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # "not in the zarr v3 spec": readable by zarr-python
-            return [numcodecs.zarr3.Delta(dtype=np.dtype(dtype).str)]
-    return []
-
-
-def make_compressors(spec: str, checksum: bool = True) -> list:
-    """zarr v3 bytes->bytes codecs from a spec: ``zstd-3``, ``blosc-zstd-5-shuffle``,
-    ``blosc-lz4-5-bitshuffle``, ``gzip-6`` or ``none``; with ``checksum`` (the default) a
-    ``crc32c`` codec follows the compressor, so every chunk read verifies its bytes (zarr raises
-    on a mismatch; ``dataset/chunks.py`` checks it too)."""
-    from zarr.codecs import BloscCodec, Crc32cCodec, GzipCodec, ZstdCodec
-
-    crc = [Crc32cCodec()] if checksum else []
-    parts = spec.removeprefix("delta-").split("-")
-    try:
-        if parts[0] == "none":
-            return crc
-        if parts[0] == "zstd":
-            return [ZstdCodec(level=int(parts[1])), *crc]
-        if parts[0] == "gzip":
-            return [GzipCodec(level=int(parts[1])), *crc]
-        if parts[0] == "blosc":
-            return [BloscCodec(cname=parts[1], clevel=int(parts[2]), shuffle=parts[3]), *crc]
-    except (IndexError, ValueError):
-        pass
-    raise DatasetError(f"layout codec: unknown compressor spec {spec!r}")
-
-
-@dataclass(frozen=True)
-class StorageConfig:
-    """Recipe table ``[storage]``: codecs and read-unit size (layout sizes come from the run)."""
-
-    chunk_bytes: int = 1 << 20
-    sdf_compressor: str = "delta-zstd-5"
-    float_compressor: str = "blosc-zstd-5-shuffle"
-    int_compressor: str = "zstd-5"
-    path_points: int = 64
-
-    def __post_init__(self) -> None:
-        from autopath_data.errors import ConfigError
-
-        check(self.chunk_bytes >= 1024, "storage.chunk_bytes", "must be >= 1024")
-        check(self.path_points >= 2, "storage.path_points", "must be >= 2")
-        for name in ("sdf_compressor", "float_compressor", "int_compressor"):
-            try:
-                make_compressors(getattr(self, name))
-            except DatasetError as e:
-                raise ConfigError(f"storage.{name}", str(e)) from None
-
-    def layout_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments for ``DatasetLayout``."""
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class DatasetLayout:
-    """Array sizes and storage parameters of a store.
-
-    ``N = n_shards * samples_per_shard`` samples and ``P = n_shards * paths_per_shard`` paths;
-    ``n_worlds`` worlds (``worlds_per_shard > 0``: shard s owns worlds
-    ``[s * worlds_per_shard, (s + 1) * worlds_per_shard)`` and ``n_worlds`` defaults to
-    ``n_shards * worlds_per_shard``). Chunks (the read unit) hold about ``chunk_bytes`` raw
-    bytes and divide the shard (the write unit).
-    """
-
-    n_shards: int
-    samples_per_shard: int
-    paths_per_shard: int
-    n_worlds: int = 0
-    worlds_per_shard: int = 0
-    action_dim: int = 12
-    sdf_shape: tuple[int, int] = (105, 105)
-    path_points: int = 64
-    chunk_bytes: int = 1 << 20
-    sdf_compressor: str = "delta-zstd-5"
-    float_compressor: str = "blosc-zstd-5-shuffle"
-    int_compressor: str = "zstd-5"
-
-    def __post_init__(self) -> None:
-        for name in (
-            "n_shards",
-            "samples_per_shard",
-            "paths_per_shard",
-            "path_points",
-            "chunk_bytes",
-        ):
-            check(int(getattr(self, name)) >= 1, f"layout.{name}", "must be >= 1")
-        check(self.n_worlds >= 0 and self.worlds_per_shard >= 0, "layout.n_worlds", "must be >= 0")
-        check(
-            self.action_dim >= 2 and self.action_dim % 2 == 0,
-            "layout.action_dim",
-            "must be 2n, n >= 1",
-        )
-        check(
-            len(self.sdf_shape) == 2 and min(self.sdf_shape) >= 1,
-            "layout.sdf_shape",
-            "must be (rows, cols)",
-        )
-        object.__setattr__(self, "sdf_shape", tuple(int(v) for v in self.sdf_shape))
-        if self.worlds_per_shard and not self.n_worlds:
-            object.__setattr__(self, "n_worlds", self.n_shards * self.worlds_per_shard)
-        check(
-            self.n_worlds >= self.n_shards * self.worlds_per_shard,
-            "layout.n_worlds",
-            "must be >= n_shards * worlds_per_shard",
-        )
-
-    @property
-    def n_samples(self) -> int:
-        return self.n_shards * self.samples_per_shard
-
-    @property
-    def n_paths(self) -> int:
-        return self.n_shards * self.paths_per_shard
-
-    def chunk_rows(self, rows_per_shard: int, row_bytes: int) -> int:
-        """Largest divisor of the shard's rows whose chunk is <= chunk_bytes (at least 1)."""
-        target = max(1, self.chunk_bytes // max(1, row_bytes))
-        best = 1
-        for d in range(1, rows_per_shard + 1):
-            if rows_per_shard % d == 0 and d <= target:
-                best = d
-        return best
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["sdf_shape"] = list(self.sdf_shape)
-        d["sdf_chunk_rows"] = self.chunk_rows(self.samples_per_shard, int(np.prod(self.sdf_shape)))
-        d["codec"] = {
-            "sdf": self.sdf_compressor,
-            "float": self.float_compressor,
-            "int": self.int_compressor,
-        }
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> DatasetLayout:
-        keys = cls.__dataclass_fields__
-        return cls(**{k: (tuple(v) if k == "sdf_shape" else v) for k, v in d.items() if k in keys})
-
-
-def _git_revision() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).parent,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return out.stdout.strip() or None if out.returncode == 0 else None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def digest(a: np.ndarray) -> str:
-    """SHA-256 (hex) of an array's C-order little-endian bytes, its dtype and shape."""
-    a = np.ascontiguousarray(a)
-    h = hashlib.sha256(f"{a.dtype.str}{a.shape}".encode())
-    h.update(a.tobytes())
-    return h.hexdigest()
+WORLD_CODEC = "zstd-5"  # world items and tables
 
 
 def _world_arrays(world) -> dict[str, Any]:
@@ -283,13 +96,14 @@ class DatasetWriter:
         overwrite: bool = False,
         lease: st.Lease | None = None,
     ) -> DatasetWriter:
-        """Pre-allocate every array of a new store. ``metadata``: recipe, canonical, footprint,
-        solvers, seeds, run_id (missing canonical parameters take the paper's defaults; a new
-        run id is drawn when none is given).
+        """Pre-allocate every array of a new store. ``metadata``: ``canonical`` (required:
+        ``CanonicalConfig.metadata()``), recipe, footprint, solvers, seeds, run_id (a new run id
+        is drawn when none is given).
 
         Only an absent or empty location, or (``overwrite``) a store this toolkit made, is
         written; a store under another writer's live lease is refused. ``lease``: the caller's
-        own lease on the store (``store.Lease``), if it holds one.
+        own lease on the store (``store.Lease``), if it holds one. Metadata is checked before
+        an old store is replaced.
         """
         import zarr
 
@@ -308,50 +122,39 @@ class DatasetWriter:
             )
         if state is st.StoreState.OURS:
             open_group(loc, "r")  # a store of another major version is refused, not deleted
-            st.clear_store(loc)
         md = dict(metadata or {})
         md.setdefault("run_id", lease.info.run_id if lease else st.new_id())
-        meta = cls._build_metadata(layout, md)
+        meta = build_metadata(layout, md)
         validate_metadata(meta, f"{loc.url} (new)")
+        if state is st.StoreState.OURS:
+            st.clear_store(loc)
         # mode "a" on an empty location: creates the root without clearing the prefix (the
         # lease lives there; mode "w" would delete it, and whatever else a URL points at).
         root = zarr.open_group(
             store=loc.zarr_store(read_only=False), mode="a", attributes={ATTR_KEY: meta}
         )
-        specs = array_specs()
-        lay = meta["layout"]
-        for grp, fields, rows in (
-            ("samples", SAMPLE_FIELDS, layout.samples_per_shard),
-            ("paths", PATH_FIELDS, layout.paths_per_shard),
-        ):
-            for f in fields:
-                name = f"{grp}/{f}"
-                shape = expected_shape(name, lay)
-                dtype = np.dtype(specs[name]["dtype"])
-                row = int(np.prod(shape[1:], dtype=np.int64)) * dtype.itemsize
-                crow = layout.chunk_rows(rows, row)
-                spec = (
-                    layout.sdf_compressor
-                    if f == "sdf"
-                    else layout.float_compressor
-                    if dtype.kind == "f"
-                    else layout.int_compressor
-                )
+        dims = layout_dims(meta["layout"])
+        for grp in ("samples", "paths"):
+            rows = layout.rows_per_shard(grp)
+            for spec in fields(grp):
+                shape = spec.shape_in(dims)
+                row = int(np.prod(shape[1:], dtype=np.int64)) * spec.dtype.itemsize
+                codec = layout.compressor(spec.codec)
                 a = root.create_array(
-                    name,
+                    spec.key,
                     shape=shape,
-                    dtype=dtype,
-                    chunks=(crow, *shape[1:]),
+                    dtype=spec.dtype,
+                    chunks=(layout.chunk_rows(rows, row), *shape[1:]),
                     shards=(rows, *shape[1:]),
-                    compressors=make_compressors(spec),
-                    filters=make_filters(spec, dtype),
+                    compressors=make_compressors(codec),
+                    filters=make_filters(codec, spec.dtype),
                     fill_value=0,
                     dimension_names=None,
                     # every chunk is written, all-fill ones too (zarr skips them by default):
                     # then a missing chunk or shard of a marked shard always means damage
                     config={"write_empty_chunks": True},
                 )
-                a.attrs.update({k: specs[name][k] for k in ("units", "frame", "meaning")})
+                a.attrs.update(spec.attrs)
         root.create_group("worlds").create_group("items")
         root.attrs[ATTR_KEY] = meta
         return cls(loc, root, meta)
@@ -362,51 +165,6 @@ class DatasetWriter:
         loc = Location(str(store))
         group, meta = open_group(loc, "r+")
         return cls(loc, group, meta)
-
-    @staticmethod
-    def _build_metadata(layout: DatasetLayout, md: dict[str, Any]) -> dict[str, Any]:
-        import autopath_data
-
-        canonical = default_canonical()
-        for k, v in (md.pop("canonical", None) or {}).items():
-            canonical[k] = {**canonical.get(k, {}), **v} if isinstance(v, dict) else v
-        n = int(canonical["action_space"]["n"])
-        if layout.action_dim != 2 * n:
-            raise DatasetError(
-                f"layout.action_dim {layout.action_dim} != 2n = {2 * n} (canonical.action_space.n)"
-            )
-        if list(layout.sdf_shape) != list(canonical["grid"]["shape"]):
-            raise DatasetError(
-                f"layout.sdf_shape {list(layout.sdf_shape)} != canonical.grid.shape "
-                f"{canonical['grid']['shape']}"
-            )
-        seeds = md.pop("seeds", None)
-        meta = {
-            "format": FORMAT,
-            "schema_version": SCHEMA_VERSION,
-            "run_id": str(md.pop("run_id", None) or st.new_id()),
-            "recipe": md.pop("recipe", None),
-            "canonical": canonical,
-            "footprint": md.pop("footprint", None),
-            "solvers": list(md.pop("solvers", [])),
-            "layout": layout.to_dict(),
-            "counts": {
-                "samples": layout.n_samples,
-                "paths": layout.n_paths,
-                "worlds": layout.n_worlds,
-                "shards": layout.n_shards,
-                "complete_shards": 0,
-            },
-            "finalized": False,
-            "provenance": {
-                "package_version": autopath_data.__version__,
-                "git_revision": _git_revision(),
-                "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "seeds": seeds,
-            },
-        }
-        meta.update(md)  # extra user keys are kept (the schema allows them)
-        return json.loads(json.dumps(meta))
 
     # ---------------------------------------------------------------- state
     def _own(self, markers: dict[int, dict[str, Any]]) -> list[int]:
@@ -435,16 +193,16 @@ class DatasetWriter:
         return self._own(read_markers(self.location, "world"))
 
     # ---------------------------------------------------------------- write
-    def _coerce(self, name: str, value: Any, rows: int) -> np.ndarray:
-        spec = array_specs()[name]
-        shape = (rows, *expected_shape(name, self.metadata["layout"])[1:])
+    def _coerce(self, spec: FieldSpec, value: Any, rows: int) -> np.ndarray:
+        name = spec.key
+        shape = (rows, *spec.row_shape_in(layout_dims(self.metadata["layout"])))
         try:
             a = np.asarray(value)
         except Exception as e:
             raise DatasetError(f"{name}: not an array: {e}") from e
         if a.shape != shape:
             raise DatasetError(f"{name}: expected shape {shape} (one whole shard), got {a.shape}")
-        dt = np.dtype(spec["dtype"])
+        dt = spec.dtype
         if dt.kind in "iu" and a.dtype.kind == "f":
             raise DatasetError(f"{name}: expected integers ({dt}), got {a.dtype}")
         if (
@@ -472,24 +230,18 @@ class DatasetWriter:
         if not (isinstance(shard_id, (int, np.integer)) and 0 <= shard_id < lay.n_shards):
             raise DatasetError(f"shard_id {shard_id} out of range [0, {lay.n_shards})")
         shard_id = int(shard_id)
-        for grp, given, fields in (
-            ("samples", samples, SAMPLE_FIELDS),
-            ("paths", paths, PATH_FIELDS),
-        ):
-            missing = [f for f in fields if f not in given]
-            extra = [f for f in given if f not in fields]
+        given = {"samples": samples, "paths": paths}
+        for grp, rows in given.items():
+            names = [s.name for s in fields(grp)]
+            missing = [f for f in names if f not in rows]
+            extra = [f for f in rows if f not in names]
             if missing or extra:
                 raise DatasetError(f"shard {shard_id}: {grp} missing {missing} / unknown {extra}")
         data = {
-            f"samples/{f}": self._coerce(f"samples/{f}", samples[f], lay.samples_per_shard)
-            for f in SAMPLE_FIELDS
+            spec.key: self._coerce(spec, given[grp][spec.name], lay.rows_per_shard(grp))
+            for grp in given
+            for spec in fields(grp)
         }
-        data.update(
-            {
-                f"paths/{f}": self._coerce(f"paths/{f}", paths[f], lay.paths_per_shard)
-                for f in PATH_FIELDS
-            }
-        )
         world_items = self._world_items(shard_id, worlds)
         # An old marker (rewrite after a resume) goes first: a crash from here on leaves the
         # shard incomplete, never complete with half-new data.
@@ -547,17 +299,17 @@ class DatasetWriter:
         index = int(index)
         w = _world_arrays(world)
         self._check_guard()
-        self.location.delete(world_key(index))
+        self.location.delete(st.world_key(index))
         lim = np.iinfo(np.int16).max
         grid = np.clip(
             np.round(np.asarray(w["sdf"], np.float64) / WORLD_GRID_QUANTUM), -lim, lim
         ).astype(np.int16)
+        # the primitives as the spec stores them (rows of its row shape); the grid quantised
         arrays = {
-            "circles": np.asarray(w["circles"], np.float64).reshape(-1, 3),
-            "boxes": np.asarray(w["boxes"], np.float64).reshape(-1, 5),
-            "polygon_vertices": np.asarray(w["polygon_vertices"], np.float64).reshape(-1, 2),
-            "polygon_offsets": np.asarray(w["polygon_offsets"], np.int64).reshape(-1),
-            "sdf": grid,
+            s.name: grid
+            if s.name == "sdf"
+            else np.asarray(w[s.name], s.dtype).reshape(-1, *s.row_shape)
+            for s in fields("worlds/items/{i}")
         }
         g = self.group.require_group("worlds/items").create_group(f"{index:06d}", overwrite=True)
         for k, a in arrays.items():
@@ -567,7 +319,7 @@ class DatasetWriter:
                 shape=a.shape,
                 dtype=a.dtype,
                 chunks=tuple(max(1, c) for c in chunks),
-                compressors=make_compressors("zstd-5"),
+                compressors=make_compressors(WORLD_CODEC),
                 fill_value=0,
             )
             if a.size:
@@ -593,7 +345,7 @@ class DatasetWriter:
             "sha256": {k: digest(a) for k, a in arrays.items()},
         }
         self._check_guard()
-        self.location.put(world_key(index), json.dumps(marker).encode())
+        self.location.put(st.world_key(index), json.dumps(marker).encode())
         return marker
 
     # ------------------------------------------------------------- finalize
@@ -625,173 +377,31 @@ class DatasetWriter:
         return meta
 
     def _write_world_tables(self, worlds: list[int]) -> list[str]:
+        """``worlds/<table>``: one row per world from its attributes (family_id: index into the
+        returned family names)."""
         n = self.layout.n_worlds
-        tab = {
-            "bounds": np.zeros((n, 4)),
-            "resolution": np.zeros(n),
-            "seed": np.zeros(n, np.int64),
-            "grid_shape": np.zeros((n, 2), np.int32),
-            "family_id": np.zeros(n, np.uint8),
-        }
+        specs = fields("worlds")
+        tab = {s.name: np.zeros(s.shape_in({"W": n}), s.dtype) for s in specs}
         families: list[str] = []
         for i in worlds:
             a = self.group[f"worlds/items/{i:06d}"].attrs
             if a["family"] not in families:
                 families.append(a["family"])
-            tab["bounds"][i] = a["bounds"]
-            tab["resolution"][i] = a["resolution"]
-            tab["seed"][i] = a["seed"]
-            tab["grid_shape"][i] = a["grid_shape"]
-            tab["family_id"][i] = families.index(a["family"])
-        specs = array_specs()
+            for k, v in tab.items():
+                v[i] = families.index(a["family"]) if k == "family_id" else a[k]
         wg = self.group["worlds"]
-        for k, v in tab.items():
+        for s in specs:
+            v = tab[s.name]
             z = wg.create_array(
-                k,
+                s.name,
                 shape=v.shape,
                 dtype=v.dtype,
                 chunks=v.shape if n else None,
-                compressors=make_compressors("zstd-5"),
+                compressors=make_compressors(WORLD_CODEC),
                 fill_value=0,
                 overwrite=True,
             )
-            z.attrs.update({q: specs[f"worlds/{k}"][q] for q in ("units", "frame", "meaning")})
+            z.attrs.update(s.attrs)
             if v.size:
                 z[...] = v
         return families
-
-
-@dataclass
-class _Acc:
-    accs: dict[str, Any] = field(default_factory=dict)
-
-
-def compute_stats(group, meta: dict[str, Any], shards: list[int]) -> dict[str, Any]:
-    """Per-field stats of ``samples/*`` and ``paths/*`` streamed shard by shard."""
-    lay = meta["layout"]
-    codec = meta["canonical"]["sdf_codec"]
-    accs: dict[str, Any] = {}
-    for grp, fields, rows in (
-        ("samples", SAMPLE_FIELDS, lay["samples_per_shard"]),
-        ("paths", PATH_FIELDS, lay["paths_per_shard"]),
-    ):
-        for f in fields:
-            name = f"{grp}/{f}"
-            arr = group[name]
-            acc = accs[name] = make_accumulator(name, tuple(arr.shape[1:]), codec)
-            for s in shards:
-                acc.update(arr[s * rows : (s + 1) * rows])
-    return {k: a.result() for k, a in accs.items()}
-
-
-def synthetic_worlds(n: int, seed: int = 0, size: float = 4.0) -> list:
-    """``n`` small random Worlds (a few circles and boxes) for tests and benchmarks."""
-    from autopath_data.worlds.world import World
-
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(n):
-        c = np.column_stack([rng.uniform(0.5, size - 0.5, (3, 2)), rng.uniform(0.15, 0.4, 3)])
-        b = np.column_stack(
-            [
-                rng.uniform(0.5, size - 0.5, (2, 2)),
-                rng.uniform(0.2, 0.6, (2, 2)),
-                rng.uniform(-np.pi, np.pi, 2),
-            ]
-        )
-        out.append(
-            World(
-                (0.0, 0.0, size, size),
-                circles=c,
-                boxes=b,
-                resolution=0.04,
-                family="synthetic",
-                seed=seed * 1000 + k,
-                params={"k": k},
-            )
-        )
-    return out
-
-
-def synthetic_shard(
-    layout: DatasetLayout, shard_id: int, seed: int = 0, sdf: np.ndarray | None = None
-) -> tuple[dict, dict]:
-    """Random but valid (samples, paths) rows of one shard (deterministic in seed, shard_id).
-
-    Samples reference only this shard's paths; paths reference worlds ``shard_id % n_worlds``
-    onwards. ``sdf`` (uint8 [M, Gy, Gx]) supplies realistic codes, tiled to the shard.
-    """
-    rng = np.random.default_rng([seed, shard_id])
-    s, p, d = layout.samples_per_shard, layout.paths_per_shard, layout.action_dim
-    nw = max(1, layout.n_worlds)
-    k = layout.path_points
-    start = rng.uniform(0.5, 3.5, (p, 2))
-    goal = rng.uniform(0.5, 3.5, (p, 2))
-    t = np.linspace(0.0, 1.0, k)[None, :, None]
-    points = start[:, None] + t * (goal - start)[:, None]
-    length = np.linalg.norm(goal - start, axis=1)
-    pworld = (
-        shard_id * max(1, layout.worlds_per_shard)
-        + rng.integers(0, max(1, layout.worlds_per_shard), p)
-    ) % nw
-    pidx_local = np.sort(rng.integers(0, p, s))
-    pidx = shard_id * p + pidx_local
-    frac = rng.uniform(0, 0.8, s)
-    pose_xy = start[pidx_local] + frac[:, None] * (goal - start)[pidx_local]
-    yaw = np.arctan2(*(goal - start)[pidx_local][:, ::-1].T)
-    if sdf is None:
-        codes = rng.integers(0, 251, (s, *layout.sdf_shape), dtype=np.uint8)
-    else:
-        codes = np.resize(np.asarray(sdf, np.uint8), (s, *layout.sdf_shape))
-    samples = {
-        "sdf": codes,
-        "rho": rng.uniform(0.5, 4.0, s).astype(np.float32),
-        "prev_action": rng.uniform(-0.95, 0.95, (s, d)).astype(np.float32),
-        "action": rng.uniform(-0.95, 0.95, (s, d)).astype(np.float32),
-        "pose": np.column_stack([pose_xy, yaw]).astype(np.float32),
-        "frame_yaw": yaw.astype(np.float32),
-        "local_goal": goal[pidx_local].astype(np.float32),
-        "arclength": (frac * length[pidx_local]).astype(np.float32),
-        "path_index": pidx.astype(np.int64),
-        "world_index": pworld[pidx_local].astype(np.int32),
-    }
-    paths = {
-        "points": points.astype(np.float32),
-        "start": start.astype(np.float32),
-        "goal": goal.astype(np.float32),
-        "cost": (length / 0.5).astype(np.float32),
-        "length": length.astype(np.float32),
-        "min_clearance": rng.uniform(0.05, 0.5, p).astype(np.float32),
-        "solver_id": rng.integers(0, 3, p).astype(np.uint8),
-        "world_index": pworld.astype(np.int32),
-    }
-    return samples, paths
-
-
-def write_synthetic_dataset(
-    store: str | Path,
-    n_shards: int = 3,
-    samples_per_shard: int = 256,
-    paths_per_shard: int = 16,
-    seed: int = 0,
-    sdf: np.ndarray | None = None,
-    finalize: bool = True,
-    **layout_kwargs: Any,
-) -> DatasetWriter:
-    """A small valid dataset of synthetic rows, one synthetic World per shard (tests)."""
-    lay = DatasetLayout(
-        n_shards=n_shards,
-        samples_per_shard=samples_per_shard,
-        paths_per_shard=paths_per_shard,
-        **{"worlds_per_shard": 1, **layout_kwargs},
-    )
-    w = DatasetWriter.create(
-        store, lay, {"solvers": ["fmm", "neural", "ompl"], "seeds": [seed]}, overwrite=True
-    )
-    worlds = synthetic_worlds(n_shards, seed)
-    for s in range(n_shards):
-        smp, pth = synthetic_shard(lay, s, seed, sdf)
-        w.write_shard(s, smp, pth, [worlds[s]])
-    if finalize:
-        w.finalize()
-    return w

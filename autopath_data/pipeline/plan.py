@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from autopath_data.config import check, check_range
+from autopath_data.dataset.metadata import MAX_SHARD_SDF_BYTES  # one limit, the store's
 from autopath_data.errors import ConfigError
 
 # Bounds of a run (docs/reliability.md, "Bounded inputs"): checked before any work is planned,
@@ -28,7 +29,6 @@ MAX_PATHS_PER_SHARD = 10**6  # run.paths_per_shard
 MAX_POSES_PER_PATH = 10**4  # canonical.poses_per_path
 MAX_PAIRS_PER_SHARD = 10**6  # paths_per_shard * poses_per_path (one unit is held in memory)
 MAX_WORLDS = 10**7  # run.worlds
-MAX_SHARD_SDF_BYTES = 1 << 32  # pairs per shard x canonical SDF cells (uint8): 4 GiB
 MAX_SEED = 2**63  # seeds are in [0, 2**63)
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, is_dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from autopath_data.canonical.config import CanonicalConfig
 from autopath_data.config import (
     apply_overrides,
     build,
@@ -35,6 +36,7 @@ from autopath_data.config import (
     coerce,
     to_dict,
 )
+from autopath_data.dataset.writer import StorageConfig
 from autopath_data.errors import ConfigError
 from autopath_data.pipeline.plan import (
     MAX_SEED,
@@ -43,15 +45,15 @@ from autopath_data.pipeline.plan import (
     check_run_shape,
     check_shard_size,
 )
+from autopath_data.queries import QueryConfig
+from autopath_data.solvers.base import SpeedModel
+from autopath_data.solvers.registry import RESERVED, SOLVERS, solver_config, solver_entry
+from autopath_data.worlds.families import family_entry, make_world
 from autopath_data.worlds.footprint import Footprint
-from autopath_data.worlds.world import MAX_RESOLUTION, MIN_RESOLUTION
+from autopath_data.worlds.world import MAX_RESOLUTION, MIN_RESOLUTION, World
 
 if TYPE_CHECKING:
     from autopath_data.canonical.config import CanonicalConfig
-    from autopath_data.dataset.writer import StorageConfig
-    from autopath_data.queries import QueryConfig
-    from autopath_data.solvers.base import SpeedModel
-    from autopath_data.worlds.world import World
 
 MAX_PATH_POINTS = 10**4  # storage.path_points
 MAX_FOOTPRINT = 10.0  # m, footprint radius / length / width
@@ -193,20 +195,17 @@ class SolverSection:
         """Solver ``name``'s typed config (ConfigError for an unknown solver)."""
         if name in self.configs:
             return self.configs[name]
-        from autopath_data.solvers.registry import solver_config
 
         return solver_config(name, self.tables.get(name), f"solver.{name}", self.speed_table)
 
     def make_solvers(self) -> list[Any]:
         """The chain's solvers, in order, each built from its config by its registry entry."""
-        from autopath_data.solvers.registry import solver_entry
 
         return [solver_entry(name).make(self.configs[name]) for name in self.chain]
 
     @property
     def needs_torch(self) -> bool:
         """True when a solver of the chain runs on torch (its registry entry says so)."""
-        from autopath_data.solvers.registry import solver_entry
 
         return any(solver_entry(name).needs_torch for name in self.chain)
 
@@ -279,7 +278,6 @@ class Recipe:
 
     def make_world(self, w: int) -> World:
         """The run's world ``w``, built from the family's config and its seed."""
-        from autopath_data.worlds.families import make_world
 
         ws = self.world
         return make_world(ws.family, ws.params, self.world_seed(w), ws.resolution)
@@ -375,7 +373,6 @@ def describe(name_or_path: str | Path) -> str:
 def _parse_solver(value: Any, field_name: str) -> SolverSection:
     """The ``[solver]`` table as written: its keys are ``chain``, ``speed``, ``validation``
     and the registered solvers' names; nothing is built from the solver tables yet."""
-    from autopath_data.solvers.registry import RESERVED, SOLVERS
 
     raw = coerce(value, dict[str, Any], field_name)
     check_keys(raw, [*RESERVED, *SOLVERS], field_name)
@@ -408,13 +405,6 @@ _SECTIONS: dict[str, Any] = {
 
 
 def _resolve(data: dict[str, Any], n_paths: int | None) -> Recipe:
-    from autopath_data.canonical.config import CanonicalConfig
-    from autopath_data.dataset.writer import StorageConfig
-    from autopath_data.queries import QueryConfig
-    from autopath_data.solvers.base import SpeedModel
-    from autopath_data.solvers.registry import solver_config, solver_entry
-    from autopath_data.worlds.families import family_entry
-
     # 1. every table type-checked as written (unknown keys and wrong types first)
     check_keys(data, _SECTIONS, "")
     raw = {key: _SECTIONS[key](value, key) for key, value in data.items()}

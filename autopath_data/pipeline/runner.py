@@ -17,7 +17,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from autopath_data.config import to_dict
-from autopath_data.errors import ConfigError, DatasetError
+from autopath_data.dataset import store as st
+from autopath_data.dataset.reader import Location
+from autopath_data.dataset.writer import DatasetLayout, DatasetWriter
+from autopath_data.errors import AutoPathError, ConfigError, DatasetError
 from autopath_data.pipeline import recipe as rc
 from autopath_data.pipeline.executors import Interrupted, run_local, run_ray, signals_interrupt
 from autopath_data.pipeline.plan import RunPlan, check_paths
@@ -52,8 +55,6 @@ def resolve(opts: RunOptions) -> rc.Recipe:
 
 
 def _layout(recipe: rc.Recipe):
-    from autopath_data.dataset.writer import DatasetLayout
-
     plan = recipe.plan
     return DatasetLayout(
         n_shards=plan.n_shards,
@@ -73,8 +74,6 @@ def prepare_store(opts: RunOptions, recipe: rc.Recipe):
     Returns ``(writer, lease)``; the caller releases the lease. Nothing is created, changed or
     deleted unless the location is absent, empty, or (--overwrite / --resume) our own store.
     """
-    from autopath_data.dataset import store as st
-    from autopath_data.dataset.reader import Location
 
     loc = Location(opts.out)
 
@@ -123,8 +122,6 @@ def _same_recipe(stored: Any, recipe: rc.Recipe) -> bool:
 
 
 def _reopen(opts: RunOptions, recipe: rc.Recipe):
-    from autopath_data.dataset.writer import DatasetWriter
-
     plan = recipe.plan
     writer = DatasetWriter.open_existing(opts.out)
     stored = writer.metadata.get(META_KEY, {}).get("run", {})
@@ -151,8 +148,6 @@ def _run_meta(opts: RunOptions, plan: RunPlan) -> dict[str, Any]:
 
 
 def _create(opts: RunOptions, recipe: rc.Recipe, lease):
-    from autopath_data.dataset.writer import DatasetWriter
-
     plan = recipe.plan
     metadata = {
         "run_id": lease.info.run_id,
@@ -240,7 +235,6 @@ def _check_index_seeds(recipe: rc.Recipe) -> None:
     ws, plan = recipe.world, recipe.plan
     if ws.seeds != "index":
         return
-    from autopath_data.errors import AutoPathError
 
     last = plan.n_worlds - 1
     try:

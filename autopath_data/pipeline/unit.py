@@ -26,16 +26,17 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from autopath_data.dataset.schema import SAMPLE_FIELDS
 from autopath_data.errors import WorldError
+from autopath_data.fields import fields
 
 if TYPE_CHECKING:
     from autopath_data.pipeline.recipe import Recipe
     from autopath_data.worlds.world import World
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
-# Pair fields the unit stores (path_index / world_index are set from the unit's plan).
-SAMPLE_KEYS = tuple(f for f in SAMPLE_FIELDS if f not in ("path_index", "world_index"))
+# Pair fields the unit stores from canonical pairs; the index fields (path_index, world_index)
+# are set from the unit's plan.
+SAMPLE_KEYS = tuple(f.name for f in fields("samples") if f.index is None)
 CANONICAL_REASONS = ("path_too_short", "degenerate", "too_long", "outside_cone", "fit_error")
 
 
@@ -268,12 +269,18 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
         if len(ok) == 0:
             yield_rate = max(yield_rate * 0.5, 0.05)
             continue
+        # canonical.check_actions: every kept action is also swept by the chain's fcl validator
+        check_actions = ctx.canonical.check_actions
         with timer("canonicalise"):
             pairs, cstats = sample_pairs_batch(
-                world, [batch.paths[q] for q in ok], rng, ctx.canonical, None, w, ctx.lidar
-            )
+                world, [batch.paths[q] for q in ok], rng, ctx.canonical, None, w, ctx.lidar,
+                validator=chain.validator.inner if check_actions else None,
+                check_spacing=chain.spacing,
+            )  # fmt: skip
         for key in CANONICAL_REASONS:
             pose_rejects[key] += int(cstats.get(key, 0))
+        if check_actions:  # its own reason, counted only when the check runs
+            pose_rejects["action_collision"] += int(cstats["action_collision"])
         rows_of = np.asarray(pairs["path_index"])
         counts = np.bincount(rows_of, minlength=len(ok))
         first_row = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -349,16 +356,8 @@ def _stored_points_valid(validator, row: dict[str, Any]) -> bool:
 
 def _assemble(paths: list[dict], pairs: list[dict], offset: int, w: int, k: int):
     n = len(paths)
-    out_paths = {
-        "points": np.stack([p["points"] for p in paths]).astype(np.float32),
-        "start": np.stack([p["start"] for p in paths]).astype(np.float32),
-        "goal": np.stack([p["goal"] for p in paths]).astype(np.float32),
-        "cost": np.array([p["cost"] for p in paths], np.float32),
-        "length": np.array([p["length"] for p in paths], np.float32),
-        "min_clearance": np.array([p["min_clearance"] for p in paths], np.float32),
-        "solver_id": np.array([p["solver_id"] for p in paths], np.uint8),
-        "world_index": np.full(n, w, np.int32),
-    }
+    # every stored path field, from the rows of ``_path_row``, as the schema types it
+    out_paths = {f.name: np.asarray([p[f.name] for p in paths], f.dtype) for f in fields("paths")}
     samples = {
         key: np.concatenate(
             [np.asarray(pp[key]).reshape(k, *np.shape(pp[key])[1:]) for pp in pairs]

@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from autopath_data.config import build, check, to_dict
 from autopath_data.errors import ConfigError, DatasetError
+from autopath_data.fields import STATE_FIELDS
 from autopath_data.train.model import (
     GaussianPathPrior,
     PriorConfig,
@@ -37,7 +38,7 @@ from autopath_data.train.model import (
 )
 
 CKPT_FORMAT = 1
-STATE_KEYS = ("sdf", "rho", "prev_action")
+STATE_KEYS = STATE_FIELDS  # the model's state: the stored fields of the schema's "state" role
 
 
 @dataclass(frozen=True)
@@ -155,44 +156,6 @@ def _split_tensor_pairs(
     tr = {k: v[~is_val] for k, v in tensors.items()}
     va = {k: v[is_val] for k, v in tensors.items()}
     return TensorPairs(tr), TensorPairs(va)
-
-
-def synthetic_pairs(
-    count: int, seed: int = 0, n: int = 6, worlds: int = 20, grid: int = 105
-) -> dict[str, torch.Tensor]:
-    """In-memory pairs that mimic the loader contract and carry a real learning signal.
-
-    Each pair has one disc obstacle near the x axis of the canonical window
-    (x in [0, 4.2] m, y in [-2.1, 2.1] m); the "expert" action bends to the side away from the
-    disc (theta sign), and its radii grow with rho. Used for tests before a real dataset.
-    """
-    rng = np.random.default_rng(seed)
-    res = 4.2 / grid
-    xs = (np.arange(grid) + 0.5) * res
-    ys = -2.1 + (np.arange(grid) + 0.5) * res
-    gx, gy = np.meshgrid(xs, ys)
-    cx = rng.uniform(1.0, 2.5, count)
-    cy = rng.uniform(-0.6, 0.6, count)
-    rad = rng.uniform(0.2, 0.5, count)
-    rho = rng.uniform(1.5, 3.4, count).astype(np.float32)
-    d = np.hypot(gx[None] - cx[:, None, None], gy[None] - cy[:, None, None]) - rad[:, None, None]
-    sdf = np.clip(np.round(d / 0.01) * 0.01, -0.5, 2.0).astype(np.float32)[:, None]
-    side = -np.sign(cy + 1e-3)
-    i = np.arange(1, n + 1)
-    # r_i = rho * i / n against r_i_max = i / (n + 1) * 4 m gives the same a_norm for every i.
-    a_r = np.clip(np.repeat(2 * rho[:, None] * (n + 1) / (4.0 * n) - 1, n, 1), -0.95, 0.95)
-    bump = np.sin(np.pi * i / (n + 1))[None]
-    a_t = np.clip(side[:, None] * 0.4 * bump * (1.5 - np.abs(cy)[:, None]), -0.95, 0.95)
-    action = np.concatenate([a_r, a_t], 1) + 0.03 * rng.standard_normal((count, 2 * n))
-    action = np.clip(action, -0.98, 0.98).astype(np.float32)
-    return {
-        "sdf": torch.from_numpy(sdf),
-        "rho": torch.from_numpy(rho),
-        "prev_action": torch.zeros(count, 2 * n),
-        "action": torch.from_numpy(action),
-        "z": torch.atanh(torch.from_numpy(action)),
-        "world_index": torch.from_numpy(rng.integers(0, worlds, count).astype(np.int64)),
-    }
 
 
 def splits_from_tensors(
@@ -639,7 +602,6 @@ __all__ = [
     "marginal_gaussian_nll",
     "model_from_checkpoint",
     "splits_from_tensors",
-    "synthetic_pairs",
     "train_stage1",
     "validation_nll",
 ]

@@ -28,7 +28,7 @@ original path (segment i joins points i and i+1; for a one-point path, 0 is the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import fcl
@@ -52,6 +52,9 @@ _SIGNED_REQ = fcl.DistanceRequest(
 _THIN = 1e-4
 _ROBOT_BOX_HEIGHT = 0.1
 _MAX_PIECE_ASPECT = 2.0
+# PathValidator.check_free: allowed reach past the bounds margin (m), above float32 rounding
+# of stored world coordinates (~1e-6 m at 10 m).
+BOUNDS_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -601,15 +604,21 @@ class PathValidator:
         self.clearance = clearance
         self.scene = scene if scene is not None else FclScene.from_world(world)
 
-    def _inside(self, p: np.ndarray) -> np.ndarray:
-        fp = self.footprint
+    def _inside(
+        self, p: np.ndarray, footprint: Footprint | None = None, tol: float = 0.0
+    ) -> np.ndarray:
+        fp = self.footprint if footprint is None else footprint
         if fp.kind == "disc":
-            return self.world.in_bounds(p[:, :2], margin=fp.radius)
+            return self.world.in_bounds(p[:, :2], margin=fp.radius - tol)
         sp = self.spacing if self.spacing is not None else min(0.02, 0.25 * fp.inscribed_radius)
         poses, seg, margin = _box_poses(p, fp, sp)
         grown = Footprint("box", length=fp.length + 2 * margin, width=fp.width + 2 * margin)
         corners = grown.sample_points(poses, spacing=max(grown.length, grown.width))
-        ok_pose = self.world.in_bounds(corners.reshape(-1, 2)).reshape(corners.shape[:2]).all(1)
+        ok_pose = (
+            self.world.in_bounds(corners.reshape(-1, 2), margin=-tol)
+            .reshape(corners.shape[:2])
+            .all(1)
+        )
         ok = np.ones(len(p), dtype=bool)
         bad = seg[~ok_pose]
         ok[np.minimum(bad, len(p) - 1)] = False
@@ -636,3 +645,39 @@ class PathValidator:
         if res.collision:
             return False, f"collision at segment {res.first_index}", res
         return True, "ok", res
+
+    def check_free(
+        self,
+        path: np.ndarray,
+        inflate: float = 0.0,
+        clearance: bool = False,
+        bounds_tol: float = BOUNDS_TOL,
+    ) -> tuple[bool, str, PathCheck | None]:
+        """(ok, reason, PathCheck or None): the bounds test and the fcl sweep of
+        :meth:`validate` for a path with no query ends to meet (e.g. a decoded action), the
+        footprint grown by ``inflate`` m on every side (:func:`grown`) for both. The bounds
+        test lets the footprint reach ``bounds_tol`` m past the edge margin: a path that starts
+        on a validated expert path hugging the margin stays accepted after float32 storage."""
+        try:
+            p = _as_path(path)
+        except ConfigError as e:
+            return False, str(e), None
+        fp = grown(self.footprint, inflate)
+        inside = self._inside(p, fp, bounds_tol)
+        if not inside.all():
+            return False, f"out of bounds at point {int(np.argmin(inside))}", None
+        res = check_path(self.scene, p, fp, self.spacing, clearance=clearance)
+        if res.collision:
+            return False, f"collision at segment {res.first_index}", res
+        return True, "ok", res
+
+
+def grown(footprint: Footprint, d: float) -> Footprint:
+    """``footprint`` grown by ``d`` >= 0 m on every side (disc: radius + d; box: length and
+    width + 2 d): whatever lies within ``d`` of a pose of the grown footprint's sweep."""
+    check(d >= 0 and math.isfinite(d), "inflate", f"must be a finite number >= 0 m, got {d}")
+    if d == 0:
+        return footprint
+    if footprint.kind == "disc":
+        return replace(footprint, radius=footprint.radius + d)
+    return replace(footprint, length=footprint.length + 2 * d, width=footprint.width + 2 * d)

@@ -134,3 +134,46 @@ def ear_clip(poly: np.ndarray) -> np.ndarray:
     for m in range(1, len(idx) - 1):
         tris.append((idx[0], idx[m], idx[m + 1]))
     return np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+
+
+def grid_to_boxes(occ: np.ndarray, origin: tuple[float, float], cell: float) -> np.ndarray:
+    """Axis-aligned boxes [K, 5] covering the True cells of ``occ[ny, nx]`` (row = y).
+
+    Cell ``[j, i]`` spans ``origin + (i, j) * cell`` to ``origin + (i + 1, j + 1) * cell``.
+    Runs along each row are merged, then identical runs of consecutive rows, so a blob
+    becomes a few rectangles (fewer primitives make the SDF build faster).
+    """
+    occ = np.asarray(occ, dtype=bool)
+    ny, nx = occ.shape
+    pad = np.zeros((ny, nx + 2), dtype=np.int8)
+    pad[:, 1:-1] = occ
+    d = np.diff(pad, axis=1)
+    rows_s, cols_s = np.nonzero(d == 1)
+    _, cols_e = np.nonzero(d == -1)
+    rects: list[tuple[int, int, int, int]] = []  # (i0, i1, j0, j1) half-open
+    active: dict[tuple[int, int], int] = {}
+    bounds = np.searchsorted(rows_s, np.arange(ny + 1))
+    for j in range(ny + 1):
+        runs = set()
+        if j < ny:
+            a, b = bounds[j], bounds[j + 1]
+            runs = set(zip(cols_s[a:b].tolist(), cols_e[a:b].tolist(), strict=True))
+        for key in list(active):
+            if key not in runs:
+                rects.append((key[0], key[1], active.pop(key), j))
+        for key in runs:
+            active.setdefault(key, j)
+    if not rects:
+        return np.zeros((0, 5))
+    r = np.asarray(sorted(rects, key=lambda q: (q[2], q[0])), dtype=np.float64)
+    x0, y0 = origin
+    return np.stack(
+        [
+            x0 + 0.5 * (r[:, 0] + r[:, 1]) * cell,
+            y0 + 0.5 * (r[:, 2] + r[:, 3]) * cell,
+            (r[:, 1] - r[:, 0]) * cell,
+            (r[:, 3] - r[:, 2]) * cell,
+            np.zeros(len(r)),
+        ],
+        1,
+    )

@@ -20,6 +20,7 @@ import yaml
 
 from autopath_data.config import check
 from autopath_data.errors import WorldError
+from autopath_data.worlds.primitives import grid_to_boxes
 from autopath_data.worlds.world import MAX_COORDINATE, World, grid_shape
 
 _PGM_TOKEN = re.compile(rb"(?:\s|#[^\n]*\n?)*([^\s#]+)")
@@ -290,7 +291,6 @@ class RosMapConfig:
 
 def build_rosmap(cfg: RosMapConfig, seed: int, resolution: float) -> World:
     """The map as a world: occupied pixels merged into boxes; bounds = the map's extent."""
-    from autopath_data.worlds.families import grid_to_boxes
 
     meta = read_rosmap_meta(cfg.path)
     w, h = image_size(meta.image)  # header only
