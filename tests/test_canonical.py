@@ -571,7 +571,8 @@ def test_pipeline_checks_actions_and_samples_headings(tmp_path):
     on = (*size, "canonical.check_actions=true", 'canonical.heading="mixture"',
           "canonical.heading_spread=0.157", "canonical.heading_tangent_weight=0.5")  # fmt: skip
     got = {}
-    for tag, ov in (("off", size), ("on", on)):
+    off = (*size, "canonical.check_actions=false", 'canonical.heading="tangent"')
+    for tag, ov in (("off", off), ("on", on)):
         res = run(RunOptions(recipe="paper", n_paths=24, out=str(tmp_path / tag), workers=1,
                              overrides=ov, progress=False))  # fmt: skip
         assert res["paths"] == 24
