@@ -309,14 +309,32 @@ def test_bad_recipe_file_and_console_script(tmp_path):
     assert r.returncode == 0 and "paper" in r.stdout and "barn" in r.stdout
 
 
-def test_partial_shard_count_rounds_up_and_summary(tiny, tmp_path, capsys):
-    out = tmp_path / "round"
+def test_paths_are_stored_exactly_and_summary(tiny, tmp_path, capsys):
+    out = tmp_path / "exact"
     assert main(["run", str(tiny), "--paths", "30", "--out", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
     g = zarr.open_group(str(out), mode="r")
-    assert g["paths/cost"].shape == (36,)  # 30 rounded up to 3 whole shards of 12
-    assert "paths/s" in text and "solver mix: fmm 36" in text and "bytes/pair" in text
+    assert g["paths/cost"].shape == (30,)  # 5 shards of 6: divides 30 and the 24-path worlds
+    assert g.attrs["autopath"]["layout"]["paths_per_shard"] == 6
+    assert "paths/s" in text and "solver mix: fmm 30" in text and "bytes/pair" in text
     assert json.loads(json.dumps(g.attrs["autopath"]["pipeline"]))["requested_paths"] == 30
+    # A count that only splits into tiny shards is refused, naming counts that split evenly.
+    args = ["run", str(tiny), "--paths", "37", "--out", str(tmp_path / "p"), "--no-progress"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--paths" in err[0] and "36 or 48" in err[0], err
+
+
+@pytest.mark.parametrize(
+    "n, pps, ppw, want",
+    [(10, 1000, 1000, 10), (2000, 1000, 1000, 1000), (2500, 1000, 1000, 500),
+     (30, 12, 24, 6), (30, 12, 0, 10), (1000, 1000, 0, 1000), (999, 1000, 0, 999)],
+)  # fmt: skip
+def test_exact_shards_divide_the_run_and_the_worlds(n, pps, ppw, want):
+    from autopath_data.pipeline.plan import exact_shards
+
+    d = exact_shards(n, pps, ppw)
+    assert d == want and n % d == 0 and d <= pps and (ppw == 0 or ppw % d == 0)
 
 
 def test_url_store_gives_the_same_arrays(reference, tiny):

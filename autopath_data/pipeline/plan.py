@@ -176,3 +176,29 @@ class RunPlan:
     def _check_unit(self, unit: int) -> None:
         if not 0 <= unit < self.n_shards:
             raise IndexError(f"unit {unit} out of range [0, {self.n_shards})")
+
+
+def exact_shards(n_paths: int, paths_per_shard: int, paths_per_world: int = 0) -> int:
+    """Shard size that stores exactly ``n_paths``: the largest divisor of ``n_paths`` (and of
+    ``paths_per_world`` when set, so no shard straddles two worlds) not above
+    ``paths_per_shard``. ConfigError("--paths") when that would make shards ten times smaller
+    than asked (e.g. a prime count), naming the nearest counts that split evenly."""
+    base = math.gcd(n_paths, paths_per_world) if paths_per_world else n_paths
+    cap = min(paths_per_shard, base)
+    best = 1
+    for d in range(1, math.isqrt(base) + 1):
+        if base % d == 0:
+            for q in (d, base // d):
+                if best < q <= cap:
+                    best = q
+    if best * 10 < min(paths_per_shard, n_paths):
+        unit = math.gcd(paths_per_shard, paths_per_world) if paths_per_world else paths_per_shard
+        lo, hi = (n_paths // unit) * unit, -(-n_paths // unit) * unit
+        near = " or ".join(f"{v:_}" for v in dict.fromkeys((lo, hi)) if v > 0)
+        raise ConfigError(
+            "--paths",
+            f"{n_paths:_} paths do not split into whole shards of about {paths_per_shard:_} "
+            f"(run.paths_per_shard{', run.paths_per_world' if paths_per_world else ''}); "
+            f"use a multiple of {unit:_}, e.g. {near}",
+        )
+    return best

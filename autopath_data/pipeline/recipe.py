@@ -17,7 +17,6 @@ solver or family is nameable in a recipe without editing this module.
 
 from __future__ import annotations
 
-import math
 import os
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -44,6 +43,7 @@ from autopath_data.pipeline.plan import (
     check_paths,
     check_run_shape,
     check_shard_size,
+    exact_shards,
 )
 from autopath_data.queries import QueryConfig
 from autopath_data.solvers.base import SpeedModel
@@ -447,12 +447,12 @@ def _resolve(data: dict[str, Any], n_paths: int | None) -> Recipe:
     plan = None
     if n_paths is not None:
         check_paths(n_paths, "paths")
-        pps = run.paths_per_shard
-        if n_paths < pps and not run.paths_per_world:
-            pps = n_paths  # one short shard rather than rounding a small run up
+        # The store holds whole shards: shards are made as large as the recipe asks that
+        # still store exactly n_paths.
+        pps = exact_shards(n_paths, run.paths_per_shard, run.paths_per_world)
         run = replace(run, paths_per_shard=pps)
         plan = RunPlan(
-            n_paths=math.ceil(n_paths / pps) * pps,  # the store holds whole shards
+            n_paths=n_paths,
             paths_per_shard=pps,
             poses_per_path=canonical.poses_per_path,
             worlds=run.worlds,
