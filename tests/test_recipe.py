@@ -49,8 +49,8 @@ def test_shipped_recipes_validate(name):
     # The resolved form (stored in the metadata) resolves to the same recipe and table.
     assert rc.Recipe.resolve(table) == r
     assert json.dumps(rc.Recipe.resolve(table).to_table()) == json.dumps(table)
-    run = rc.load_recipe(name, n_paths=1234, seed=5)
-    assert rc.Recipe.resolve(run.to_table(), n_paths=1234) == run
+    run = rc.load_recipe(name, n_paths=2000, seed=5)
+    assert rc.Recipe.resolve(run.to_table(), n_paths=2000) == run
 
 
 def test_recipe_by_path(tmp_path):
@@ -286,7 +286,8 @@ def test_resolve_gives_one_frozen_typed_recipe_with_its_plan():
     assert r.solver.configs["fmm"].speed == r.solver.speed  # [solver.speed] shared
     plan = r.plan
     assert isinstance(plan, RunPlan)
-    assert (plan.n_paths, plan.paths_per_shard, plan.n_shards, plan.n_worlds) == (3000, 1000, 3, 3)
+    # exactly 2500 paths: the largest shard size <= 1000 dividing 2500
+    assert (plan.n_paths, plan.paths_per_shard, plan.n_shards, plan.n_worlds) == (2500, 625, 4, 3)
     assert plan.poses_per_path == r.canonical.poses_per_path and plan.seed == 9
     assert [r.world_seed(w) for w in range(3)] == [world_seed(9, w) for w in range(3)]
     assert plan.world_seeds() == [world_seed(9, w) for w in range(3)]
