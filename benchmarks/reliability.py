@@ -316,13 +316,13 @@ LOAD = (
 def p_loader(root: Path, reference: Path) -> None:
     d1 = root / "no-shard"
     shutil.copytree(reference, d1)
-    shard = sorted((d1 / "samples" / "sdf" / "c").iterdir())[1]
+    shard = d1 / "samples" / "sdf" / "c" / "1" / "0" / "0"  # the shard file of shard 1
     shard.unlink()
     _loader_probe(
         root,
         d1,
         "loader: one sdf shard file deleted",
-        f"rm {shard.name}; loader",
+        "rm samples/sdf/c/1/0/0; loader",
         LOAD,
         "DatasetError",
     )

@@ -63,3 +63,41 @@ def test_ray_resume_skips_complete_shards(tiny, tmp_path, capsys):
     assert main([*args, "--resume"]) == 0
     assert "this run 0, skipped 2" in capsys.readouterr().out
     assert np.array_equal(before, zarr.open_group(str(out), mode="r")["paths/cost"][...])
+
+
+def test_sigterm_cancels_the_outstanding_ray_tasks(tiny, tmp_path):
+    """SIGTERM of the driver: Ray's pending and running tasks are cancelled, nothing is written
+    after the driver exits, the lease is given back, and --resume completes the run."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "ray-term"
+    cmd = [sys.executable, "-m", "autopath_data.pipeline.cli", "run", str(tiny), "--paths", "120",
+           "--out", str(out), "--executor", "ray", "--workers", "2", "--no-progress"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    manifest = out / "manifest"
+
+    def shards() -> dict[str, int]:
+        if not manifest.is_dir():
+            return {}
+        names = sorted(p.name for p in manifest.iterdir() if p.name.startswith("shard-"))
+        return {n: (manifest / n).stat().st_mtime_ns for n in names}
+
+    deadline = time.time() + 180
+    while time.time() < deadline and proc.poll() is None and not shards():
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    stdout, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    done = shards()
+    assert 1 <= len(done) < 10, done
+    time.sleep(2.0)
+    assert shards() == done  # cancelled tasks wrote nothing after the driver returned
+    assert not (out / "autopath.lock").exists()
+    args = [*cmd[3:], "--resume"]
+    assert main(args) == 0
+    meta = json.loads((out / "zarr.json").read_text())["attributes"]["autopath"]
+    assert meta["finalized"]

@@ -210,10 +210,17 @@ def run_ray(
     started_here = not ray.is_initialized()
     if started_here:
         kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        # ray.init installs its own SIGTERM handler (it aborts the driver): keep ours, so
+        # SIGTERM / SIGHUP cancel the tasks and stop cleanly like Ctrl-C.
+        handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
         if address:
             ray.init(address=address, **kwargs)
         else:
             ray.init(num_cpus=max(workers, 1), **kwargs)
+        if threading.current_thread() is threading.main_thread():
+            for sig, h in handlers.items():
+                if h is not None:
+                    signal.signal(sig, h)
     remote = ray.remote(num_cpus=1, max_retries=0)(_ray_unit)
     spec_ref = ray.put(spec)
     refs = {remote.remote(spec_ref, u): u for u in units}
