@@ -1,11 +1,16 @@
-"""Solver quality benchmark: neural / FMM / OMPL against the exact FMM optimum.
+"""Solver quality benchmark: neural / FMM / OMPL against an independent reference optimum.
 
 For each family (held-out seeds 10_000 + i, H1's ``make_world``) and for BARN worlds (index i),
 ``--queries`` queries per world (``sample_queries``, seed = world seed), every solver plans
 them (ends in one free component with ``--component-margin`` beyond the footprint, as the
 recipes sample them); each path is validated by fcl (``PathValidator``) *before any
-fallback*. Reported per
-solver and family: valid rate, cost / FMM optimum (median, p95, valid paths only), length (m),
+fallback*. The reference is ``solvers.reference.Reference`` (scikit-fmm on a grid
+``--reference-refine`` x finer than the world's, default 4, speed and free set from the exact
+SDF; no solver's own field), and a path's cost in the ratio is its travel time under the same
+speed model on the exact SDF (``exact_path_metrics``), so the FMM no longer scores itself
+(before issue 13 the ratio was the solver's grid cost / ``FmmSolver.optimal_cost``). Reported
+per solver and family: valid rate, cost / reference optimum (median, p95, valid paths only),
+length (m),
 min clearance (m), turning (deg/m), paths/s (planning only) and training seconds per world
 (neural; the stored figure when the weights come from the cache). Then the real
 ``SolverChain`` in ``--chain`` order runs over the same results (no second planning) and every
@@ -28,7 +33,7 @@ import numpy as np
 from autopath_data.queries import QueryConfig, sample_queries
 from autopath_data.solvers.base import PlanBatch, turning_per_metre
 from autopath_data.solvers.chain import SolverChain
-from autopath_data.solvers.fmm import FmmSolver
+from autopath_data.solvers.reference import Reference, ReferenceConfig
 from autopath_data.solvers.registry import make_solver
 from autopath_data.worlds.collision import PathValidator
 from autopath_data.worlds.families import make_world
@@ -63,14 +68,18 @@ class _Replay:
         return out
 
 
+def _config(args, name: str) -> dict:
+    """Solver ``name``'s table: ``--neural-config`` / ``--fmm-config`` / ``--ompl-config``."""
+    text = getattr(args, f"{name}_config", "")
+    return json.loads(text) if text else {}
+
+
 def run(args) -> dict:
     fp = Footprint(radius=args.radius)
     qcfg = QueryConfig(component_margin=args.component_margin)
-    fmm = FmmSolver()
     solvers = {}
     for name in args.solvers:
-        cfg = json.loads(args.neural_config) if name == "neural" and args.neural_config else {}
-        solvers[name] = make_solver(name, cfg)
+        solvers[name] = make_solver(name, _config(args, name))
     rows: dict[str, dict[str, list]] = {}
     chains: dict[str, dict] = {}
     for family in args.families:
@@ -78,7 +87,8 @@ def run(args) -> dict:
             world = world_for(family, i)
             rng = np.random.default_rng(world.seed)
             starts, goals = sample_queries(world, fp, args.queries, rng, qcfg)
-            opt = fmm.optimal_cost(world, starts, goals, fp)
+            ref = Reference(world, fp, ReferenceConfig(refine=args.reference_refine))
+            opt = ref.time(starts, goals)
             validator = PathValidator(world, fp)
             batches = {}
             for name, solver in solvers.items():
@@ -115,7 +125,7 @@ def run(args) -> dict:
                     )
                     r["valid"].append(ok)
                     if ok and np.isfinite(opt[k]):
-                        r["ratio"].append(float(batch.cost[k] / opt[k]))
+                        r["ratio"].append(float(ref.cost([p])[0] / opt[k]))
                         r["length"].append(float(batch.length[k]))
                         r["clearance"].append(float(batch.min_clearance[k]))
                         r["turning"].append(turning_per_metre(p))
@@ -246,8 +256,7 @@ def throughput(args) -> int:
         )
         validator = PathValidator(world, fp)
         for name in args.solvers:
-            cfg = json.loads(args.neural_config) if name == "neural" and args.neural_config else {}
-            solver = make_solver(name, cfg)
+            solver = make_solver(name, _config(args, name))
             if name == "neural":
                 solver.field(world, fp)
             t0 = time.perf_counter()
@@ -274,6 +283,12 @@ def main(argv=None) -> int:
     ap.add_argument("--radius", type=float, default=0.2, help="disc footprint radius (m)")
     ap.add_argument("--neural-config", default="", help="JSON table of NeuralConfig overrides")
     ap.add_argument(
+        "--fmm-config",
+        default="",
+        help='JSON table of FmmConfig overrides (e.g. \'{"refine": 4, "exact_sdf": true}\')',
+    )
+    ap.add_argument("--ompl-config", default="", help="JSON table of OmplConfig overrides")
+    ap.add_argument(
         "--component-margin",
         type=float,
         default=0.02,
@@ -287,6 +302,12 @@ def main(argv=None) -> int:
         help="solver order for the chain rows (from --solvers; '' = no chain rows)",
     )
     ap.add_argument("--first", type=int, default=0, help="first world index")
+    ap.add_argument(
+        "--reference-refine",
+        type=int,
+        default=4,
+        help="the reference optimum's grid: the world's resolution / N (solvers.reference)",
+    )
     ap.add_argument(
         "--throughput",
         type=int,

@@ -154,3 +154,88 @@ def test_barn_uniform_no_longer_than_reference() -> None:
         assert b.status[0] == OK
         assert b.length[0] <= path_length(ref)
         assert b.cost[0] == pytest.approx(b.length[0], rel=1e-6)  # uniform: cost = length / v_max
+
+
+# ----------------------------------------------------------- optimality settings (issue 13)
+RECOMMENDED = dict(refine=4, exact_sdf=True, strict_bounds=True, margin=0.0, max_step=4.0)
+
+
+def test_optimality_settings_default_off() -> None:
+    cfg = FmmConfig()
+    assert (cfg.refine, cfg.exact_sdf, cfg.strict_bounds) == (1, False, False)
+    with pytest.raises(ConfigError, match="refine"):
+        FmmConfig(refine=0)
+
+
+def test_narrow_gap_open_with_exact_sdf_on_a_finer_grid() -> None:
+    # Two discs leave 12 mm of clearance for the 0.2 m disc at (2, 2.02), midway between two
+    # rows of the 0.04 m grid. Uniform speed: the straight line (2.8 m) is the optimum. The
+    # world's grid (bilinear) closes the gap, so the legacy settings go round a disc; the
+    # exact SDF on the 4x grid keeps it open.
+    y, c = 2.02, 0.5 + 0.2 + 0.012
+    w = World(bounds=(0, 0, 4, 4), circles=np.array([[2.0, y + c, 0.5], [2.0, y - c, 0.5]]))
+    s, g = np.array([[0.6, y]]), np.array([[3.4, y]])
+    sm = SpeedModel(uniform=True)
+    legacy = FmmSolver(FmmConfig(speed=sm, margin=0.02)).plan(w, s, g, DISC)
+    new = FmmSolver(FmmConfig(speed=sm, **RECOMMENDED)).plan(w, s, g, DISC)
+    assert legacy.status[0] == OK and legacy.length[0] > 3.2  # round a disc
+    assert new.status[0] == OK and new.length[0] == pytest.approx(2.8, rel=0.005)
+    assert new.extra["fmm_time"][0] == pytest.approx(2.8, rel=0.005)
+    from autopath_data.worlds.collision import PathValidator
+
+    ok, why, chk = PathValidator(w, DISC).validate(new.paths[0], s[0], g[0])
+    assert ok, why
+    assert 0.0 < chk.min_clearance <= 0.012 + 1e-6
+
+
+def test_exact_sdf_grid_is_the_primitives_sdf() -> None:
+    w = World(bounds=(0, 0, 3, 3), circles=np.array([[1.5, 1.5, 0.4]]), resolution=0.04)
+    g = FmmSolver(FmmConfig(refine=4, exact_sdf=True)).grid(w, DISC)
+    assert g.resolution == pytest.approx(0.01) and g.shape == (301, 301)
+    gx, gy = np.meshgrid(g.xs, g.ys)
+    exact = np.hypot(gx - 1.5, gy - 1.5) - 0.4
+    near = exact < 0.6
+    assert np.abs(g.sdf[near] - exact[near]).max() < 1e-6
+    up = FmmSolver(FmmConfig(refine=2)).grid(w, DISC)  # the world's grid, upsampled
+    assert up.shape == (151, 151) and np.allclose(up.sdf[::2, ::2], w.sdf, atol=1e-6)
+
+
+def test_strict_bounds_keeps_barn_paths_inside() -> None:
+    # BARN world 0's grid ends at x = 0.52 m, past its bound x = 0.5 m; these starts sit
+    # within 0.03 m of the bound shrunk by the radius (x <= 0.3 m). The legacy descent clips
+    # to the last node shrunk (0.32 m) and leaves the bounds; strict_bounds does not.
+    from autopath_data.worlds.barn import BarnConfig, build_barn
+    from autopath_data.worlds.collision import PathValidator
+
+    w = build_barn(BarnConfig(), 0, 0.04)
+    assert w.xs[-1] > w.bounds[2]
+    s = np.array([[0.285, 4.993], [0.237, 5.973], [0.26, -0.061]])
+    g = np.array([[-1.811, 8.067], [-0.628, 9.16], [-0.628, 9.16]])
+    v = PathValidator(w, DISC)
+    sm = SpeedModel()
+    legacy = FmmSolver(FmmConfig(speed=sm, margin=0.02)).plan(w, s, g, DISC)
+    assert any(not w.in_bounds(p, 0.2).all() for p in legacy.paths)
+    for cfg in (FmmConfig(speed=sm, margin=0.02, strict_bounds=True), FmmConfig(**RECOMMENDED)):
+        b = FmmSolver(cfg).plan(w, s, g, DISC)
+        assert list(b.status) == [OK] * 3
+        for q in range(3):
+            assert w.in_bounds(b.paths[q], 0.2).all()
+            assert v.validate(b.paths[q], s[q], g[q])[0]
+
+
+def test_recommended_settings_near_optimal_in_clutter(cluttered: World) -> None:
+    # Against the independent reference (8x, exact SDF): every path within 3 %, and
+    # collision-free under fcl.
+    from autopath_data.solvers.reference import Reference, ReferenceConfig
+    from autopath_data.worlds.collision import PathValidator
+
+    starts, goals = _lattice_queries(cluttered, 15, seed=4, min_dist=1.5)
+    b = FmmSolver(FmmConfig(**RECOMMENDED)).plan(cluttered, starts, goals, DISC)
+    ok = b.ok
+    assert ok.sum() >= 20 and set(b.status[~ok]) <= {"unreachable"}
+    ref = Reference(cluttered, DISC, ReferenceConfig(refine=8))
+    idx = np.nonzero(ok)[0]
+    ratio, _, _ = ref.ratio([b.paths[q] for q in idx], starts[idx], goals[idx])
+    assert np.median(ratio) < 1.01 and ratio.max() < 1.03
+    v = PathValidator(cluttered, DISC)
+    assert all(v.validate(b.paths[q], starts[q], goals[q])[0] for q in idx)

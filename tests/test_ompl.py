@@ -90,3 +90,71 @@ def test_queries_are_reproducible_in_any_order(planner) -> None:
     other = OmplSolver(OmplConfig(planner=planner, iterations=1500, seed=1))
     d = other.plan(w, starts, goals, DISC)
     assert any(not np.array_equal(a.paths[q], d.paths[q]) for q in range(3))
+
+
+# ------------------------------------------------ travel-time optimisation (issue 13)
+def test_optimisation_defaults_off() -> None:
+    cfg = OmplConfig()
+    assert (cfg.optimise, cfg.restarts, cfg.exact_validity) == (0, 1, False)
+    with pytest.raises(ConfigError, match="restarts"):
+        OmplConfig(restarts=0)
+
+
+def test_relaxation_straightens_in_empty_space() -> None:
+    from autopath_data.solvers.ompl_solver import exact_sdf_grid, relax_travel_time
+
+    w = World(bounds=(0, 0, 4, 4), resolution=0.04)
+    sm = SpeedModel(uniform=True)
+    zigzag = np.array([[0.5, 0.5], [1.5, 2.5], [2.0, 0.8], [3.5, 3.5]])
+    grid = exact_sdf_grid(w, 0.01, 0.5)
+    a = relax_travel_time(grid, 0.2, sm, zigzag, 200)
+    b = relax_travel_time(grid, 0.2, sm, zigzag, 200)
+    assert np.array_equal(a, b)  # no randomness
+    assert np.array_equal(a[0], zigzag[0]) and np.array_equal(a[-1], zigzag[-1])
+    assert path_length(a) == pytest.approx(np.hypot(3.0, 3.0), rel=0.005)
+
+
+def test_relaxation_leaves_the_slow_band_along_a_wall() -> None:
+    # A path hugging a long wall at 0.02 m clearance (S = v d_min / d_max, 3 m in 45 s). Hand
+    # bounds on the optimum: >= 3 m / v_max = 3 s; <= the path that rises straight to 0.3 m
+    # clearance, runs at v_max and comes down: 3 s + 2 (d_max / v) ln(0.3 / 0.02) = 4.62 s.
+    from autopath_data.solvers.ompl_solver import (
+        exact_sdf_grid,
+        exact_travel_time,
+        relax_travel_time,
+    )
+
+    wall = np.array([[2.0, 1.0, 4.4, 0.2, 0.0]])  # top face at y = 1.1, beyond both ends
+    w = World(bounds=(0, 0, 4, 3), boxes=wall, resolution=0.04)
+    sm = SpeedModel()
+    hug = np.array([[0.5, 1.32], [3.5, 1.32]])
+    t0, c0 = exact_travel_time(w, 0.2, sm, hug)
+    assert t0 == pytest.approx(45.0, rel=1e-6) and c0 == pytest.approx(0.02, abs=1e-9)
+    relaxed = relax_travel_time(exact_sdf_grid(w, 0.01, 0.5), 0.2, sm, hug, 300)
+    t1, c1 = exact_travel_time(w, 0.2, sm, relaxed)
+    assert 3.0 <= t1 <= 3.0 + 2 * 0.3 * np.log(15.0)
+    assert c1 >= 0.01 - 1e-9
+
+
+def test_optimised_ompl_is_cheaper_valid_and_reproducible() -> None:
+    from autopath_data.worlds.collision import PathValidator
+
+    rng = np.random.default_rng(7)
+    circles = np.c_[rng.uniform(0.5, 4.5, (10, 2)), rng.uniform(0.15, 0.35, 10)]
+    w = World(bounds=(0, 0, 5, 5), circles=circles, resolution=0.04)
+    labels = DISC.free_components(w, margin=0.03)
+    jj, ii = np.nonzero(labels == np.bincount(labels[labels > 0]).argmax())
+    pts = np.c_[w.xs[ii], w.ys[jj]]
+    pts = pts[w.in_bounds(pts, margin=0.25)]
+    pts = pts[rng.choice(len(pts), 12, replace=False)]
+    starts, goals = pts[:6], pts[6:]
+    plain = OmplSolver(OmplConfig(iterations=3000)).plan(w, starts, goals, DISC)
+    cfg = OmplConfig(iterations=3000, optimise=100, restarts=2, exact_validity=True)
+    opt = OmplSolver(cfg).plan(w, starts, goals, DISC)
+    again = OmplSolver(cfg).plan(w, starts[::-1], goals[::-1], DISC)
+    assert plain.ok.all() and opt.ok.all()
+    assert (opt.cost <= plain.cost * 1.001).all() and opt.cost.sum() < 0.9 * plain.cost.sum()
+    v = PathValidator(w, DISC)
+    for q in range(6):
+        assert v.validate(opt.paths[q], starts[q], goals[q])[0]
+        assert np.array_equal(opt.paths[q], again.paths[5 - q])

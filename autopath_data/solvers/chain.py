@@ -28,6 +28,19 @@ def _default_factory(world: World, footprint: Footprint) -> Any:
     return PathValidator(world, footprint)
 
 
+def _reject_kind(reason: str) -> str:
+    """A validator's rejection sentence as a short key (``per_solver[k]["rejected"]``)."""
+    for key, kind in (
+        ("out of bounds", "out_of_bounds"),
+        ("collision", "collision"),
+        ("start off", "start_off"),
+        ("goal off", "goal_off"),
+    ):
+        if key in reason:
+            return kind
+    return "other"
+
+
 class SolverChain:
     """Try ``solvers`` in order on the unsolved queries; keep only fcl-validated paths.
 
@@ -35,7 +48,18 @@ class SolverChain:
     bound to one world (as the pipeline builds it), or a factory ``(world, footprint) ->
     validator`` (default: ``PathValidator(world, footprint)``). ``speed``: the model under
     which stored costs are recomputed for the resampled paths (default: the first solver's
-    ``config.speed``, else ``SpeedModel()``).
+    ``config.speed``, else ``SpeedModel()``). ``cost_resolution`` (m): 0 (default, as before)
+    computes those costs on the world's SDF grid (bilinear, which underestimates clearance on
+    ridges between obstacles by up to half a cell, ~2 cm at 0.04 m); > 0 on a grid of that
+    resolution whose SDF is exact at its nodes (the same primitives; 0.01 m: within ~5 mm).
+
+    ``extra``: ``solver_index`` [N] (who solved each query, -1 none), ``per_solver`` (per
+    solver: attempted, valid, seconds, ``rejected`` counts by kind: ``out_of_bounds``,
+    ``collision``, ``start_off``, ``goal_off``, ``other``) and ``reference_time`` [N] (s): the
+    travel time at the start of the first solver batch that reports one
+    (``extra["fmm_time"]``, the FMM's T at the start, inf where none); with the FMM's
+    ``refine = 4``, ``exact_sdf``, ``margin = 0`` that is the 4x exact-SDF optimum of
+    ``solvers.reference`` for every query the FMM reached, whichever solver stored the path.
     """
 
     name = "chain"
@@ -46,9 +70,13 @@ class SolverChain:
         validator: Any | Callable[[World, Footprint], Any] | None = None,
         spacing: float = 0.05,
         speed: SpeedModel | None = None,
+        cost_resolution: float = 0.0,
     ):
         check(len(solvers) > 0, "solver.chain", "needs at least one solver")
         check(spacing > 0, "spacing", f"must be > 0 m, got {spacing}")
+        check(cost_resolution >= 0, "cost_resolution", f"must be >= 0 m, got {cost_resolution}")
+        self.cost_resolution = float(cost_resolution)
+        self._cost_grid: tuple[Any, World] | None = None
         self.solvers = list(solvers)
         self.validator = validator if validator is not None else _default_factory
         self.spacing = float(spacing)
@@ -71,6 +99,27 @@ class SolverChain:
             self._cache = (id(world), footprint, self.validator(world, footprint))
         return self._cache[2]
 
+    def _cost_world(self, world: World, footprint: Footprint) -> World:
+        """The world whose SDF grid the stored costs are computed on (see cost_resolution)."""
+        if self.cost_resolution <= 0:
+            return world
+        band = footprint.circumscribed_radius + self.speed.d_max + 2 * self.cost_resolution
+        key = (id(world), world.content_hash, self.cost_resolution, band)
+        if self._cost_grid is None or self._cost_grid[0] != key:
+            grid = World(
+                bounds=world.bounds,
+                circles=world.circles,
+                boxes=world.boxes,
+                polygons=world.polygons,
+                resolution=self.cost_resolution,
+                family=world.family,
+                seed=world.seed,
+                params=world.params,
+                exact_band=max(band, world.exact_band),
+            )
+            self._cost_grid = (key, grid)
+        return self._cost_grid[1]
+
     def plan(
         self,
         world: World,
@@ -91,10 +140,15 @@ class SolverChain:
                 "attempted": 0,
                 "valid": 0,
                 "seconds": 0.0,
+                "rejected": {},
             }
             for s in self.solvers
         ]
-        out.extra.update(solver_index=solver_index, per_solver=per_solver)
+        reference_time = np.full(n, np.inf)
+        have_reference = np.zeros(n, dtype=bool)
+        out.extra.update(
+            solver_index=solver_index, per_solver=per_solver, reference_time=reference_time
+        )
         if n == 0:
             return out
         t0 = time.perf_counter()
@@ -124,6 +178,11 @@ class SolverChain:
             b = solver.plan(world, starts[remaining], goals[remaining], footprint)
             stats["attempted"] += len(remaining)
             out.seconds[remaining] += np.asarray(b.seconds, dtype=np.float64)
+            t_ref = b.extra.get("fmm_time")
+            if t_ref is not None:
+                new = ~have_reference[remaining]
+                reference_time[remaining[new]] = np.asarray(t_ref, dtype=np.float64)[new]
+                have_reference[remaining] = True
             t2 = time.perf_counter()
             good_q, good_p, checks = [], [], []
             for m, q in enumerate(remaining):
@@ -134,6 +193,8 @@ class SolverChain:
                 path = resample_by_spacing(b.paths[m], self.spacing)
                 ok, why, chk = validator.validate(path, starts[q], goals[q])
                 if not ok:
+                    kind = _reject_kind(why)
+                    stats["rejected"][kind] = stats["rejected"].get(kind, 0) + 1
                     out.status[q] = Status.INVALID
                     reasons[q].append(f"{stats['name']}: invalid: {why}")
                     continue
@@ -144,8 +205,9 @@ class SolverChain:
             if good_q:
                 fcl_clear = [getattr(c, "min_clearance", None) for c in checks]
                 need_sdf = not all(c is not None and np.isfinite(c) for c in fcl_clear)
+                cost_world = self._cost_world(world, footprint)
                 cost, length, clear = path_metrics(
-                    world, footprint, self.speed, good_p, clearance=need_sdf
+                    cost_world, footprint, self.speed, good_p, clearance=need_sdf
                 )
                 for j, q in enumerate(good_q):
                     m = int(np.nonzero(remaining == q)[0][0])

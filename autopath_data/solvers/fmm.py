@@ -1,11 +1,13 @@
-"""Exact grid Eikonal reference: scikit-fmm travel time from each goal, gradient-descent paths.
+"""Grid Eikonal solver: scikit-fmm travel time from each goal, gradient-descent paths.
 
 One second-order FMM solve per unique goal serves every start towards it. T is the travel
-time (s) on the world's grid nodes from a small disc around the goal, with speed
-``SpeedModel.speed_grid`` and the non-traversable nodes (SDF below the footprint's
-circumscribed radius plus ``margin``, and, with ``inside_bounds``, nodes closer than that
-radius to the world bounds) masked as obstacles. Paths descend T by sub-cell steps, vectorised
-over all starts of a goal. Units: metres, seconds, world frame.
+time (s) on the world's grid nodes (or, with ``refine`` > 1, on a finer grid; with
+``exact_sdf``, on nodes whose SDF is the primitives' exact distance) from a small disc around
+the goal, with speed ``SpeedModel.speed_from_distance`` of that SDF and the non-traversable
+nodes (SDF below the footprint's circumscribed radius plus ``margin``, and, with
+``inside_bounds``, nodes closer than that radius to the world bounds) masked as obstacles.
+Paths descend T by sub-cell steps, vectorised over all starts of a goal. Units: metres,
+seconds, world frame.
 """
 
 from __future__ import annotations
@@ -42,6 +44,25 @@ class FmmConfig:
     many cells of the goal, the descent finishes straight when that segment is clear (the
     gradient of T is least accurate near the source). ``margin``: extra clearance (m)
     required of the masked free space.
+
+    Optimality settings (issue 13; every default keeps the datasets made before them):
+
+    - ``refine``: solve on a grid ``refine`` x finer than the world's (the descent steps,
+      ``source_radius``, ``snap`` and ``goal_tol``'s default stay in cells of that grid).
+    - ``exact_sdf``: the speed, the free mask and the descent's SDF come from the exact SDF at
+      the solve's nodes (the world's primitives evaluated there) instead of the world's grid
+      (bilinearly upsampled when ``refine`` > 1), which underestimates clearance on ridges
+      between obstacles and, with ``margin``, closes gaps the footprint fits through.
+    - ``strict_bounds``: the descent stays in the true bounds shrunk by the footprint's
+      radius (without it, in the grid's first/last node shrunk, which can lie past the bounds:
+      BARN's grid ends at y = 15.02 m > 15 m), and its no-descent fallback moves to the lowest
+      neighbour of the node nearest the point (without it: of a node ``radius`` below-left).
+    - ``margin`` = 0 is the exact model's own constraint (clearance >= 0); the fcl validation
+      still rejects a path that grazes an obstacle between its points.
+
+    Recommended for the recipes (benchmarks/optimality.py, docs/solvers.md "Optimality"):
+    ``refine = 4``, ``exact_sdf = true``, ``strict_bounds = true``, ``margin = 0.0``,
+    ``max_step = 4.0`` (the same longest step in metres as ``refine = 1``).
     """
 
     speed: SpeedModel = field(default_factory=SpeedModel)
@@ -56,6 +77,9 @@ class FmmConfig:
     margin: float = 0.0
     inside_bounds: bool = True
     cost_spacing: float = 0.01
+    refine: int = 1
+    exact_sdf: bool = False
+    strict_bounds: bool = False
 
     def __post_init__(self) -> None:
         check(self.order in (1, 2), "order", f"must be 1 or 2, got {self.order}")
@@ -78,6 +102,7 @@ class FmmConfig:
         check(self.snap >= 0, "snap", f"must be >= 0 cells, got {self.snap}")
         check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
         check(self.cost_spacing > 0, "cost_spacing", f"must be > 0 m, got {self.cost_spacing}")
+        check(1 <= self.refine <= 8, "refine", f"must be in 1..8, got {self.refine}")
         check_ranges(
             self,
             {"max_step": (0, 100, "(]"), "clearance_gain": (0, 100), "snap": (0, 1000)},
@@ -98,12 +123,84 @@ class TimeField:
     goal: np.ndarray
     T: np.ndarray
     reachable: np.ndarray
-    table: np.ndarray  # [ny*nx, 6]: filled T, dT/dx, dT/dy, SDF, dSDF/dx, dSDF/dy
+    table: np.ndarray  # [ny*nx, 3]: filled T, dT/dx, dT/dy
+    sdf_table: np.ndarray  # [ny*nx, 3]: SDF, dSDF/dx, dSDF/dy (shared by every goal)
     offset: float  # s, travel time from the source disc edge to the goal itself
+    grid: World | SolveGrid | None = None  # the nodes T lives on (None: the world's)
 
 
-def bilinear(world: World, table: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Bilinear interpolation [N, C] of a node table [ny*nx, C] at world points [N, 2]."""
+@dataclass
+class SolveGrid:
+    """The nodes a solve runs on (``refine`` > 1 or ``exact_sdf``; otherwise the world itself
+    serves): nodes ``xs`` x ``ys`` (m), ``sdf`` [ny, nx] (m) at them."""
+
+    xs: np.ndarray
+    ys: np.ndarray
+    resolution: float
+    sdf: np.ndarray
+
+    @property
+    def origin(self) -> tuple[float, float]:
+        return float(self.xs[0]), float(self.ys[0])
+
+    @property
+    def nx(self) -> int:
+        return len(self.xs)
+
+    @property
+    def ny(self) -> int:
+        return len(self.ys)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self.ys), len(self.xs)
+
+
+def solve_grid(world: World, refine: int, exact: bool, band: float) -> World | SolveGrid:
+    """The grid one FMM solve runs on: the world itself (``refine`` 1, grid SDF), the same
+    primitives on a ``refine`` x finer grid with the SDF exact at its nodes (``exact``: a
+    ``World`` whose ``exact_band`` is ``band``, so that every node nearer than ``band`` to an
+    obstacle holds the exact distance), or the world's grid SDF bilinearly upsampled."""
+    if refine == 1 and not exact:
+        return world
+    res = world.resolution / refine
+    if exact:
+        return World(
+            bounds=world.bounds,
+            circles=world.circles,
+            boxes=world.boxes,
+            polygons=world.polygons,
+            resolution=res,
+            family=world.family,
+            seed=world.seed,
+            params=world.params,
+            exact_band=max(band, world.exact_band),
+        )
+    xs = world.xs[0] + res * np.arange((world.nx - 1) * refine + 1)
+    ys = world.ys[0] + res * np.arange((world.ny - 1) * refine + 1)
+    gx, gy = np.meshgrid(xs, ys)
+    sdf = world.interpolate_sdf(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(gx.shape)
+    return SolveGrid(xs=xs, ys=ys, resolution=res, sdf=sdf)
+
+
+def cells(world: World | SolveGrid, points: np.ndarray):
+    """``(b, tx, ty, nx)`` of world points [N, 2]: flat index of each cell's lower-left node
+    and the fractional position in it [N, 1] (for :func:`gather`)."""
+    i, j, tx, ty = grid_cell(points, world.origin, world.resolution, world.shape)
+    return j * world.nx + i, tx[:, None], ty[:, None], world.nx
+
+
+def gather(table: np.ndarray, cell) -> np.ndarray:
+    """Bilinear interpolation [N, C] of a node table [ny*nx, C] at the ``cells`` of points."""
+    b, tx, ty, nx = cell
+    v0 = table[b] * (1 - tx) + table[b + 1] * tx
+    v1 = table[b + nx] * (1 - tx) + table[b + nx + 1] * tx
+    return v0 * (1 - ty) + v1 * ty
+
+
+def bilinear(world: World | SolveGrid, table: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Bilinear interpolation [N, C] of a node table [ny*nx, C] at world points [N, 2]
+    (``world``: any grid with ``nx``, ``origin``, ``resolution``, ``shape``)."""
     nx = world.nx
     i, j, tx, ty = grid_cell(points, world.origin, world.resolution, world.shape)
     tx, ty = tx[:, None], ty[:, None]
@@ -122,14 +219,59 @@ class FmmSolver:
         self.config = config or FmmConfig()
 
     # ------------------------------------------------------------------ fields
-    def _free_mask(self, world: World, footprint: Footprint) -> np.ndarray:
+    def grid(self, world: World, footprint: Footprint) -> World | SolveGrid:
+        """The nodes this solver's FMM runs on for ``world`` (cached for the latest world)."""
+        cfg = self.config
+        if cfg.refine == 1 and not cfg.exact_sdf:
+            return world
+        band = footprint.circumscribed_radius + cfg.speed.d_max + 2.0 * world.resolution
+        key = (id(world), world.content_hash, cfg.refine, cfg.exact_sdf, band)
+        cache = getattr(self, "_grid_cache", None)
+        if cache is None or cache[0] != key:
+            cache = (key, solve_grid(world, cfg.refine, cfg.exact_sdf, band))
+            self._grid_cache = cache
+        return cache[1]
+
+    def _free_mask(self, world: World, footprint: Footprint, grid=None) -> np.ndarray:
+        g = world if grid is None else grid
         r = footprint.circumscribed_radius
-        free = world.sdf >= r + self.config.margin
+        free = g.sdf >= r + self.config.margin
         if self.config.inside_bounds:
-            gx, gy = np.meshgrid(world.xs, world.ys)
+            gx, gy = np.meshgrid(g.xs, g.ys)
             x0, y0, x1, y1 = world.bounds
             free &= (gx >= x0 + r) & (gx <= x1 - r) & (gy >= y0 + r) & (gy <= y1 - r)
         return free
+
+    def _speed_grid(self, world: World, footprint: Footprint, grid=None) -> np.ndarray:
+        if grid is None or grid is world:
+            return self.config.speed.speed_grid(world, footprint)
+        return self.config.speed.speed_from_distance(
+            np.asarray(grid.sdf, dtype=np.float64), footprint.circumscribed_radius
+        )
+
+    def _nearest_reached(self, reach: np.ndarray, res: float):
+        """For the unreached nodes (a mask): the flat index of the nearest reached node and
+        the distance to it (m). The reached set is the goal's free component, the same for
+        every goal in it, so the transform is cached for the latest reached set."""
+        cache = getattr(self, "_edt_cache", None)
+        if cache is not None and cache[0] == res and np.array_equal(cache[1], reach):
+            return cache[2]
+        dist, idx = ndimage.distance_transform_edt(~reach, sampling=res, return_indices=True)
+        unreach = ~reach
+        src = np.ravel_multi_index((idx[0][unreach], idx[1][unreach]), reach.shape)
+        out = (unreach, src, dist[unreach])
+        self._edt_cache = (res, reach.copy(), out)
+        return out
+
+    def _sdf_table(self, g: World | SolveGrid) -> np.ndarray:
+        """[ny*nx, 3] SDF and its gradient on the solve's nodes (cached for the latest grid)."""
+        cache = getattr(self, "_sdf_cache", None)
+        if cache is None or cache[0] is not g:
+            sdf = g.sdf.astype(np.float64)
+            dsy, dsx = np.gradient(sdf, g.resolution)
+            cache = (g, np.stack([sdf, dsx, dsy], -1).reshape(-1, 3))
+            self._sdf_cache = cache
+        return cache[1]
 
     def _solve(
         self,
@@ -138,13 +280,29 @@ class FmmSolver:
         footprint: Footprint,
         free: np.ndarray,
         speed_grid: np.ndarray,
+        grid: World | SolveGrid | None = None,
     ) -> TimeField:
         cfg = self.config
-        res = world.resolution
+        g = world if grid is None else grid
+        res = g.resolution
         rho = cfg.source_radius * res
-        gx, gy = np.meshgrid(world.xs, world.ys)
-        phi = np.hypot(gx - goal[0], gy - goal[1]) - rho
-        T = np.full(world.shape, np.inf)
+        if g is world:
+            gx, gy = np.meshgrid(g.xs, g.ys)
+            phi = np.hypot(gx - goal[0], gy - goal[1]) - rho
+        else:
+            # Only the signed distance near the source disc matters to skfmm (it initialises
+            # the nodes next to the zero contour from it; elsewhere only the sign): evaluate it
+            # in a window round the goal, +1 elsewhere (tested equal to the full field).
+            k = int(np.ceil(cfg.source_radius)) + 4
+            i0 = int(np.floor((goal[0] - g.xs[0]) / res))
+            j0 = int(np.floor((goal[1] - g.ys[0]) / res))
+            ia, ib = max(i0 - k, 0), min(i0 + k + 2, g.nx)
+            ja, jb = max(j0 - k, 0), min(j0 + k + 2, g.ny)
+            phi = np.ones(g.shape)
+            if ia < ib and ja < jb:
+                wx, wy = np.meshgrid(g.xs[ia:ib], g.ys[ja:jb])
+                phi[ja:jb, ia:ib] = np.hypot(wx - goal[0], wy - goal[1]) - rho
+        T = np.full(g.shape, np.inf)
         if (phi[free] < 0).any() and (phi[free] > 0).any():
             try:
                 out = skfmm.travel_time(
@@ -165,15 +323,13 @@ class FmmSolver:
             # gradient points out of obstacles, yet stays tangential along a boundary that the
             # optimal path hugs (a steep ramp makes the descent zigzag there); steps that still
             # cross the boundary are projected back in `_descend`.
-            dist, idx = ndimage.distance_transform_edt(~reach, sampling=res, return_indices=True)
+            unreach, src, dist = self._nearest_reached(reach, res)
             slope = 1.0 / self.config.speed.v_max
-            filled[~reach] = T[idx[0], idx[1]][~reach] + slope * dist[~reach]
+            filled[unreach] = T.ravel()[src] + slope * dist
         elif not reach.any():
             filled[:] = 0.0
         dty, dtx = np.gradient(filled, res)
-        sdf = world.sdf.astype(np.float64)
-        dsy, dsx = np.gradient(sdf, res)
-        table = np.stack([filled, dtx, dty, sdf, dsx, dsy], -1).reshape(-1, 6)
+        table = np.stack([filled, dtx, dty], -1).reshape(-1, 3)
         # Time from the goal to the disc edge: rho times the mean slowness over the disc nodes.
         disc = (phi < 0) & free
         slow = (
@@ -182,7 +338,13 @@ class FmmSolver:
             else 1.0 / self.config.speed.speed(world, footprint, goal[None])
         )
         return TimeField(
-            goal=goal, T=T, reachable=reach, table=table, offset=rho * float(np.mean(slow))
+            goal=goal,
+            T=T,
+            reachable=reach,
+            table=table,
+            sdf_table=self._sdf_table(g),
+            offset=rho * float(np.mean(slow)),
+            grid=None if g is world else g,
         )
 
     def time_field(self, world: World, goal: np.ndarray, footprint: Footprint) -> np.ndarray:
@@ -191,24 +353,29 @@ class FmmSolver:
         Exact up to the source disc: T(node) + ``source_radius * resolution / S(goal)``
         approximates the time to the goal point itself (what ``optimal_cost`` returns).
         """
-        free = self._free_mask(world, footprint)
-        sg = self.config.speed.speed_grid(world, footprint)
-        tf = self._solve(world, np.asarray(goal, dtype=np.float64).reshape(2), footprint, free, sg)
-        return tf.T
+        g = self.grid(world, footprint)
+        free = self._free_mask(world, footprint, g)
+        sg = self._speed_grid(world, footprint, g)
+        goal = np.asarray(goal, dtype=np.float64).reshape(2)
+        return self._solve(world, goal, footprint, free, sg, g).T
 
     def optimal_cost(
         self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
     ) -> np.ndarray:
-        """FMM travel time [N] (s) of each query (inf if unreachable): the optimum reference."""
+        """FMM travel time [N] (s) of each query (inf if unreachable) on this solver's grid.
+
+        The solver's own optimum; the independent reference the benchmarks score against is
+        :mod:`autopath_data.solvers.reference` (a finer grid, the exact SDF)."""
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
-        free = self._free_mask(world, footprint)
-        sg = self.config.speed.speed_grid(world, footprint)
+        grid = self.grid(world, footprint)
+        free = self._free_mask(world, footprint, grid)
+        sg = self._speed_grid(world, footprint, grid)
         out = np.full(len(starts), np.inf)
         uniq, inv = np.unique(goals, axis=0, return_inverse=True)
         for g, goal in enumerate(uniq):
             sel = np.nonzero(inv.reshape(-1) == g)[0]
-            tf = self._solve(world, goal, footprint, free, sg)
+            tf = self._solve(world, goal, footprint, free, sg, grid)
             ok = self._start_reachable(world, tf, starts[sel])
             out[sel] = np.where(ok, self._start_time(world, tf, starts[sel]), np.inf)
         return out
@@ -216,7 +383,8 @@ class FmmSolver:
     @staticmethod
     def _start_time(world: World, tf: TimeField, starts: np.ndarray) -> np.ndarray:
         """T at starts [K, 2] (s), bilinear over the reached corners of each cell only."""
-        i, j, tx, ty = grid_cell(starts, world.origin, world.resolution, world.shape)
+        g = world if tf.grid is None else tf.grid
+        i, j, tx, ty = grid_cell(starts, g.origin, g.resolution, g.shape)
         num = np.zeros(len(starts))
         den = np.zeros(len(starts))
         for di, dj, wgt in (
@@ -240,22 +408,30 @@ class FmmSolver:
     @staticmethod
     def _start_reachable(world: World, tf: TimeField, starts: np.ndarray) -> np.ndarray:
         """True where at least one corner of the start's grid cell is reached by the FMM."""
-        i, j, _, _ = grid_cell(starts, world.origin, world.resolution, world.shape)
+        g = world if tf.grid is None else tf.grid
+        i, j, _, _ = grid_cell(starts, g.origin, g.resolution, g.shape)
         return cell_corners(tf.reachable, i, j).any(1)
 
     # ---------------------------------------------------------------- descent
     def _descend(self, world: World, tf: TimeField, starts: np.ndarray, radius: float):
         """Gradient descent on T from each start [K, 2]; returns (paths, steps, converged)."""
         cfg = self.config
-        res, nx, ny = world.resolution, world.nx, world.ny
+        grd = world if tf.grid is None else tf.grid
+        res, nx, ny = grd.resolution, grd.nx, grd.ny
         goal = tf.goal
         tol = cfg.goal_tol if cfg.goal_tol > 0 else 2.0 * res
         h_min, h_max = cfg.step * res, cfg.max_step * res
         max_steps = cfg.max_steps or int(8 * (nx + ny) / cfg.step)
-        lo = np.array([world.xs[0], world.ys[0]])
-        hi = np.array([world.xs[-1], world.ys[-1]])
+        lo = np.array([grd.xs[0], grd.ys[0]])
+        hi = np.array([grd.xs[-1], grd.ys[-1]])
+        if cfg.strict_bounds:
+            x0, y0, x1, y1 = world.bounds
+            lo, hi = np.maximum(lo, [x0, y0]), np.minimum(hi, [x1, y1])
         if cfg.inside_bounds:
             lo, hi = lo + radius, hi - radius
+        # Index origin of the no-descent fallback's nearest node: the grid's node 0 (without
+        # strict_bounds, ``lo``, which is off by the radius: kept for the datasets made so).
+        node0 = np.array([grd.xs[0], grd.ys[0]]) if cfg.strict_bounds else lo
         k = len(starts)
         P = starts.astype(np.float64).copy()
         ids = np.arange(k)
@@ -279,7 +455,7 @@ class FmmSolver:
             near = np.nonzero(dg <= snap)[0]
             if len(near):
                 seg = P[near, None, :] + (goal - P[near, None, :]) * fr[None, :, None]
-                clear = bilinear(world, tf.table[:, 3:], seg.reshape(-1, 2)).reshape(len(near), -1)
+                clear = bilinear(grd, tf.sdf_table, seg.reshape(-1, 2)).reshape(len(near), -1)
                 fin = near[(clear >= need).all(1)]
                 if len(fin):
                     done[ids[fin]] = True
@@ -288,8 +464,9 @@ class FmmSolver:
                     P, ids, dg = P[keep], ids[keep], dg[keep]
                     if len(ids) == 0:
                         break
-            v = bilinear(world, tf.table, P)
-            t0, g, sdf = v[:, 0], v[:, 1:3], v[:, 3]
+            cell = cells(grd, P)
+            v = gather(tf.table, cell)
+            t0, g, sdf = v[:, 0], v[:, 1:3], gather(tf.sdf_table[:, :1], cell)[:, 0]
             gn = np.linalg.norm(g, axis=1)
             h = np.clip(cfg.clearance_gain * (sdf - radius), h_min, h_max)
             h = np.minimum(h, np.maximum(dg - 0.5 * tol, h_min))
@@ -297,7 +474,7 @@ class FmmSolver:
             d = np.where(good[:, None], -g / np.where(good, gn, 1.0)[:, None], 0.0)
             Pn = P + h[:, None] * d
             # Project steps that leave the free space back onto its boundary (along grad SDF).
-            sv = bilinear(world, tf.table[:, 3:], Pn)
+            sv = bilinear(grd, tf.sdf_table, Pn)
             deficit = need - sv[:, 0]
             inside = deficit > 0
             if inside.any():
@@ -305,19 +482,19 @@ class FmmSolver:
                 gs /= np.maximum(np.linalg.norm(gs, axis=1), 1e-12)[:, None]
                 Pn[inside] += deficit[inside, None] * gs
             Pn = np.clip(Pn, lo, hi)
-            tn = bilinear(world, Tfull, Pn)[:, 0]
+            tn = bilinear(grd, Tfull, Pn)[:, 0]
             bad = ~good | ~(tn < t0)
             if bad.any():
                 # Degenerate gradient or no descent: move to the lowest of the 8 neighbour nodes.
                 pb = P[bad]
-                ci = np.clip(np.rint((pb[:, 0] - lo[0]) / res).astype(np.int64), 0, nx - 1)
-                cj = np.clip(np.rint((pb[:, 1] - lo[1]) / res).astype(np.int64), 0, ny - 1)
+                ci = np.clip(np.rint((pb[:, 0] - node0[0]) / res).astype(np.int64), 0, nx - 1)
+                cj = np.clip(np.rint((pb[:, 1] - node0[1]) / res).astype(np.int64), 0, ny - 1)
                 ni = np.clip(ci[:, None] + nb[None, :, 0], 0, nx - 1)
                 nj = np.clip(cj[:, None] + nb[None, :, 1], 0, ny - 1)
                 tv = Tfull[nj * nx + ni, 0]
                 best = np.argmin(tv, axis=1)
                 r = np.arange(len(pb))
-                cand = np.stack([world.xs[ni[r, best]], world.ys[nj[r, best]]], 1)
+                cand = np.stack([grd.xs[ni[r, best]], grd.ys[nj[r, best]]], 1)
                 moved = tv[r, best] < t0[bad]
                 newp = np.where(moved[:, None], cand, pb)
                 Pn[bad] = newp
@@ -359,8 +536,9 @@ class FmmSolver:
             batch.extra["fmm_time"] = fmm_time
             return batch
         t_all = time.perf_counter()
-        free = self._free_mask(world, footprint)
-        sg = cfg.speed.speed_grid(world, footprint)
+        grid = self.grid(world, footprint)
+        free = self._free_mask(world, footprint, grid)
+        sg = self._speed_grid(world, footprint, grid)
         r = footprint.circumscribed_radius
         need = r + cfg.margin
         margin_b = r if cfg.inside_bounds else 0.0
@@ -388,7 +566,7 @@ class FmmSolver:
                     fail[q] = f"start not free: SDF {sd_s[q]:.3f} m < required {need:.3f} m"
             todo = np.array([q for q in sel if q not in fail], dtype=np.int64)
             if len(todo):
-                tf = self._solve(world, goal, footprint, free, sg)
+                tf = self._solve(world, goal, footprint, free, sg, grid)
                 ok = self._start_reachable(world, tf, starts[todo])
                 for q in todo[~ok]:
                     fail[q] = "no free path from start to goal (FMM time infinite)"

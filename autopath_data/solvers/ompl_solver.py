@@ -19,7 +19,7 @@ from typing import Literal, get_args
 import numpy as np
 
 from autopath_data.config import check, check_ranges
-from autopath_data.geometry import scalar_bilinear
+from autopath_data.geometry import grid_cell, resample_by_count, scalar_bilinear
 from autopath_data.solvers.base import PlanBatch, SpeedModel, Status, path_metrics
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -61,6 +61,18 @@ class OmplConfig:
     reported as a timeout (the one outcome that depends on the machine). ``simplify``: OMPL's
     ``simplifyMax`` (deterministic) on the solution. ``resolution``: motion check step as a
     fraction of the space extent, capped at half a grid cell.
+
+    Travel-time optimisation (issue 13; the defaults keep the datasets made before it):
+    ``optimise`` > 0 relaxes each simplified path for that many iterations against its travel
+    time under ``speed`` (:func:`relax_travel_time`: deterministic gradient steps on the exact
+    SDF sampled at ``optimise_resolution`` m, the exact clearance of every point kept >=
+    ``optimise_margin``); the relaxed path replaces the planner's only when its travel time
+    on the exact SDF is lower and every chord stays clear. ``restarts`` > 1 plans the query
+    that many times (seeds ``query_seed(seed + k, start, goal)``), relaxes each and keeps the
+    cheapest: the planner's first homotopy class is often a long way round.
+    ``exact_validity``: the validity checker (and the objective) read the exact-SDF grid at
+    ``optimise_resolution`` instead of the world's grid, whose bilinear SDF underestimates
+    clearance between obstacles and, with ``margin``, closes passages the footprint fits.
     """
 
     planner: PlannerName = "RRTConnect"
@@ -76,6 +88,12 @@ class OmplConfig:
     speed: SpeedModel = field(default_factory=SpeedModel)
     seed: int = 0
     log_level: Literal["error", "warn", "info"] = "error"
+    optimise: int = 0
+    optimise_spacing: float = 0.05
+    optimise_margin: float = 0.01
+    optimise_resolution: float = 0.01
+    restarts: int = 1
+    exact_validity: bool = False
 
     def __post_init__(self) -> None:
         check(
@@ -108,6 +126,33 @@ class OmplConfig:
             unit="m",
         )
         check_ranges(self, {"seed": (0, 2**31, "[)")})  # OMPL's RNG takes a 32-bit seed
+        check(self.optimise >= 0, "optimise", f"must be >= 0 iterations, got {self.optimise}")
+        check(
+            self.optimise_spacing > 0,
+            "optimise_spacing",
+            f"must be > 0 m, got {self.optimise_spacing}",
+        )
+        check(
+            self.optimise_margin >= 0,
+            "optimise_margin",
+            f"must be >= 0 m, got {self.optimise_margin}",
+        )
+        check(
+            self.optimise_resolution > 0,
+            "optimise_resolution",
+            f"must be > 0 m, got {self.optimise_resolution}",
+        )
+        check(self.restarts >= 1, "restarts", f"must be >= 1, got {self.restarts}")
+        check_ranges(self, {"optimise": (0, 10**5), "restarts": (1, 100)})
+        check_ranges(
+            self,
+            {
+                "optimise_spacing": (1e-3, 1),
+                "optimise_margin": (0, 1),
+                "optimise_resolution": (1e-3, 1),
+            },
+            unit="m",
+        )
 
 
 def _import_ompl():
@@ -160,6 +205,146 @@ def _make_objective(ob, si, cfg: OmplConfig, sdf: Callable[[float, float], float
     return _Objective(si)
 
 
+def exact_sdf_grid(world: World, resolution: float, band: float) -> World:
+    """The world's primitives on a ``resolution`` m grid whose SDF is exact at every node
+    nearer than ``band`` to an obstacle (``World``'s ``exact_band``)."""
+    return World(
+        bounds=world.bounds,
+        circles=world.circles,
+        boxes=world.boxes,
+        polygons=world.polygons,
+        resolution=resolution,
+        family=world.family,
+        seed=world.seed,
+        params=world.params,
+        exact_band=max(band, world.exact_band),
+    )
+
+
+def _sdf_and_gradient(grid: World, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear SDF [N] (m) and its gradient [N, 2] on ``grid``'s nodes at points [N, 2]."""
+    i, j, tx, ty = grid_cell(p, grid.origin, grid.resolution, grid.shape)
+    g = grid.sdf
+    v00, v10 = g[j, i].astype(np.float64), g[j, i + 1].astype(np.float64)
+    v01, v11 = g[j + 1, i].astype(np.float64), g[j + 1, i + 1].astype(np.float64)
+    d = v00 * (1 - tx) * (1 - ty) + v10 * tx * (1 - ty) + v01 * (1 - tx) * ty + v11 * tx * ty
+    gx = ((v10 - v00) * (1 - ty) + (v11 - v01) * ty) / grid.resolution
+    gy = ((v01 - v00) * (1 - tx) + (v11 - v10) * tx) / grid.resolution
+    return d, np.stack([gx, gy], 1)
+
+
+def exact_travel_time(
+    world: World, radius: float, speed: SpeedModel, path: np.ndarray, spacing: float = 0.01
+) -> tuple[float, float]:
+    """(travel time s, minimum clearance m) of a path on the exact SDF
+    (``World.exact_signed_distance``, brute force: for the few fallback paths only): midpoint
+    rule of ds / S at pieces <= ``spacing`` m; the clearance at the piece midpoints and the
+    vertices (circumscribed disc of ``radius``)."""
+    p = np.asarray(path, dtype=np.float64)
+    if len(p) < 2:
+        return math.inf, math.nan
+    seg = np.diff(p, axis=0)
+    ds = np.linalg.norm(seg, axis=1)
+    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
+    rep = np.repeat(np.arange(len(seg)), m)
+    first = np.cumsum(m) - m
+    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
+    mid = p[:-1][rep] + seg[rep] * t[:, None]
+    d = world.exact_signed_distance(np.concatenate([mid, p]))
+    s = speed.speed_from_distance(d[: len(mid)], radius)
+    return float(np.sum(ds[rep] / m[rep] / s)), float(d.min() - radius)
+
+
+def relax_travel_time(
+    grid: World,
+    radius: float,
+    speed: SpeedModel,
+    path: np.ndarray,
+    iterations: int,
+    spacing: float = 0.05,
+    margin: float = 0.01,
+    lo: np.ndarray | None = None,
+    hi: np.ndarray | None = None,
+) -> np.ndarray:
+    """Lower a path's travel time by deterministic gradient steps; returns the new path.
+
+    The path is resampled evenly (ends fixed) and its interior points move down the gradient
+    of the trapezoid travel time ``sum |dq| (1/S(q_k) + 1/S(q_k+1)) / 2``, S the speed model
+    of the SDF on ``grid`` (bilinear, with its gradient), each step scaled by the local
+    slowness (a length-like step) and capped at 0.3 of the point spacing. Coarse to fine:
+    the first 40 % of the iterations at 4 x ``spacing``, the next 30 % at 2 x, the rest at
+    ``spacing`` (a local step only diffuses along the path: a coarse level straightens it in
+    few steps). For the first 70 % of the iterations the speed's lower clip is 0.005 m
+    instead of ``d_min``, so points in the flat slow band next to obstacles are pushed out of
+    it (the true model's clip leaves no gradient there); then the true model. After each
+    step a point closer than ``margin`` to an obstacle is pushed back along the SDF gradient,
+    and points stay in ``[lo, hi]``; every 10 steps (and at each level) the path is
+    resampled evenly again. No randomness.
+    """
+    p = np.asarray(path, dtype=np.float64)
+    if len(p) < 2 or iterations <= 0:
+        return p
+    v, dmin, dmax = speed.v_max, speed.d_min, speed.d_max
+    a, b = p[0].copy(), p[-1].copy()
+    lo = np.full(2, -np.inf) if lo is None else np.asarray(lo, dtype=np.float64)
+    hi = np.full(2, np.inf) if hi is None else np.asarray(hi, dtype=np.float64)
+    switch = int(0.7 * iterations)
+    level_end = (int(0.4 * iterations), int(0.7 * iterations), iterations)
+    level_h = (4.0 * spacing, 2.0 * spacing, spacing)
+
+    def even(q: np.ndarray, h: float) -> np.ndarray:
+        length = float(np.linalg.norm(np.diff(q, axis=0), axis=1).sum())
+        return resample_by_count(q, max(int(np.ceil(length / h)) + 1, 3))
+
+    q = p
+    level = -1
+    for it in range(iterations):
+        while level < 2 and (level < 0 or it >= level_end[level]):
+            level += 1
+            h = level_h[level]
+            q = even(q, h)
+        eps = 0.005 if it < switch else dmin
+        d, gd = _sdf_and_gradient(grid, q)
+        c = d - radius
+        if speed.uniform:
+            sig = np.full(len(q), 1.0 / v)
+            gs = np.zeros_like(q)
+        else:
+            cc = np.clip(c, eps, dmax)
+            sig = dmax / (v * cc)
+            active = (c > eps) & (c < dmax)
+            # d sigma / dq = -sigma^2 dS/dq, dS/dq = v / d_max * grad d inside the active band.
+            gs = np.where(active[:, None], -(sig**2)[:, None] * (v / dmax) * gd, 0.0)
+        seg = np.diff(q, axis=0)
+        ell = np.maximum(np.linalg.norm(seg, axis=1), 1e-12)
+        u = seg / ell[:, None]
+        w = 0.5 * (sig[:-1] + sig[1:])
+        grad = (
+            w[:-1, None] * u[:-1]
+            - w[1:, None] * u[1:]
+            + 0.5 * (ell[:-1] + ell[1:])[:, None] * gs[1:-1]
+        )
+        step = -0.5 * h * grad / sig[1:-1, None]
+        sn = np.linalg.norm(step, axis=1)
+        step *= np.minimum(1.0, 0.3 * h / np.maximum(sn, 1e-12))[:, None]
+        inner = q[1:-1] + step
+        for _ in range(2):
+            di, gi = _sdf_and_gradient(grid, inner)
+            deficit = margin - (di - radius)
+            bad = deficit > 0
+            if not bad.any():
+                break
+            gn = np.maximum(np.linalg.norm(gi[bad], axis=1), 1e-12)
+            inner[bad] += (deficit[bad] / gn)[:, None] * (gi[bad] / gn[:, None])
+        inner = np.clip(inner, lo, hi)
+        q = np.concatenate([a[None], inner, b[None]])
+        if (it + 1) % 10 == 0:
+            q = even(q, h)
+    q = even(q, level_h[-1])
+    q[0], q[-1] = a, b
+    return q
+
+
 class OmplSolver:
     """OMPL fallback: one planning problem per query, each with ``time_budget`` seconds."""
 
@@ -167,6 +352,50 @@ class OmplSolver:
 
     def __init__(self, config: OmplConfig | None = None):
         self.config = config or OmplConfig()
+
+    def _grid(self, world: World, footprint: Footprint) -> World:
+        """The exact-SDF grid the relaxation reads (cached for the latest world)."""
+        cfg = self.config
+        band = footprint.circumscribed_radius + cfg.speed.d_max + 2.0 * cfg.optimise_resolution
+        key = (id(world), world.content_hash, cfg.optimise_resolution, band)
+        cache = getattr(self, "_grid_cache", None)
+        if cache is None or cache[0] != key:
+            cache = (key, exact_sdf_grid(world, cfg.optimise_resolution, band))
+            self._grid_cache = cache
+        return cache[1]
+
+    def _optimised(
+        self,
+        world: World,
+        footprint: Footprint,
+        path: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+    ) -> tuple[np.ndarray, float]:
+        """(path, exact travel time): the relaxed path where it is cheaper and clear, else the
+        planner's own (an invalid planner path costs inf, so a clear relaxed one wins)."""
+        cfg = self.config
+        r = footprint.circumscribed_radius
+        cost0, clear0 = exact_travel_time(world, r, cfg.speed, path)
+        if not clear0 >= 0:
+            cost0 = math.inf
+        if cfg.optimise <= 0:
+            return path, cost0
+        relaxed = relax_travel_time(
+            self._grid(world, footprint),
+            r,
+            cfg.speed,
+            path,
+            cfg.optimise,
+            cfg.optimise_spacing,
+            cfg.optimise_margin,
+            lo,
+            hi,
+        )
+        cost1, clear1 = exact_travel_time(world, r, cfg.speed, relaxed)
+        if clear1 >= 0.5 * cfg.optimise_margin and cost1 < cost0:
+            return relaxed, cost1
+        return path, cost0
 
     def plan(
         self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
@@ -196,7 +425,9 @@ class OmplSolver:
                     "world narrower than the footprint",
                 )
             return batch
-        sdf = scalar_bilinear(world.sdf, world.origin, world.resolution)  # the validity's hot path
+        # The validity's hot path: the world's SDF grid, or (exact_validity) the exact-SDF grid.
+        vg = self._grid(world, footprint) if cfg.exact_validity else world
+        sdf = scalar_bilinear(vg.sdf, vg.origin, vg.resolution)
         space = ob.RealVectorStateSpace(2)
         bounds = ob.RealVectorBounds(2)
         bounds.setLow(0, x0 + r)
@@ -216,6 +447,7 @@ class OmplSolver:
         objective = _make_objective(ob, si, cfg, sdf, r)
         ss.setOptimizationObjective(objective)
         inb = world.in_bounds(starts, r), world.in_bounds(goals, r)
+        bounds_lo, bounds_hi = np.array([x0 + r, y0 + r]), np.array([x1 - r, y1 - r])
         paths: list[np.ndarray] = []
         solved: list[int] = []
         for q in range(n):
@@ -234,61 +466,77 @@ class OmplSolver:
                 batch.status[q], batch.reason[q] = Status.UNREACHABLE, why
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
-            # Reseed, then build the planner: every RNG it and the simplifier draw from starts
-            # from this query's seed, whatever ran before in this process. (OMPL logs that the
-            # seed changes after generation started: that is the point, so quiet it here.)
-            ou.setLogLevel(ou.LogLevel.LOG_NONE)
-            ou.RNG.setSeed(query_seed(cfg.seed, starts[q], goals[q]))
-            ou.setLogLevel(level[cfg.log_level])
-            ss.clear()
-            ss.setPlanner(getattr(og, cfg.planner)(si))
-            a, b = space.allocState(), space.allocState()
-            a[0], a[1], b[0], b[1] = sx, sy, gx, gy
-            ss.setStartAndGoalStates(a, b)
-            calls = [0]
-            deadline = t0 + cfg.time_budget
+            best: np.ndarray | None = None
+            best_cost = math.inf
+            states = 0
+            fail = ""
+            for k in range(cfg.restarts):
+                # Reseed, then build the planner: every RNG it and the simplifier draw from
+                # starts from this query's seed, whatever ran before in this process. (OMPL
+                # logs that the seed changes after generation started: that is the point, so
+                # quiet it here.)
+                ou.setLogLevel(ou.LogLevel.LOG_NONE)
+                ou.RNG.setSeed(query_seed(cfg.seed + k, starts[q], goals[q]))
+                ou.setLogLevel(level[cfg.log_level])
+                ss.clear()
+                ss.setPlanner(getattr(og, cfg.planner)(si))
+                a, b = space.allocState(), space.allocState()
+                a[0], a[1], b[0], b[1] = sx, sy, gx, gy
+                ss.setStartAndGoalStates(a, b)
+                calls = [0]
+                deadline = time.perf_counter() + cfg.time_budget
 
-            def stop(calls=calls, deadline=deadline) -> bool:
-                calls[0] += 1
-                # The clock is read rarely: only the safety cap depends on it.
-                return calls[0] > cfg.iterations or (
-                    calls[0] % 256 == 0 and time.perf_counter() > deadline
-                )
-
-            status = ss.solve(ob.PlannerTerminationCondition(stop))
-            if not ss.haveExactSolutionPath():
-                capped = calls[0] <= cfg.iterations
-                batch.status[q] = Status.TIMEOUT
-                batch.reason[q] = (
-                    f"{cfg.planner}: no exact solution in "
-                    + (
-                        f"{cfg.time_budget:g} s (safety cap)"
-                        if capped
-                        else f"{cfg.iterations} iterations"
+                def stop(calls=calls, deadline=deadline) -> bool:
+                    calls[0] += 1
+                    # The clock is read rarely: only the safety cap depends on it.
+                    return calls[0] > cfg.iterations or (
+                        calls[0] % 256 == 0 and time.perf_counter() > deadline
                     )
-                    + f" ({status.asString()})"
+
+                status = ss.solve(ob.PlannerTerminationCondition(stop))
+                if not ss.haveExactSolutionPath():
+                    capped = calls[0] <= cfg.iterations
+                    fail = (
+                        f"{cfg.planner}: no exact solution in "
+                        + (
+                            f"{cfg.time_budget:g} s (safety cap)"
+                            if capped
+                            else f"{cfg.iterations} iterations"
+                        )
+                        + f" ({status.asString()})"
+                    )
+                    continue
+                path = ss.getSolutionPath()
+                if cfg.simplify:
+                    ss.getPathSimplifier().simplifyMax(path)
+                if cfg.smooth:
+                    ss.getPathSimplifier().smoothBSpline(path, 3)
+                m = path.getStateCount()
+                p = np.array(
+                    [[path.getState(i)[0], path.getState(i)[1]] for i in range(m)],
+                    dtype=np.float64,
                 )
+                p[0] = starts[q]
+                if np.linalg.norm(p[-1] - goals[q]) <= 1e-6:
+                    p[-1] = goals[q]
+                else:
+                    p = np.concatenate([p, goals[q][None]])
+                if cfg.optimise > 0 or cfg.restarts > 1:
+                    p, c = self._optimised(world, footprint, p, bounds_lo, bounds_hi)
+                else:
+                    c = 0.0
+                if best is None or c < best_cost:
+                    best, best_cost, states = p, c, m
+            if best is None:
+                batch.status[q] = Status.TIMEOUT
+                batch.reason[q] = fail
                 batch.seconds[q] = time.perf_counter() - t0
                 continue
-            path = ss.getSolutionPath()
-            if cfg.simplify:
-                ss.getPathSimplifier().simplifyMax(path)
-            if cfg.smooth:
-                ss.getPathSimplifier().smoothBSpline(path, 3)
-            m = path.getStateCount()
-            p = np.array(
-                [[path.getState(i)[0], path.getState(i)[1]] for i in range(m)], dtype=np.float64
-            )
-            p[0] = starts[q]
-            if np.linalg.norm(p[-1] - goals[q]) <= 1e-6:
-                p[-1] = goals[q]
-            else:
-                p = np.concatenate([p, goals[q][None]])
-            paths.append(p)
+            paths.append(best)
             solved.append(q)
-            batch.paths[q] = p
+            batch.paths[q] = best
             batch.status[q] = Status.OK
-            batch.iterations[q] = m
+            batch.iterations[q] = states
             batch.seconds[q] = time.perf_counter() - t0
         if solved:
             cost, length, clear = path_metrics(world, footprint, cfg.speed, paths)
