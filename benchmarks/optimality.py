@@ -8,19 +8,23 @@ seed 0, so world w is world w of the recipe's real run), with ``--starts-per-goa
 goal (the solvers do not depend on how many starts share a goal; fewer per goal gives more
 goals). Every stored path (the ``paths/points`` polyline the dataset keeps) is then scored
 against the reference optimum of ``autopath_data.solvers.reference`` (FMM on a grid
-``--refine`` x finer than the world's, speed and free set from the exact SDF, never the
-solver under test): ratio = exact travel time of the stored polyline / T_ref(start).
+``--refine`` x finer than the world's, default 8 and 4, speed and free set from the exact
+SDF, never the solver under test): ratio = exact travel time of the stored polyline /
+T_ref(start), against the first (primary) reference; the others are reported beside it with
+how far their T_ref lies from the primary's (the reference's own discretisation error).
 
 Reported per family: paths, worlds, ratio median / p95 / max, the share of stored paths per
 solver and the ratios of OMPL's, the minimum exact clearance, the solver's candidate paths
 rejected by the fcl validator as out of bounds, and the unit's drops (stored polyline cuts a
-corner, canonical rejections). ``--set key=value`` applies recipe overrides to every recipe
-(e.g. ``--set solver.fmm.refine=2``); ``--convergence N`` also compares the 4x reference with
-an 8x one on N paths per family (the reference's own discretisation error).
+corner, canonical rejections); then the per-path value a dataset can store (the stored cost
+over the chain's ``extra["reference_time"]``) against the independent ratio.
+``--set key=value`` applies recipe overrides to every recipe (e.g. ``--set
+solver.fmm.refine=4``); ``--cost-resolution 0.01`` sets the chain's ``cost_resolution``.
+Commands and figures: docs/solvers.md, "Optimality".
 
     .venv/bin/python benchmarks/optimality.py --worlds 20 --paths-per-world 25 \
-        --starts-per-goal 5 --out before.json
-    .venv/bin/python benchmarks/optimality.py --set solver.fmm.refine=2 ... --out after.json
+        --starts-per-goal 5 --label before --out before.json
+    .venv/bin/python benchmarks/optimality.py ... --set solver.fmm.refine=4 ... --out after.json
     .venv/bin/python benchmarks/optimality.py --merge before.json after.json
 """
 
@@ -48,6 +52,9 @@ class _Recorder:
         self.chain = chain
         self.validator = chain.validator
         self.batches = []
+
+    def __getattr__(self, name):  # everything else the unit reads (spacing, ...) is the chain's
+        return getattr(self.chain, name)
 
     def plan(self, world, starts, goals, footprint, labels=None):
         b = self.chain.plan(world, starts, goals, footprint, labels=labels)
@@ -274,6 +281,8 @@ def pipeline_table(summaries: list[dict]) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for s in summaries:
+        if "pipeline_ratio_n" not in s:
+            continue
         lines.append(
             f"| {s.get('label', '')} | {s['recipe']} | {s['pipeline_ratio_n']} / {s['paths']} | "
             f"{f(s['pipeline_ratio_median'])} | {f(s['pipeline_ratio_p95'])} | "

@@ -26,11 +26,12 @@ inside the bounds), *not* a certified lower bound. Its errors, all O(h): the FMM
 masked boundary, where it overestimates), the staircased free set (a passage narrower than
 about one fine cell for the robot's centre, i.e. clearance below ~h/2 = 5 mm at 4x, can be
 closed: T_ref then overestimates), and the speed taken between nodes by the scheme. Measured
-(tests/test_reference.py, benchmarks/optimality.py ``--check-convergence``): empty world
-T_ref / (|s - g| / v) - 1 within +-0.3 %; a disc obstacle's tangent-arc-tangent optimum
-within 0.5 %; 4x against 8x on the packaged families within about 0.5 % at the median. So a
-ratio below 1 (down to ~0.99) is the reference's discretisation error, and ratios are good to
-about +-1 %.
+(tests/test_reference.py; benchmarks/optimality.py, docs/solvers.md "Optimality"): empty world
+T_ref / (|s - g| / v) - 1 in [-0.0001, +0.0053] at 4x; a disc obstacle's tangent-arc-tangent
+optimum within +0.61 % at 4x, +0.32 % at 8x; on 2,500 queries of the packaged recipes the 4x
+T_ref lies above the 8x one by a median 0.03-0.6 %, p95 <= 1.9 %, max 3.7 % (thin gaps open
+at 8x only). So a ratio slightly below 1 is the reference's discretisation error; score
+against 8x where 1 % matters.
 """
 
 from __future__ import annotations
