@@ -238,16 +238,29 @@ def run_ray(
                 on_result(summary)
                 done_count += 1
     except KeyboardInterrupt:
-        for r in pending:
-            ray.cancel(r, force=True)
+        _cancel_ray(ray, pending, started_here)
         raise Interrupted(done_count) from None
     except BaseException:
-        for r in pending:
-            ray.cancel(r, force=True)
+        _cancel_ray(ray, pending, started_here)
         raise
     finally:
         if started_here:
             ray.shutdown()
+
+
+def _cancel_ray(ray: Any, pending: Sequence[Any], started_here: bool) -> None:
+    """Stop the outstanding tasks. A local Ray this run started is shut down whole (its
+    workers die with it), because ``ray.cancel`` of a task that is finishing at that moment
+    can abort the driver inside Ray (ray-project/ray#54798, "Tried to complete task that was
+    not pending"). On a cluster we do not own, the tasks are cancelled one by one; a task
+    that escapes still cannot commit, since it checks the lease before its marker."""
+    if started_here:
+        return  # the caller's ray.shutdown() stops every worker
+    for r in pending:
+        try:
+            ray.cancel(r, force=True)
+        except Exception:  # already finished or gone
+            pass
 
 
 EXECUTORS = ("local", "ray")
