@@ -226,6 +226,19 @@ def add_dataset(parser: Parser, *, option: str | None = None) -> None:
     parser.after_parse(merge)
 
 
+def add_out(parser: argparse.ArgumentParser, help: str, *, metavar: str = "DIR") -> None:
+    """The required ``--out`` (the file or folder a command writes) as ``args.out``."""
+    parser.add_argument("--out", required=True, metavar=metavar, help=help)
+
+
+def add_overrides(parser: argparse.ArgumentParser, help: str, *, dest: str = "set") -> None:
+    """``--set KEY=VALUE`` (repeatable) as the list ``args.<dest>`` (empty when not given);
+    ``help`` says what it overrides, with an example."""
+    parser.add_argument(
+        "--set", dest=dest, action="append", default=[], metavar="KEY=VALUE", help=help
+    )
+
+
 def add_no_progress(parser: argparse.ArgumentParser, *aliases: str) -> None:
     """``--no-progress`` (and any old spellings in ``aliases``) as ``args.no_progress``."""
     parser.add_argument(

@@ -6,6 +6,11 @@ raise :class:`ConfigError` naming the dotted field (``check_keys`` and ``coerce`
 steps, for tables whose keys are not a dataclass's fields, e.g. the registry-made
 ``[solver]``). ``apply_overrides`` applies CLI ``key=value`` strings (values parsed as TOML
 literals) to a nested dict.
+
+A setting's allowed values are declared once, next to its default:
+``step: float = setting(0.5, gt=0, le=1, unit="cells")``; the class's ``__post_init__`` calls
+:func:`check_settings` (one-line errors naming the field, ``step: must be in (0, 1] cells,
+got 2``), then checks what relates two fields (``check``).
 """
 
 from __future__ import annotations
@@ -16,6 +21,8 @@ import tomllib
 import types
 import typing
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numpy as np
@@ -129,6 +136,15 @@ def check_keys(mapping: Mapping[str, Any], known: Iterable[str], field: str = ""
         raise ConfigError(key, f"unknown key (known: {', '.join(known)})")
 
 
+def fields_from(cls: type[T], source: Any, **values: Any) -> T:
+    """``cls(**values)``, every other field of dataclass ``cls`` taken from the same-named
+    attribute of ``source`` (e.g. a solver's settings for one of its parts)."""
+    for f in dataclasses.fields(cls):
+        if f.init and f.name not in values:
+            values[f.name] = getattr(source, f.name)
+    return cls(**values)
+
+
 def to_dict(obj: Any) -> Any:
     """A dataclass config back to plain TOML/JSON-able data."""
     if dataclasses.is_dataclass(obj):
@@ -138,6 +154,34 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {k: to_dict(v) for k, v in obj.items()}
     return obj
+
+
+def read_toml(path: str | Path, field: str, max_bytes: int, kind: str = "TOML file") -> dict:
+    """The table of the TOML file ``path``: ConfigError(field, ...) naming the file when it is
+    missing or unreadable, larger than ``max_bytes`` ("not a <kind>"), not UTF-8 text or not
+    valid TOML (the parser's first line)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as e:
+        raise ConfigError(field, f"cannot read {path}: {e.strerror or e}") from None
+    if len(data) > max_bytes:
+        raise ConfigError(field, f"{path} is larger than {max_bytes:_} bytes: not a {kind}")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(
+            field,
+            f"{path} is not a UTF-8 text TOML file (byte {data[e.start : e.start + 1]!r} at "
+            f"offset {e.start})",
+        ) from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
+        raise ConfigError(field, f"{path} is not valid TOML: {first}") from None
+    except RecursionError:
+        raise ConfigError(field, f"{path} is not valid TOML: nested too deeply") from None
 
 
 def parse_value(text: str) -> Any:
@@ -220,6 +264,99 @@ def check_range(
         ok = (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
     if not ok:
         raise ConfigError(field, f"must be in {interval}{suffix}, got {_fmt(value)}")
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What values a config field allows, declared with its default by :func:`setting`: a
+    range ``lo`` .. ``hi`` (``lo_open`` / ``hi_open``: that end excluded; ``unit`` for the
+    message) and/or a set of ``choices``."""
+
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    unit: str = ""
+    choices: tuple[Any, ...] | None = None
+
+    def check(self, value: Any, field: str, integer: bool = False) -> None:
+        """ConfigError(field, ...) unless ``value`` is allowed (``integer``: and an integer); a
+        list or tuple value item by item (``field[i]``); None always passes (an optional
+        setting left unset)."""
+        if value is None:
+            return
+        if isinstance(value, (list, tuple)):
+            for i, v in enumerate(value):
+                self.check(v, f"{field}[{i}]", integer)
+            return
+        if self.choices is not None and value not in self.choices:
+            raise ConfigError(field, f"must be one of {list(self.choices)}, got {value!r}")
+        if integer and (isinstance(value, bool) or not isinstance(value, (int, np.integer))):
+            raise ConfigError(field, f"must be an integer, got {value!r}")
+        if self.lo is not None:
+            check_range(
+                value,
+                field,
+                self.lo,
+                self.hi,
+                lo_open=self.lo_open,
+                hi_open=self.hi_open,
+                unit=self.unit,
+            )
+
+
+def setting(
+    default: Any = dataclasses.MISSING,
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    unit: str = "",
+    choices: Iterable[Any] | None = None,
+    default_factory: Any = dataclasses.MISSING,
+) -> Any:
+    """A dataclass field with its default and the values it allows, for
+    :func:`check_settings` to check: ``x: float = setting(0.5, gt=0, le=10, unit="m")``.
+
+    The range takes one lower bound (``ge``: >=, ``gt``: >) and one upper bound (``le``: <=,
+    ``lt``: <); both, so that no count, size or budget is unbounded (docs/reliability.md,
+    "Bounded inputs"). ``choices``: the allowed values. Checks between fields stay in the
+    class's ``__post_init__``, after ``check_settings(self)``.
+    """
+    if ge is not None and gt is not None or le is not None and lt is not None:
+        raise TypeError("setting: give one of ge / gt and one of le / lt")
+    lo, hi = (ge if gt is None else gt), (le if lt is None else lt)
+    if (lo is None) != (hi is None):
+        raise TypeError("setting: a range needs both a lower and an upper bound")
+    spec = Setting(
+        lo=lo,
+        hi=hi,
+        lo_open=gt is not None,
+        hi_open=lt is not None,
+        unit=unit,
+        choices=None if choices is None else tuple(choices),
+    )
+    return dataclasses.field(
+        default=default, default_factory=default_factory, metadata={"setting": spec}
+    )
+
+
+def fraction(default: float) -> Any:
+    """A share or probability: ``setting(default, ge=0, le=1)``."""
+    return setting(default, ge=0, le=1)
+
+
+def check_settings(obj: Any) -> None:
+    """Check every field of dataclass ``obj`` declared with :func:`setting` against its
+    declaration, in field order: ``ConfigError("<name>", "must be in [lo, hi] unit, got X")``
+    (or ``"must be one of [...]"``) for the first value not allowed. Call it first in
+    ``__post_init__``. A field annotated ``int`` (or ``tuple[int, ...]``) must hold integers."""
+    for f in dataclasses.fields(obj):
+        spec = f.metadata.get("setting")
+        if spec is not None:
+            integer = str(f.type) in ("int", "tuple[int, ...]") or f.type is int
+            spec.check(getattr(obj, f.name), f.name, integer)
 
 
 RangeSpec = tuple  # (lo, hi) closed, or (lo, hi, "(]" | "[)" | "()" | "[]")

@@ -14,7 +14,13 @@ the spec of every array of a store, read once here into one typed :class:`FieldS
   metres, decoded by readers);
 - ``index``: the table or metadata list the values index (``paths``, ``worlds``, ``solvers``,
   ``families``); ``bounds``: JSON Schema keywords ``minimum`` / ``maximum`` /
-  ``exclusiveMinimum`` / ``exclusiveMaximum`` that ``validate`` checks.
+  ``exclusiveMinimum`` / ``exclusiveMaximum`` that ``validate`` checks;
+- ``optional``: the array exists only in stores whose root metadata lists it under
+  ``layout.optional_fields`` (a recipe setting turns it on, see its ``meaning``); a store made
+  without the setting has exactly the arrays of before.
+
+``fields(group)`` and the name lists below (``SAMPLE_FIELDS``, ...) hold the fields every store
+has; ``fields(group, optional)`` / :func:`stored_fields` add the optional ones a store lists.
 
 The writer's arrays, the reader's and the loaders' field lists, the statistics, ``validate``,
 the unit's pair assembly and the test fixtures all iterate these specs.
@@ -24,7 +30,7 @@ from __future__ import annotations
 
 import functools
 import json
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,7 +50,9 @@ SCHEMA_CANDIDATES = (_PKG / "schemas" / SCHEMA_FILE,)
 
 ROLES = frozenset({"state", "action", "loader", "sdf_code"})
 INDEX_TARGETS = frozenset({"paths", "worlds", "solvers", "families"})
-_SPEC_KEYS = frozenset({"dtype", "shape", "units", "frame", "meaning", "roles", "index", "bounds"})
+_SPEC_KEYS = frozenset(
+    {"dtype", "shape", "units", "frame", "meaning", "roles", "index", "bounds", "optional"}
+)
 _BOUND_KEYS = ("minimum", "maximum", "exclusiveMinimum", "exclusiveMaximum")
 
 
@@ -126,6 +134,7 @@ class FieldSpec:
     roles: frozenset[str] = frozenset()
     index: str | None = None
     bounds: Bounds | None = None
+    optional: bool = False  # only in stores that list it in layout.optional_fields
 
     # the role flags: ``spec.state`` is ``"state" in spec.roles``, and so on
     state = property(lambda self: "state" in self.roles)
@@ -174,6 +183,9 @@ def _parse_spec(key: str, d: Any, where: str) -> FieldSpec:
         )
     if bounds is not None and (not isinstance(bounds, dict) or set(bounds) - set(_BOUND_KEYS)):
         raise DatasetError(f"{where}: arrays.{key}: bounds keys must be among {_BOUND_KEYS}")
+    optional = d.get("optional", False)
+    if not isinstance(optional, bool):
+        raise DatasetError(f"{where}: arrays.{key}: optional must be true or false")
     group, name = key.rsplit("/", 1)
     return FieldSpec(
         key=key,
@@ -187,6 +199,7 @@ def _parse_spec(key: str, d: Any, where: str) -> FieldSpec:
         roles=roles,
         index=index,
         bounds=None if bounds is None else Bounds.parse(bounds),
+        optional=optional,
     )
 
 
@@ -199,9 +212,42 @@ def field_specs() -> dict[str, FieldSpec]:
     return {k: _parse_spec(k, v, str(schema_path())) for k, v in arrays.items()}
 
 
-def fields(group: str) -> tuple[FieldSpec, ...]:
-    """The specs of one group (``samples``, ``paths``, ``worlds``, ``worlds/items/{i}``)."""
-    return tuple(s for s in field_specs().values() if s.group == group)
+def optional_keys() -> tuple[str, ...]:
+    """Keys of the optional arrays (``"paths/reference_time"``, ...), in schema order."""
+    return tuple(k for k, s in field_specs().items() if s.optional)
+
+
+def fields(group: str, optional: Iterable[str] = ()) -> tuple[FieldSpec, ...]:
+    """The specs of one group (``samples``, ``paths``, ``worlds``, ``worlds/items/{i}``) that
+    every store has, plus the optional ones whose keys are in ``optional`` (a store's
+    ``layout.optional_fields``), in schema order."""
+    opt = _check_optional(optional)
+    return tuple(
+        s for s in field_specs().values() if s.group == group and (not s.optional or s.key in opt)
+    )
+
+
+def _check_optional(optional: Iterable[str]) -> frozenset[str]:
+    opt = frozenset(optional or ())
+    unknown = opt - set(optional_keys())
+    if unknown:
+        raise DatasetError(
+            f"layout.optional_fields: {sorted(unknown)} are not optional arrays of the schema "
+            f"(known: {', '.join(optional_keys()) or 'none'})"
+        )
+    return opt
+
+
+def stored_fields(group: str, layout: Mapping[str, Any] | None) -> tuple[FieldSpec, ...]:
+    """The specs of one group a store with root metadata ``layout`` holds."""
+    return fields(group, (layout or {}).get("optional_fields", ()))
+
+
+def stored_names(
+    group: str, layout: Mapping[str, Any] | None, role: str | None = None
+) -> tuple[str, ...]:
+    """Names of the fields of ``group`` a store holds (of ``role`` when given)."""
+    return tuple(s.name for s in stored_fields(group, layout) if role is None or role in s.roles)
 
 
 def _names(group: str, role: str | None = None) -> tuple[str, ...]:

@@ -12,6 +12,7 @@ order: within 2e-15 m of before); check any change with ``benchmarks/same_arrays
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -41,9 +42,50 @@ def grid_cell(
     return i, j, fx - i, fy - j
 
 
+def nodes_in_bounds(
+    xs: np.ndarray, ys: np.ndarray, bounds: tuple[float, float, float, float], margin: float
+) -> np.ndarray:
+    """[ny, nx] bool: the grid nodes ``xs`` x ``ys`` (m) inside ``bounds`` (xmin, ymin, xmax,
+    ymax) shrunk by ``margin`` m."""
+    gx, gy = np.meshgrid(xs, ys)
+    x0, y0, x1, y1 = bounds
+    return (gx >= x0 + margin) & (gx <= x1 - margin) & (gy >= y0 + margin) & (gy <= y1 - margin)
+
+
 def cell_corners(grid: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Values [N, 4] of ``grid`` [ny, nx] at the corners (i, j), (i+1, j), (i, j+1), (i+1, j+1)."""
     return np.stack([grid[j, i], grid[j, i + 1], grid[j + 1, i], grid[j + 1, i + 1]], 1)
+
+
+def finite_bilinear(
+    grid: np.ndarray, i: np.ndarray, j: np.ndarray, tx: np.ndarray, ty: np.ndarray
+) -> np.ndarray:
+    """Bilinear interpolation [N] of ``grid`` [ny, nx] over the *finite* corners of each cell
+    (``i, j, tx, ty`` from :func:`grid_cell`), their weights renormalised.
+
+    Where every finite corner has weight 0 (a point on a node whose finite neighbours lie
+    opposite), the smallest finite corner; +inf where no corner is finite. For travel-time
+    fields, whose unreached nodes are inf.
+    """
+    num = np.zeros(len(i))
+    den = np.zeros(len(i))
+    for di, dj, wgt in (
+        (0, 0, (1 - tx) * (1 - ty)),
+        (1, 0, tx * (1 - ty)),
+        (0, 1, (1 - tx) * ty),
+        (1, 1, tx * ty),
+    ):
+        v = grid[j + dj, i + di]
+        ok = np.isfinite(v)
+        num += np.where(ok, wgt * np.where(ok, v, 0.0), 0.0)
+        den += np.where(ok, wgt, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(den > 0, num / np.maximum(den, 1e-300), np.inf)
+    corners = cell_corners(grid, i, j)
+    zero = (den == 0) & np.isfinite(corners).any(1)
+    if zero.any():
+        out[zero] = corners[zero].min(1)
+    return out
 
 
 def scalar_bilinear(
@@ -148,6 +190,64 @@ def turning_per_metre(path: np.ndarray) -> float:
     h = np.arctan2(d[:, 1], d[:, 0])
     dh = np.abs(wrap_angle(np.diff(h)))
     return float(np.degrees(dh.sum()) / max(path_length(p), 1e-9))
+
+
+@dataclass(frozen=True)
+class PolylinePieces:
+    """``n`` polylines cut into pieces of at most ``spacing`` m (:func:`split_polylines`).
+
+    ``keep`` [K]: indices of the polylines with >= 2 points; their segments ``a`` -> ``b``
+    [S, 2] (``seg = b - a``, lengths ``ds`` [S], ``owner`` [S]: the position in ``keep``);
+    segment s is cut into ``m[s]`` equal pieces, piece p of segment ``rep[p]`` with its
+    midpoint at parameter ``t[p]`` in (0, 1), i.e. at ``mid[p]`` [P, 2].
+    """
+
+    n: int
+    keep: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    seg: np.ndarray
+    ds: np.ndarray
+    owner: np.ndarray
+    m: np.ndarray
+    rep: np.ndarray
+    t: np.ndarray
+    mid: np.ndarray
+
+    @property
+    def piece(self) -> np.ndarray:
+        """Length [P] (m) of each piece."""
+        return self.ds[self.rep] / self.m[self.rep]
+
+    def per_polyline(self, piece_values: np.ndarray) -> np.ndarray:
+        """Sum [K] of per-piece values over each kept polyline (by segment, then polyline)."""
+        per_seg = np.bincount(self.rep, weights=piece_values, minlength=len(self.a))
+        return np.bincount(self.owner, weights=per_seg, minlength=len(self.keep))
+
+    def lengths(self) -> np.ndarray:
+        """Length [n] (m) of each polyline (NaN for one of fewer than 2 points)."""
+        out = np.full(self.n, np.nan)
+        out[self.keep] = np.bincount(self.owner, weights=self.ds, minlength=len(self.keep))
+        return out
+
+
+def split_polylines(polylines, spacing: float) -> PolylinePieces | None:
+    """Every segment of the polylines (a list of [M_i, 2]) cut into ``ceil(length / spacing)``
+    (at least 1) equal pieces; None when no polyline has 2 points."""
+    keep = [k for k in range(len(polylines)) if len(polylines[k]) >= 2]
+    if not keep:
+        return None
+    a = np.concatenate([polylines[k][:-1] for k in keep]).astype(np.float64)
+    b = np.concatenate([polylines[k][1:] for k in keep]).astype(np.float64)
+    owner = np.concatenate([np.full(len(polylines[k]) - 1, q) for q, k in enumerate(keep)])
+    seg = b - a
+    ds = np.linalg.norm(seg, axis=1)
+    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
+    rep = np.repeat(np.arange(len(a)), m)
+    first = np.cumsum(m) - m
+    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
+    mid = a[rep] + seg[rep] * t[:, None]
+    return PolylinePieces(len(polylines), np.asarray(keep), a, b, seg, ds, owner, m, rep, t, mid)
 
 
 def segment_offset(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopath_data.config import check, check_range, check_ranges
+from autopath_data.config import check, check_range, check_settings, setting
 from autopath_data.errors import WorldError
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -29,58 +29,45 @@ class QueryConfig:
     much clearance beyond the footprint (set it to the expert solver's safety margin, so
     that no query needs a passage the expert may not use)."""
 
-    min_clearance: float = 0.05
-    min_distance: float = 1.0
-    max_distance: float = math.inf
-    max_tries: int = 50
-    component_margin: float = 0.0
+    min_clearance: float = setting(0.05, ge=0, le=10, unit="m")
+    min_distance: float = setting(1.0, ge=0, le=10**4, unit="m")
+    max_distance: float = math.inf  # no upper limit; else in (0, 10_000] m
+    max_tries: int = setting(50, ge=1, le=10**4)
+    component_margin: float = setting(0.0, ge=0, le=10, unit="m")
 
     def __post_init__(self) -> None:
-        check(
-            math.isfinite(self.component_margin) and self.component_margin >= 0,
-            "component_margin",
-            f"must be >= 0 m, got {self.component_margin}",
-        )
-        check(
-            math.isfinite(self.min_clearance) and self.min_clearance >= 0,
-            "min_clearance",
-            f"must be >= 0 m, got {self.min_clearance}",
-        )
-        check(
-            math.isfinite(self.min_distance) and self.min_distance >= 0,
-            "min_distance",
-            f"must be >= 0 m, got {self.min_distance}",
-        )
+        check_settings(self)
         check(
             self.max_distance > self.min_distance,
             "max_distance",
             f"must be > min_distance ({self.min_distance} m), got {self.max_distance}",
         )
-        check(
-            isinstance(self.max_tries, int) and self.max_tries >= 1,
-            "max_tries",
-            f"must be an integer >= 1, got {self.max_tries}",
-        )
-        check_ranges(
-            self,
-            {"component_margin": (0, 10), "min_clearance": (0, 10), "min_distance": (0, 10**4)},
-            unit="m",
-        )
-        if not math.isinf(self.max_distance):  # inf (the default) means no upper limit
+        if not math.isinf(self.max_distance):
             check_range(self.max_distance, "max_distance", 0, 10**4, lo_open=True, unit="m")
-        check_range(self.max_tries, "max_tries", 1, 10**4)
 
 
 def _name(world: World) -> str:
     return f"world family={world.family!r} seed={world.seed} hash={world.content_hash}"
 
 
-class _Sampler:
-    """Uniform free points of a world for a footprint (rejection in the shrunk bounds)."""
+class QuerySampler:
+    """Start/goal queries of one world for one footprint: uniform free points (rejection in the
+    bounds shrunk by the circumscribed radius R) that share a free component.
+
+    ``labels``: precomputed ``footprint.free_components(world, margin=component_margin)``
+    (saves its cost); the sampler computes them otherwise. Build it once per world and draw
+    from it as often as needed (:meth:`pairs`, :meth:`goal_major`). Raises WorldError when
+    the world has no free space for the footprint.
+    """
 
     def __init__(
-        self, world: World, footprint: Footprint, config: QueryConfig, labels: np.ndarray | None
+        self,
+        world: World,
+        footprint: Footprint,
+        config: QueryConfig | None = None,
+        labels: np.ndarray | None = None,
     ):
+        config = config or QueryConfig()
         self.world, self.footprint, self.config = world, footprint, config
         self.r = footprint.circumscribed_radius
         x0, y0, x1, y1 = world.bounds
@@ -105,7 +92,7 @@ class _Sampler:
             )
         self.rate = float(inner.mean())
 
-    def draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    def _draw(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Up to ``n`` free points [k, 2] and their component labels [k] (one round)."""
         p = self.lo + (self.hi - self.lo) * rng.random((n, 2))
         ok = self.world.signed_distance(p) - self.r >= self.config.min_clearance
@@ -114,13 +101,97 @@ class _Sampler:
         keep = lab > 0
         return p[keep], lab[keep]
 
-    def batch(self, want: int) -> int:
+    def _batch(self, want: int) -> int:
         return int(min(max(64, math.ceil(1.3 * want / max(self.rate, 1e-4))), 2_000_000))
 
+    def _dist_ok(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
+        return (d >= self.config.min_distance) & (d <= self.config.max_distance)
 
-def _dist_ok(a: np.ndarray, b: np.ndarray, config: QueryConfig) -> np.ndarray:
-    d = np.hypot(a[..., 0] - b[..., 0], a[..., 1] - b[..., 1])
-    return (d >= config.min_distance) & (d <= config.max_distance)
+    def pairs(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """``n`` (start, goal) pairs: ``starts[n, 2]``, ``goals[n, 2]`` (m, world frame).
+
+        WorldError when ``n`` pairs are not found within ``config.max_tries`` rounds.
+        """
+        config, world = self.config, self.world
+        check(
+            isinstance(n, (int, np.integer)) and n >= 0, "n", f"must be an integer >= 0, got {n!r}"
+        )
+        starts, goals = [], []
+        have = 0
+        pair_rate = 1.0
+        for _ in range(config.max_tries):
+            if have >= n:
+                break
+            m = self._batch(math.ceil((n - have) / pair_rate))
+            s, ls = self._draw(m, rng)
+            g, lg = self._draw(m, rng)
+            k = min(len(s), len(g))
+            s, g = s[:k], g[:k]
+            ok = (ls[:k] == lg[:k]) & self._dist_ok(s, g)
+            pair_rate = max(float(ok.mean()) if k else 0.0, 1e-3)
+            starts.append(s[ok])
+            goals.append(g[ok])
+            have += int(ok.sum())
+        if have < n:
+            raise WorldError(
+                f"{_name(world)}: found only {have} of {n} start/goal pairs in {config.max_tries} "
+                f"rounds (min_clearance {config.min_clearance} m, "
+                f"distance {config.min_distance}..{config.max_distance} m)"
+            )
+        if n == 0:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        return np.concatenate(starts)[:n], np.concatenate(goals)[:n]
+
+    def goal_major(
+        self, n_goals: int, starts_per_goal: int, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Goal-major queries: ``n_goals`` goals, each with ``starts_per_goal`` starts.
+
+        Returns ``starts[G*S, 2]``, ``goals[G*S, 2]`` with ``goals[g*S + j]`` = goal g (each
+        goal repeated S times, so a per-goal solver such as FMM solves once per block). Every
+        pair obeys the same constraints as :meth:`pairs`; goals are uniform among those that
+        have a valid start (each goal comes from a valid pair).
+        """
+        config, world = self.config, self.world
+        check(
+            isinstance(starts_per_goal, (int, np.integer)) and starts_per_goal >= 1,
+            "starts_per_goal",
+            f"must be an integer >= 1, got {starts_per_goal!r}",
+        )
+        first_s, goals = self.pairs(n_goals, rng)
+        spg = int(starts_per_goal)
+        out = np.zeros((len(goals), spg, 2))
+        out[:, 0] = first_s
+        filled = np.ones(len(goals), dtype=np.int64)
+        goal_lab = self.footprint.component_of(world, goals, self.labels)
+        rate = 1.0
+        for _ in range(config.max_tries):
+            todo = np.nonzero(filled < spg)[0]
+            if len(todo) == 0:
+                break
+            per = max(8, math.ceil(1.3 * (spg - filled[todo]).max() / rate))
+            m = self._batch(per * len(todo))
+            p, lab = self._draw(m, rng)
+            per = len(p) // len(todo)
+            if per == 0:
+                continue
+            cand = p[: per * len(todo)].reshape(len(todo), per, 2)
+            cl = lab[: per * len(todo)].reshape(len(todo), per)
+            ok = (cl == goal_lab[todo, None]) & self._dist_ok(cand, goals[todo, None, :])
+            rate = max(float(ok.mean()), 1e-3)
+            rank = np.cumsum(ok, axis=1) - 1 + filled[todo, None]  # slot each accepted start
+            take = ok & (rank < spg)
+            rows, cols = np.nonzero(take)
+            out[todo[rows], rank[rows, cols]] = cand[rows, cols]
+            filled[todo] += take.sum(1)
+        if np.any(filled < spg):
+            raise WorldError(
+                f"{_name(world)}: found only {int(filled.sum())} of {len(goals) * spg} starts "
+                f"for {len(goals)} goals in {config.max_tries} rounds "
+                f"(distance {config.min_distance}..{config.max_distance} m)"
+            )
+        return out.reshape(-1, 2), np.repeat(goals, spg, axis=0)
 
 
 def sample_queries(
@@ -129,42 +200,10 @@ def sample_queries(
     n: int,
     rng: np.random.Generator,
     config: QueryConfig | None = None,
-    labels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``n`` (start, goal) pairs: ``starts[n, 2]``, ``goals[n, 2]`` (m, world frame).
-
-    ``labels``: precomputed ``footprint.free_components(world)`` (saves its cost). Raises
-    WorldError when the world has no free space for the footprint, or when ``n`` pairs are not
-    found within ``config.max_tries`` rounds.
-    """
-    config = config or QueryConfig()
-    check(isinstance(n, (int, np.integer)) and n >= 0, "n", f"must be an integer >= 0, got {n!r}")
-    sampler = _Sampler(world, footprint, config, labels)
-    starts, goals = [], []
-    have = 0
-    pair_rate = 1.0
-    for _ in range(config.max_tries):
-        if have >= n:
-            break
-        m = sampler.batch(math.ceil((n - have) / pair_rate))
-        s, ls = sampler.draw(m, rng)
-        g, lg = sampler.draw(m, rng)
-        k = min(len(s), len(g))
-        s, g = s[:k], g[:k]
-        ok = (ls[:k] == lg[:k]) & _dist_ok(s, g, config)
-        pair_rate = max(float(ok.mean()) if k else 0.0, 1e-3)
-        starts.append(s[ok])
-        goals.append(g[ok])
-        have += int(ok.sum())
-    if have < n:
-        raise WorldError(
-            f"{_name(world)}: found only {have} of {n} start/goal pairs in {config.max_tries} "
-            f"rounds (min_clearance {config.min_clearance} m, "
-            f"distance {config.min_distance}..{config.max_distance} m)"
-        )
-    if n == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    return np.concatenate(starts)[:n], np.concatenate(goals)[:n]
+    """``n`` (start, goal) pairs of one world (:meth:`QuerySampler.pairs`; for repeated draws
+    or precomputed free-component labels, build the :class:`QuerySampler` once)."""
+    return QuerySampler(world, footprint, config).pairs(n, rng)
 
 
 def sample_goals_and_starts(
@@ -176,50 +215,6 @@ def sample_goals_and_starts(
     config: QueryConfig | None = None,
     labels: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Goal-major queries: ``n_goals`` goals, each with ``starts_per_goal`` starts.
-
-    Returns ``starts[G*S, 2]``, ``goals[G*S, 2]`` with ``goals[g*S + j]`` = goal g (each goal
-    repeated S times, so a per-goal solver such as FMM solves once per block). Every pair obeys
-    the same constraints as :func:`sample_queries`; goals are uniform among those that have a
-    valid start (each goal comes from a valid pair).
-    """
-    config = config or QueryConfig()
-    check(
-        isinstance(starts_per_goal, (int, np.integer)) and starts_per_goal >= 1,
-        "starts_per_goal",
-        f"must be an integer >= 1, got {starts_per_goal!r}",
-    )
-    first_s, goals = sample_queries(world, footprint, n_goals, rng, config, labels)
-    sampler = _Sampler(world, footprint, config, labels)
-    spg = int(starts_per_goal)
-    out = np.zeros((len(goals), spg, 2))
-    out[:, 0] = first_s
-    filled = np.ones(len(goals), dtype=np.int64)
-    goal_lab = footprint.component_of(world, goals, sampler.labels)
-    rate = 1.0
-    for _ in range(config.max_tries):
-        todo = np.nonzero(filled < spg)[0]
-        if len(todo) == 0:
-            break
-        per = max(8, math.ceil(1.3 * (spg - filled[todo]).max() / rate))
-        m = sampler.batch(per * len(todo))
-        p, lab = sampler.draw(m, rng)
-        per = len(p) // len(todo)
-        if per == 0:
-            continue
-        cand = p[: per * len(todo)].reshape(len(todo), per, 2)
-        cl = lab[: per * len(todo)].reshape(len(todo), per)
-        ok = (cl == goal_lab[todo, None]) & _dist_ok(cand, goals[todo, None, :], config)
-        rate = max(float(ok.mean()), 1e-3)
-        rank = np.cumsum(ok, axis=1) - 1 + filled[todo, None]  # slot each accepted start takes
-        take = ok & (rank < spg)
-        rows, cols = np.nonzero(take)
-        out[todo[rows], rank[rows, cols]] = cand[rows, cols]
-        filled[todo] += take.sum(1)
-    if np.any(filled < spg):
-        raise WorldError(
-            f"{_name(world)}: found only {int(filled.sum())} of {len(goals) * spg} starts for "
-            f"{len(goals)} goals in {config.max_tries} rounds "
-            f"(distance {config.min_distance}..{config.max_distance} m)"
-        )
-    return out.reshape(-1, 2), np.repeat(goals, spg, axis=0)
+    """Goal-major queries (:meth:`QuerySampler.goal_major`): ``n_goals`` goals, each with
+    ``starts_per_goal`` starts; ``labels`` as :class:`QuerySampler`'s."""
+    return QuerySampler(world, footprint, config, labels).goal_major(n_goals, starts_per_goal, rng)

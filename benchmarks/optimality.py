@@ -127,7 +127,7 @@ def run_family(name: str, args) -> dict:
         starts = np.asarray(res.paths["start"], np.float64)
         goals = np.asarray(res.paths["goal"], np.float64)
         refs = [Reference(world, fp, ReferenceConfig(speed=speed, refine=k)) for k in args.refine]
-        cost, _, clear = exact_path_metrics(world, fp, speed, pts, spacing=0.01)
+        cost, _, clear = exact_path_metrics(world, fp, pts, ReferenceConfig(speed=speed))
         trefs = [ref.time(starts, goals) for ref in refs]
         ratio = cost / trefs[0]
         # The solver's validated path before the unit's fixed-count resampling, by its query.
@@ -245,68 +245,105 @@ def summarize(fam: dict) -> dict:
     }
 
 
-def table(summaries: list[dict]) -> str:
-    def f(v, fmt=".3f"):
-        return "-" if v is None else format(v, fmt)
+def _num(v, fmt=".3f") -> str:
+    return "-" if v is None else format(v, fmt)
 
-    lines = [
-        "| run | recipe (family) | paths / worlds | ref | ratio median | p95 | max | >= 1.10 "
-        "| OMPL share | OMPL n / median / max | min exact clr m | FMM out of bounds "
-        "| dropped: corner / canonical | solve s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+
+def markdown(columns: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table: a header of ``columns`` and one line per row of cell texts."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def table(summaries: list[dict]) -> str:
+    columns = [
+        *("run", "recipe (family)", "paths / worlds", "ref", "ratio median", "p95", "max"),
+        *(">= 1.10", "OMPL share", "OMPL n / median / max", "min exact clr m"),
+        *("FMM out of bounds", "dropped: corner / canonical", "solve s"),
     ]
+    rows = []
     for s in summaries:
         c = s["counts"]
-        lines.append(
-            f"| {s.get('label', '')} | {s['recipe']} ({s['family']}) | {s['paths']} / "
-            f"{s['worlds']} | {s['reference']} | {f(s['median'])} | {f(s['p95'])} | "
-            f"{f(s['max'])} | {s['share_ge_1.10']:.1%} | {s['ompl_share']:.2%} | {s['ompl_n']} / "
-            f"{f(s['ompl_median'])} / {f(s['ompl_max'])} | {s['min_clearance_exact']:.4f} | "
-            f"{s['out_of_bounds'].get('fmm', 0)} | "
-            f"{c.get('rejected:stored_resample_collides', 0)} / {c.get('rejected:canonical', 0)} "
-            f"| {s['seconds_solve']:.0f} |"
+        rows.append(
+            [
+                s.get("label", ""),
+                f"{s['recipe']} ({s['family']})",
+                f"{s['paths']} / {s['worlds']}",
+                s["reference"],
+                _num(s["median"]),
+                _num(s["p95"]),
+                _num(s["max"]),
+                f"{s['share_ge_1.10']:.1%}",
+                f"{s['ompl_share']:.2%}",
+                f"{s['ompl_n']} / {_num(s['ompl_median'])} / {_num(s['ompl_max'])}",
+                f"{s['min_clearance_exact']:.4f}",
+                str(s["out_of_bounds"].get("fmm", 0)),
+                f"{c.get('rejected:stored_resample_collides', 0)} / "
+                f"{c.get('rejected:canonical', 0)}",
+                f"{s['seconds_solve']:.0f}",
+            ]
         )
-    return "\n".join(lines)
+    return markdown(columns, rows)
+
+
+def _run(s: dict) -> list[str]:
+    """The cells naming a summary's run: its label and recipe."""
+    return [s.get("label", ""), s["recipe"]]
 
 
 def pipeline_table(summaries: list[dict]) -> str:
     """The per-path value a dataset can store: stored cost / the chain's reference_time."""
-
-    def f(v, fmt=".3f"):
-        return "-" if v is None else format(v, fmt)
-
-    lines = [
-        "| run | recipe | paths with a reference_time | stored cost / reference_time: median "
-        "| p95 | max | minus the independent ratio: p95 abs | max abs |",
-        "|---|---|---|---|---|---|---|---|",
+    rows = [
+        [
+            *_run(s),
+            f"{s['pipeline_ratio_n']} / {s['paths']}",
+            _num(s["pipeline_ratio_median"]),
+            _num(s["pipeline_ratio_p95"]),
+            _num(s["pipeline_ratio_max"]),
+            _num(s["pipeline_minus_reference_p95_abs"], ".4f"),
+            _num(s["pipeline_minus_reference_max_abs"], ".4f"),
+        ]
+        for s in summaries
+        if "pipeline_ratio_n" in s
     ]
-    for s in summaries:
-        if "pipeline_ratio_n" not in s:
-            continue
-        lines.append(
-            f"| {s.get('label', '')} | {s['recipe']} | {s['pipeline_ratio_n']} / {s['paths']} | "
-            f"{f(s['pipeline_ratio_median'])} | {f(s['pipeline_ratio_p95'])} | "
-            f"{f(s['pipeline_ratio_max'])} | {f(s['pipeline_minus_reference_p95_abs'], '.4f')} "
-            f"| {f(s['pipeline_minus_reference_max_abs'], '.4f')} |"
-        )
-    return "\n".join(lines)
+    return markdown(
+        [
+            *("run", "recipe", "paths with a reference_time"),
+            *("stored cost / reference_time: median", "p95", "max"),
+            *("minus the independent ratio: p95 abs", "max abs"),
+        ],
+        rows,
+    )
 
 
 def reference_table(summaries: list[dict]) -> str:
     """The ratios against the other references, and how their T_ref differ from the primary."""
-    lines = [
-        "| run | recipe | ref | ratio median | p95 | max | T_ref / primary - 1: median "
-        "| p95 abs | max abs |",
-        "|---|---|---|---|---|---|---|---|---|",
+    rows = [
+        [
+            *_run(s),
+            k,
+            f"{e['median']:.3f}",
+            f"{e['p95']:.3f}",
+            f"{e['max']:.3f}",
+            f"{e['t_ref_vs_primary_median']:+.4f}",
+            f"{e['t_ref_vs_primary_p95_abs']:.4f}",
+            f"{e['t_ref_vs_primary_max_abs']:.4f}",
+        ]
+        for s in summaries
+        for k, e in s["other_references"].items()
     ]
-    for s in summaries:
-        for k, e in s["other_references"].items():
-            lines.append(
-                f"| {s.get('label', '')} | {s['recipe']} | {k} | {e['median']:.3f} | "
-                f"{e['p95']:.3f} | {e['max']:.3f} | {e['t_ref_vs_primary_median']:+.4f} | "
-                f"{e['t_ref_vs_primary_p95_abs']:.4f} | {e['t_ref_vs_primary_max_abs']:.4f} |"
-            )
-    return "\n".join(lines)
+    return markdown(
+        [
+            *("run", "recipe", "ref", "ratio median", "p95", "max"),
+            *("T_ref / primary - 1: median", "p95 abs", "max abs"),
+        ],
+        rows,
+    )
+
+
+def report(summaries: list[dict]) -> str:
+    """The three tables (optimality, other references, stored ratio), a blank line apart."""
+    return "\n\n".join(f(summaries) for f in (table, reference_table, pipeline_table))
 
 
 def main(argv=None) -> int:
@@ -337,11 +374,7 @@ def main(argv=None) -> int:
         for path in args.merge:
             with open(path) as fh:
                 summaries += json.load(fh)["summaries"]
-        print(table(summaries))
-        print()
-        print(reference_table(summaries))
-        print()
-        print(pipeline_table(summaries))
+        print(report(summaries))
         return 0
     fams, summaries = [], []
     for name in args.recipes:
@@ -355,11 +388,7 @@ def main(argv=None) -> int:
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"args": vars(args), "summaries": summaries, "families": fams}, fh)
-    print(table(summaries))
-    print()
-    print(reference_table(summaries))
-    print()
-    print(pipeline_table(summaries))
+    print(report(summaries))
     return 0
 
 

@@ -2,7 +2,7 @@
 such sets array for array (plain zarr, every array of samples/, paths/ and worlds/).
 
     python benchmarks/same_arrays.py make DIR [--paths 600] [--recipes paper rooms ...]
-    python benchmarks/same_arrays.py compare BEFORE AFTER
+    python benchmarks/same_arrays.py compare BEFORE AFTER [--allow-new]
 
 Run ``make`` on the "before" commit (a git worktree) and on the "after" one, with the same
 arguments, then ``compare``. Each recipe runs with its own settings except the run size
@@ -63,19 +63,24 @@ def arrays(store: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def compare(a: Path, b: Path) -> int:
+def compare(a: Path, b: Path, allow_new: bool = False) -> int:
+    """0 when every array of every store in ``a`` is equal in ``b`` (differences all inside
+    OMPL shards pass, see the module docstring); ``allow_new``: arrays that only ``b`` has (a
+    new stored field) are listed but do not fail the comparison; a missing one always does."""
     import zarr
 
     bad = 0
     for name in sorted(p.name for p in a.iterdir() if (p / "zarr.json").exists()):
         xa, xb = arrays(a / name), arrays(b / name)
-        if set(xa) != set(xb):
-            print(f"{name}: DIFFERENT array sets: {sorted(set(xa) ^ set(xb))}")
+        gone, new = sorted(set(xa) - set(xb)), sorted(set(xb) - set(xa))
+        if gone or (new and not allow_new):
+            print(f"{name}: DIFFERENT array sets: missing {gone}, new {new}")
             bad += 1
             continue
+        extra = f"; {len(new)} new arrays only in {b}: {new}" if new else ""
         diff = [k for k in xa if xa[k].shape != xb[k].shape or not np.array_equal(xa[k], xb[k])]
         if not diff:
-            print(f"{name}: identical ({len(xa)} arrays)")
+            print(f"{name}: identical ({len(xa)} arrays){extra}")
             continue
         meta = zarr.open_group(str(a / name), mode="r").attrs["autopath"]
         pps = meta["layout"]["paths_per_shard"]
@@ -112,11 +117,16 @@ def main() -> int:
     c = sub.add_parser("compare")
     c.add_argument("before", type=Path)
     c.add_argument("after", type=Path)
+    c.add_argument(
+        "--allow-new",
+        action="store_true",
+        help="arrays only AFTER has (a new stored field) are listed, not a failure",
+    )
     args = ap.parse_args()
     if args.cmd == "make":
         make(args.out, args.recipes, args.paths, tuple(args.set))
         return 0
-    return compare(args.before, args.after)
+    return compare(args.before, args.after, args.allow_new)
 
 
 if __name__ == "__main__":

@@ -201,3 +201,43 @@ def synthetic_pairs(count: int, seed: int = 0, n: int = 6, worlds: int = 20, gri
         "z": torch.atanh(torch.from_numpy(action)),
         "world_index": torch.from_numpy(rng.integers(0, worlds, count).astype(np.int64)),
     }
+
+
+# A tiny recipe (two 24-path worlds of 4 x 4 m, shards of 12 paths, FMM only) for end-to-end
+# runs of autopath-gen (tests/test_pipeline.py, test_ray.py, test_recipe.py).
+TINY_RECIPE = """
+description = "tiny test recipe"
+
+[world]
+family = "random_dense"
+resolution = 0.05
+
+[world.params]
+size = 4.0
+density = 0.12
+
+[run]
+seed = 3
+paths_per_shard = 12
+paths_per_world = 24
+starts_per_goal = 6
+
+[footprint]
+kind = "disc"
+radius = 0.15
+
+[queries]
+min_distance = 0.8
+max_distance = 5.0
+
+[solver]
+chain = ["fmm"]
+
+[canonical]
+poses_per_path = 2
+
+[canonical.lidar]
+resolution_deg = 1.0
+
+[storage]
+"""

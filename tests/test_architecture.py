@@ -20,7 +20,8 @@ STAGES = [
     {"canonical"},
     {"dataset"},
     {"pipeline"},
-    {"inspect", "train"},
+    {"inspect", "train", "planner"},
+    {"evaluate"},
     {"__init__"},
 ]
 ROOT = "autopath_data"

@@ -11,8 +11,12 @@ from autopath_data.config import (
     build,
     check,
     check_keys,
+    check_settings,
     coerce,
+    fields_from,
+    fraction,
     parse_value,
+    setting,
     to_dict,
 )
 from autopath_data.errors import ConfigError
@@ -149,3 +153,63 @@ def test_check_keys_and_coerce_are_builds_two_steps():
         coerce(["a", 3], tuple[str, ...], "x")
     with pytest.raises(ConfigError, match="^x: expected a table, got 3"):
         coerce(3, dict[str, int], "x")
+
+
+# ------------------------------------------------- settings declared with their defaults
+@dataclass(frozen=True)
+class Declared:
+    step: float = setting(0.5, gt=0, le=1, unit="cells")
+    order: int = setting(2, choices=(1, 2))
+    share: float = fraction(0.25)
+    vias: tuple[int, ...] = setting((5, 10), ge=1, le=100)
+    gap: float | None = setting(None, ge=0, lt=10, unit="m")
+    label: str = "x"
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+
+
+@pytest.mark.parametrize(
+    ("values", "field", "message"),
+    [
+        ({"step": 0}, "step", "must be in (0, 1] cells, got 0"),
+        ({"step": float("nan")}, "step", "must be in (0, 1] cells, got nan"),
+        ({"order": 3}, "order", "must be one of [1, 2], got 3"),
+        ({"share": 1.5}, "share", "must be in [0, 1], got 1.5"),
+        ({"vias": (5, 0)}, "vias[1]", "must be in [1, 100], got 0"),
+        ({"vias": (5, 2.5)}, "vias[1]", "must be an integer, got 2.5"),
+        ({"gap": 10.0}, "gap", "must be in [0, 10) m, got 10"),
+    ],
+)
+def test_settings_are_checked_where_declared(values, field, message):
+    with pytest.raises(ConfigError) as e:
+        Declared(**values)
+    assert e.value.field == field and str(e.value) == f"{field}: {message}"
+    with pytest.raises(ConfigError) as e:  # built from a table: the dotted prefix is added
+        build(Declared, values, field="solver.x")
+    assert e.value.field == f"solver.x.{field}"
+
+
+def test_settings_keep_defaults_and_none():
+    d = Declared(gap=None)
+    assert (d.step, d.order, d.share, d.vias, d.gap) == (0.5, 2, 0.25, (5, 10), None)
+    assert to_dict(Declared()) == {
+        "step": 0.5,
+        "order": 2,
+        "share": 0.25,
+        "vias": [5, 10],
+        "gap": None,
+        "label": "x",
+    }
+    with pytest.raises(TypeError, match="both a lower and an upper bound"):
+        setting(1.0, ge=0)
+    with pytest.raises(TypeError, match="one of ge / gt"):
+        setting(1.0, ge=0, gt=0, le=1)
+
+
+def test_fields_from_takes_the_same_named_attributes():
+    import argparse
+
+    ns = argparse.Namespace(steps=7, lr=0.5, other=1)
+    assert fields_from(Inner, ns) == Inner(steps=7, lr=0.5)
+    assert fields_from(Inner, ns, lr=0.25) == Inner(steps=7, lr=0.25)

@@ -48,7 +48,8 @@ def _all_arrays(path: str) -> dict[str, np.ndarray]:
 
 
 def test_plain_zarr_reads_documented_layout(store):
-    specs = {k: v for k, v in field_specs().items() if "{" not in k}
+    # every array of a store made without the optional settings (schema ``optional``)
+    specs = {k: v for k, v in field_specs().items() if "{" not in k and not v.optional}
     code = f"""
         import json, sys, zarr
         assert "autopath_data" not in sys.modules
@@ -424,7 +425,10 @@ def test_field_spec_drives_every_field_list():
     cfg = CanonicalConfig()
     dims = {"D": cfg.action.dim, "Gy": cfg.grid[0], "Gx": cfg.grid[1]}
     empty = _empty(cfg)
-    assert set(FIELDS) - {"manifold_flags"} == set(SAMPLE_FIELDS)
+    assert set(empty) - {"manifold_flags"} == set(SAMPLE_FIELDS)  # the default config's arrays
+    assert set(FIELDS) - set(empty) == {
+        s.name for s in schema.fields("samples", ["samples/goal_direction"])
+    } - set(SAMPLE_FIELDS)
     for s in samples:
         assert np.dtype(FIELDS[s.name]) == s.dtype, s.name
         assert empty[s.name].shape == (0, *s.row_shape_in(dims)), s.name

@@ -360,7 +360,7 @@ def test_barn_reference_path_formula_and_constants():
 @pytest.mark.parametrize(
     ("family", "params", "field", "needle"),
     [
-        ("random_dense", {"size": float("inf")}, "world.params.size", "must be > 0 m"),
+        ("random_dense", {"size": float("inf")}, "world.params.size", "(0, 1000] m, got inf"),
         ("random_dense", {"size": 1e6}, "world.params.size", "(0, 1000] m"),
         ("random_dense", {"max_obstacles": 10**9}, "world.params.max_obstacles", "10^6"),
         ("random_dense", {"radius_max": float("inf")}, "world.params.radius_max", "(0, 100]"),

@@ -12,7 +12,9 @@ from autopath_data.geometry import (
     arclength,
     cell_corners,
     chord_deviation,
+    finite_bilinear,
     grid_cell,
+    nodes_in_bounds,
     path_length,
     point_polyline_distance,
     resample_by_count,
@@ -20,6 +22,7 @@ from autopath_data.geometry import (
     resample_polylines,
     scalar_bilinear,
     segment_offset,
+    split_polylines,
     to_frame,
     turning_per_metre,
     wrap_angle,
@@ -164,3 +167,42 @@ def test_chord_deviation():
     assert chord_deviation(L_PATH, resample_by_count(L_PATH, 2)) == pytest.approx(12.0 / 5.0)
     line = np.array([[0.0, 0.0], [1.0, 1.0], [5.0, 5.0]])
     assert chord_deviation(line, resample_by_count(line, 4)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_finite_bilinear_renormalises_over_finite_corners():
+    inf = math.inf
+    grid = np.array([[1.0, 3.0, inf], [5.0, inf, inf]])  # [ny=2, nx=3], unit cells from (0, 0)
+    pts = np.array([[0.5, 0.5], [0.25, 0.0], [1.0, 0.0], [1.6, 0.5]])
+    v = finite_bilinear(grid, *grid_cell(pts, (0.0, 0.0), 1.0, grid.shape))
+    # (0.5, 0.5): corners 1, 3, 5 (weights 1/4 each, inf dropped) -> (9/4) / (3/4) = 3
+    assert v[0] == pytest.approx(3.0)
+    assert v[1] == pytest.approx(0.75 * 1 + 0.25 * 3)  # on the bottom edge
+    assert v[2] == pytest.approx(3.0)  # on a finite node
+    assert v[3] == pytest.approx(3.0)  # the one finite corner of its cell
+    # On an inf node whose finite neighbours carry no weight: the smallest finite corner;
+    # no finite corner at all: inf.
+    grid = np.array([[inf, 2.0, inf], [4.0, inf, inf]])
+    pts = np.array([[0.0, 0.0], [1.5, 0.5]])
+    v = finite_bilinear(grid, *grid_cell(pts, (0.0, 0.0), 1.0, grid.shape))
+    assert v[0] == 2.0
+    grid[0, 1] = inf
+    v = finite_bilinear(grid, *grid_cell(pts, (0.0, 0.0), 1.0, grid.shape))
+    assert v[0] == 4.0 and v[1] == inf
+
+
+def test_split_polylines_pieces_and_lengths():
+    paths = [np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 0.25]]), np.zeros((1, 2))]
+    pc = split_polylines(paths, 0.5)
+    assert pc.n == 2 and pc.keep.tolist() == [0]
+    assert pc.m.tolist() == [2, 1]  # 1 m in 2 pieces, 0.25 m in one
+    np.testing.assert_allclose(pc.mid, [[0.25, 0.0], [0.75, 0.0], [1.0, 0.125]])
+    np.testing.assert_allclose(pc.piece, [0.5, 0.5, 0.25])
+    np.testing.assert_allclose(pc.per_polyline(np.ones(3)), [3.0])
+    np.testing.assert_allclose(pc.lengths(), [1.25, np.nan])
+    assert split_polylines([np.zeros((1, 2))], 0.5) is None
+
+
+def test_nodes_in_bounds():
+    xs = ys = np.arange(5.0)
+    m = nodes_in_bounds(xs, ys, (0.0, 0.0, 4.0, 4.0), 1.0)
+    assert m.shape == (5, 5) and m.sum() == 9 and m[1:4, 1:4].all()

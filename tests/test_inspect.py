@@ -10,7 +10,7 @@ from fixtures import write_synthetic_dataset
 from PIL import Image
 
 from autopath_data.inspect.cli import main
-from autopath_data.inspect.plots import SHOW_SIZE, STATS_SIZE
+from autopath_data.inspect.plots import COVERAGE_SIZE, SHOW_SIZE, STATS_SIZE, TILE
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,57 @@ def test_show_bad_index_and_export(store, tmp_path, capsys):
     out = tmp_path / "ds.h5"
     assert main(["export", store, "--format", "hdf5", "--out", str(out)]) == 0
     assert out.stat().st_size > 0
-    assert main(["export", store, "--format", "parquet", "--out", str(out)]) == 2
+    assert main(["export", store, "--format", "parquet", "--out", str(out)]) == 2  # a file
+    assert main(["export", store, "--format", "webdataset", "--out", str(out)]) == 2
+
+
+def _png(path) -> tuple[tuple[int, int], int]:
+    with Image.open(path) as im:
+        assert im.format == "PNG"
+        return im.size, len(set(im.convert("L").getdata()))
+
+
+def test_show_grid_selects_by_world_and_path(store, tmp_path, capsys):
+    from autopath_data.dataset import open_dataset
+
+    ds = open_dataset(store)
+    out = tmp_path / "grid.png"
+    assert main(["show", store, "--grid", "2x3", "--world", "1", "--out", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert len(rep["indices"]) == 6
+    assert {int(ds[i]["world_index"]) for i in rep["indices"]} == {1}
+    size, levels = _png(out)
+    assert size == (3 * TILE + 110, 2 * TILE + 110) and levels > 20
+    path = int(ds[70]["path_index"])
+    argv = ["show", store, "--grid", "2x2", "--path", str(path), "--random", "--seed", "2"]
+    assert main([*argv, "--out", str(out), "--json"]) == 0
+    picked = json.loads(capsys.readouterr().out)["indices"]
+    assert picked == sorted(picked) and {int(ds[i]["path_index"]) for i in picked} == {path}
+    assert main([*argv, "--out", str(out), "--json"]) == 0  # the same seed, the same samples
+    assert json.loads(capsys.readouterr().out)["indices"] == picked
+    for bad, needle in (
+        (["--grid", "3by4"], "expected ROWSxCOLS"),
+        (["--grid", "2x2", "--index", "3"], "required: --index I"),
+        ([], "required: --index I"),
+        (["--index", "3", "--world", "1"], "for --grid only"),
+        (["--grid", "2x2", "--world", "99"], "no samples"),
+    ):
+        assert main(["show", store, *bad, "--out", str(out)]) == 2
+        _one_line_error(capsys, needle)
+
+
+def test_coverage_and_json_reports(store, tmp_path, capsys):
+    out = tmp_path / "cov.png"
+    assert main(["coverage", store, "--out", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"out": str(out), "paths": 8, "windows": 128}
+    size, levels = _png(out)
+    assert size == COVERAGE_SIZE and levels > 20
+    st = tmp_path / "st.png"
+    assert main(["stats", store, "--out", str(st), "--json", "--diversity-samples", "50"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["samples"] == 128 and rep["diversity"]["samples"] == 50
+    assert main(["show", store, "--index", "5", "--out", str(st), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["index"] == 5
 
 
 # ------------------------------------------------------------------ sized from disk, one line
@@ -227,3 +277,28 @@ def test_bad_paths_and_arguments_exit_2_one_line(store, tmp_path, capsys, argv, 
     assert main(argv) == 2
     _one_line_error(capsys, needle)
     assert not (tmp_path / "missing_dir").exists()
+
+
+def test_view_writes_a_rerun_recording(store, tmp_path, capsys):
+    rerun_chunk = pytest.importorskip("rerun.chunk")
+    from autopath_data.inspect.view import sdf_rgb
+
+    out = tmp_path / "v.rrd"
+    argv = ["view", store, "--world", "1", "--max-samples", "4", "--out", str(out), "--json"]
+    assert main(argv) == 0
+    assert json.loads(capsys.readouterr().out)["samples"] == 4
+    rows: dict[str, int] = {}
+    for ch in rerun_chunk.RrdReader(out).stream():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    for e in ("/window/sdf", "/window/action", "/window/expert", "/world/path", "/scalars/rho"):
+        assert rows.get(e) == 4, (e, rows)
+    assert rows.get("/world/obstacles/0") == 1  # one world: its obstacles logged once
+    assert main(["view", store, "--max-samples", "2"]) == 2
+    _one_line_error(capsys, "give --out FILE.rrd or --serve")
+    # image row 0 is the window's top: a SDF growing with y is bluest (RdBu high) there
+    import numpy as np
+
+    grad = np.repeat(np.linspace(-0.5, 2.0, 105)[:, None], 105, 1)  # row = y, upwards
+    img = sdf_rgb(grad, {"lo": -0.5, "hi": 2.0, "quantum": 0.01})
+    assert img.shape == (105, 105, 3) and img.dtype == np.uint8
+    assert img[0, 0, 2] > img[0, 0, 0] and img[-1, 0, 0] > img[-1, 0, 2]  # blue top, red bottom

@@ -99,7 +99,8 @@ def _zarr_sdf(store):
 def test_chunk_reader_equals_zarr_decode(store):
     ref = _zarr_sdf(store)
     r = ChunkRowReader.open(Location(store), "samples/sdf")
-    assert r is not None and r.delta and r.zstd and r.chunk_rows == 32 and r.chunks_per_shard == 3
+    assert r is not None and r.zstd and r.chunk_rows == 32 and r.chunks_per_shard == 3
+    assert not r.delta  # the default SDF codec: zstd only (zarr v3 spec codecs)
     assert r.crc and r.strict  # this writer appends crc32c to every chunk
     for a, b in [(0, 384), (0, 96), (5, 7), (31, 33), (90, 200), (383, 384), (380, 999)]:
         np.testing.assert_array_equal(r.read(a, b), ref[a:b])
@@ -117,10 +118,10 @@ def test_chunk_reader_other_layouts_and_faults(tmp_path, store):
         samples_per_shard=64,
         paths_per_shard=4,
         chunk_bytes=16 * 11025,
-        sdf_compressor="zstd-5",
+        sdf_compressor="delta-zstd-5",  # the older stores' numcodecs delta filter
     )
     r = ChunkRowReader.open(Location(plain), "samples/sdf")
-    assert r is not None and not r.delta
+    assert r is not None and r.delta
     np.testing.assert_array_equal(r.read(3, 120), _zarr_sdf(plain)[3:120])
     broken = str(tmp_path / "broken.zarr")
     shutil.copytree(store, broken)
@@ -422,3 +423,78 @@ def test_writer_writes_every_chunk(tmp_path):
     assert Path(p, "samples/prev_action/c/0/0").exists()
     r = ChunkRowReader.open(Location(p), "samples/sdf")
     assert (r.shard_index(0)[:, 0] != 2**64 - 1).all()
+
+
+# ------------------------------------------------------------------ ranks and resume
+def _rank_worker(rank: int, init: str, store: str, out: str) -> None:
+    """One process of a 2-process gloo group: the dataset takes its rank from it."""
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=2)
+    try:
+        it = AutoPathIterableDataset(store, batch_size=40, seed=3, buffer_size=64)
+        idx = torch.cat([b["index"] for b in it]).numpy()
+        np.save(f"{out}/rank{rank}.npy", np.concatenate([[it.rank, it.world_size], idx]))
+    finally:
+        dist.destroy_process_group()
+
+
+def test_rank_and_world_size_come_from_torch_distributed(tmp_path):
+    import torch.multiprocessing as tmp
+
+    store = str(tmp_path / "odd.zarr")  # 3 shards of 96 over 2 ranks: 192 + 96 before padding
+    write_synthetic_dataset(store, n_shards=3, samples_per_shard=96, paths_per_shard=6)
+    init = f"file://{tmp_path / 'pg'}"
+    tmp.spawn(_rank_worker, args=(init, store, str(tmp_path)), nprocs=2, join=True)
+    got = [np.load(tmp_path / f"rank{r}.npy") for r in (0, 1)]
+    assert [g[:2].tolist() for g in got] == [[0, 2], [1, 2]]
+    idx = [g[2:] for g in got]
+    assert len(idx[0]) == len(idx[1]) == 144  # ceil(288 / 2) each, as DistributedSampler
+    assert set(idx[0].tolist()) | set(idx[1].tolist()) == set(range(288))
+    for r in (0, 1):  # a rank pads with its own samples only
+        it = AutoPathIterableDataset(store, seed=3, rank=r, world_size=2, equal_ranks=False)
+        own = {s * 96 + i for s, a, b in it._blocks(r, 2) for i in range(a, b)}
+        assert set(idx[r].tolist()) == own
+
+
+def test_equal_ranks_with_workers_and_without_padding(store, tmp_path):
+    odd = str(tmp_path / "odd.zarr")
+    write_synthetic_dataset(odd, n_shards=3, samples_per_shard=96, paths_per_shard=6)
+    for r in (0, 1):
+        it = AutoPathIterableDataset(odd, batch_size=32, seed=1, rank=r, world_size=2)
+        assert sum(it.quotas(2)) == 144
+        got = _order(odd, 0, 2, rank=r, world_size=2)
+        assert len(got) == 144
+    plain = [_order(odd, 0, 0, rank=r, world_size=2, equal_ranks=False) for r in (0, 1)]
+    assert sorted(np.concatenate(plain).tolist()) == list(range(288))
+    with pytest.raises(DatasetError, match="rank 3 / world_size 2"):
+        AutoPathIterableDataset(odd, rank=3, world_size=2)
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_state_dict_resumes_mid_epoch_with_the_same_batches(store, workers):
+    def loader():
+        ds = AutoPathIterableDataset(store, batch_size=24, seed=5, buffer_size=48, drop_last=False)
+        return AutoPathLoader(ds, num_workers=workers, prefetch_factor=2)
+
+    first = loader()
+    first.set_epoch(2)
+    full = [b["index"].numpy() for b in first]
+    part, state = [], None
+    second = loader()
+    second.set_epoch(2)
+    for j, b in enumerate(second):
+        part.append(b["index"].numpy())
+        if j == 6:
+            state = second.state_dict()
+            break
+    assert state == {"epoch": 2, "seed": 5, "batches": 7}
+    resumed = loader()
+    resumed.load_state_dict(json.loads(json.dumps(state)))  # a checkpoint round trip
+    resumed.set_epoch(2)  # the training loop's call at the epoch's start keeps the resume
+    rest = [b["index"].numpy() for b in resumed]
+    assert len(part) + len(rest) == len(full)
+    np.testing.assert_array_equal(np.concatenate(part + rest), np.concatenate(full))
+    assert resumed.state_dict()["batches"] == len(full)
+    resumed.set_epoch(3)
+    assert resumed.state_dict()["batches"] == 0

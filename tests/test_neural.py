@@ -139,7 +139,7 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
         ({"band_fraction": 1.5}, "solver.band_fraction"),
         ({"device": "tpu"}, "solver.device"),
         ({"activation": "relu"}, "solver.activation"),
-        ({"repair_vias": [5, 0]}, "solver.repair_vias"),
+        ({"repair_vias": [5, 0]}, "solver.repair_vias[1]"),
         ({"speed": {"d_max": 0.01}}, "solver.speed.d_max"),
         ({"bogus": 1}, "solver.bogus"),
         ({"threads": -1}, "solver.threads"),

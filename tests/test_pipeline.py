@@ -14,48 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zarr
+from fixtures import TINY_RECIPE as TINY
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopath_data.pipeline.cli import main
 from autopath_data.pipeline.runner import RunOptions, run
 
-TINY = """
-description = "tiny test recipe"
-
-[world]
-family = "random_dense"
-resolution = 0.05
-
-[world.params]
-size = 4.0
-density = 0.12
-
-[run]
-seed = 3
-paths_per_shard = 12
-paths_per_world = 24
-starts_per_goal = 6
-
-[footprint]
-kind = "disc"
-radius = 0.15
-
-[queries]
-min_distance = 0.8
-max_distance = 5.0
-
-[solver]
-chain = ["fmm"]
-
-[canonical]
-poses_per_path = 2
-
-[canonical.lidar]
-resolution_deg = 1.0
-
-[storage]
-"""
 N = 60  # 5 shards of 12 paths, 3 worlds
 
 

@@ -10,7 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from autopath_data.errors import ConfigError, WorldError
-from autopath_data.queries import QueryConfig, sample_goals_and_starts, sample_queries
+from autopath_data.queries import (
+    QueryConfig,
+    QuerySampler,
+    sample_goals_and_starts,
+    sample_queries,
+)
 from autopath_data.worlds.families import make_world
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -82,7 +87,7 @@ def test_family_world_with_box_footprint():
     world = make_world("random_dense", {"size": 6.0}, 2)
     fp = Footprint("box", length=0.5, width=0.3)
     labels = fp.free_components(world)
-    s, g = sample_queries(world, fp, 50, np.random.default_rng(3), labels=labels)
+    s, g = QuerySampler(world, fp, labels=labels).pairs(50, np.random.default_rng(3))
     assert np.all(world.signed_distance(s) >= fp.circumscribed_radius + 0.05)
     assert np.all(fp.component_of(world, s, labels) == fp.component_of(world, g, labels))
 
@@ -122,4 +127,4 @@ def test_zero_queries_and_bad_labels():
     s, g = sample_queries(SPLIT, DISC, 0, np.random.default_rng(0))
     assert s.shape == g.shape == (0, 2)
     with pytest.raises(WorldError, match="labels"):
-        sample_queries(SPLIT, DISC, 3, np.random.default_rng(0), labels=np.zeros((3, 3)))
+        QuerySampler(SPLIT, DISC, labels=np.zeros((3, 3)))

@@ -8,7 +8,8 @@ import zarr
 
 ray = pytest.importorskip("ray")
 
-from test_pipeline import TINY, assert_same_arrays  # noqa: E402
+from fixtures import TINY_RECIPE as TINY  # noqa: E402
+from test_pipeline import assert_same_arrays  # noqa: E402
 
 from autopath_data.pipeline.cli import main  # noqa: E402
 from autopath_data.pipeline.runner import RunOptions, run  # noqa: E402

@@ -442,7 +442,7 @@ def test_toy_solver_and_family_run_end_to_end(toys, tmp_path):
     """Named in a recipe, a test-registered solver and family make a dataset; a store made
     before the solver was registered still resumes."""
     import zarr
-    from test_pipeline import TINY
+    from fixtures import TINY_RECIPE as TINY
 
     from autopath_data.pipeline import unit
     from autopath_data.pipeline.runner import RunOptions, run

@@ -117,7 +117,7 @@ def test_exact_path_metrics_constant_speed_along_a_wall() -> None:
     w = World(bounds=(0, 0, 4, 4), boxes=wall, resolution=0.04)
     sm = SpeedModel(v_max=1.2, d_min=0.02, d_max=0.3)
     path = np.array([[0.5, 1.4], [2.0, 1.4], [3.5, 1.4]])
-    cost, length, clear = exact_path_metrics(w, DISC, sm, [path])
+    cost, length, clear = exact_path_metrics(w, DISC, [path], ReferenceConfig(speed=sm))
     assert length[0] == pytest.approx(3.0)
     assert cost[0] == pytest.approx(3.0 * 0.3 / (1.2 * 0.1), rel=1e-9)
     assert clear[0] == pytest.approx(0.1, abs=1e-9)
@@ -129,7 +129,7 @@ def test_exact_cost_on_a_ridge_below_the_grid_cost() -> None:
     w = _gap_world(0.012)
     sm = SpeedModel()
     path = np.array([[1.5, Y_GAP], [2.5, Y_GAP]])
-    cost, _, clear = exact_path_metrics(w, DISC, sm, [path], spacing=0.001)
+    cost, _, clear = exact_path_metrics(w, DISC, [path], ReferenceConfig(speed=sm, spacing=0.001))
     xs = np.linspace(1.5, 2.5, 200_001)
     d = np.hypot(xs - 2.0, 0.712) - 0.5 - 0.2
     analytic = np.trapezoid(1.0 / sm.speed_from_distance(d + 0.2, 0.2), xs)

@@ -10,6 +10,7 @@ from PIL import Image
 from autopath_data.inspect.cli import main
 from autopath_data.worlds.families import make_world
 from autopath_data.worlds.render import render_world
+from autopath_data.worlds.world import World
 
 FILES = ["world.png", "world.obj", "world.stl", "world.glb", "world.pgm", "world.yaml"]
 
@@ -64,7 +65,7 @@ def test_cli_barn_world(tmp_path, capsys):
     [
         (["world", "nope"], "world.family: unknown family 'nope'"),
         (["world", "rects", "--set", "bogus=1"], "world.params.bogus: unknown key"),
-        (["world", "rects", "--set", "size=-1"], "world.params.size: must be > 0"),
+        (["world", "rects", "--set", "size=-1"], "world.params.size: must be in (0, 1000] m"),
         (["world", "random_dense", "--set", "density=lots"], "world.params.density"),
         (["world", "barn", "--seed", "300"], "seed: BARN world index"),
         (["world", "rects", "--set", "novalue"], "key=value"),
@@ -206,3 +207,17 @@ def test_cli_world_out_is_a_file_and_bad_numbers(tmp_path, capsys):
         assert main(argv) == 2, argv
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and needle in err[0], (argv, err)
+
+
+def test_regrid_keeps_the_primitives_on_a_new_grid():
+    w = World((0, 0, 2, 1), circles=[[0.5, 0.5, 0.2]], boxes=[[1.5, 0.5, 0.3, 0.2, 0.3]])
+    w.family, w.seed = "custom", 7
+    g = w.regrid(0.01, 0.3)
+    assert (g.resolution, g.exact_band, g.family, g.seed) == (0.01, 0.3, "custom", 7)
+    assert g.shape == (101, 201) and g.bounds == w.bounds
+    np.testing.assert_array_equal(g.circles, w.circles)
+    np.testing.assert_array_equal(g.boxes, w.boxes)
+    # the SDF at the new nodes near the obstacles is the exact distance (within float32)
+    pts = np.array([[0.5, 0.8], [1.5, 0.75]])
+    i = np.round((pts - g.origin) / g.resolution).astype(int)
+    np.testing.assert_allclose(g.sdf[i[:, 1], i[:, 0]], w.exact_signed_distance(pts), atol=1e-6)

@@ -19,7 +19,7 @@ from typing import Literal
 import numpy as np
 
 from autopath_data.canonical.action import PolarActionSpace
-from autopath_data.config import check, check_range, check_ranges, to_dict
+from autopath_data.config import check, check_range, check_ranges, check_settings, setting, to_dict
 
 # Bounds (docs/reliability.md, "Bounded inputs").
 MAX_POSES_PER_PATH = 10**4
@@ -35,14 +35,12 @@ class SdfCodec:
     [lo, hi]; values outside are clipped first. Defaults: 250 levels over [-0.5, 2.0] m.
     """
 
-    lo: float = -0.5
-    hi: float = 2.0
-    quantum: float = 0.01
+    lo: float = setting(-0.5, ge=-100, le=100, unit="m")
+    hi: float = setting(2.0, ge=-100, le=100, unit="m")
+    quantum: float = setting(0.01, gt=0, le=100, unit="m")
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"lo": (-100, 100), "hi": (-100, 100)}, unit="m")
-        check(self.quantum > 0, "quantum", f"must be > 0 m, got {self.quantum}")
-        check_range(self.quantum, "quantum", 0, 100, lo_open=True, unit="m")
+        check_settings(self)
         check(self.hi > self.lo, "hi", f"must be > lo ({self.lo}), got {self.hi}")
         levels = (self.hi - self.lo) / self.quantum
         check(levels <= 255 + 1e-9, "quantum", f"(hi - lo) / quantum = {levels:.1f} > 255 levels")
@@ -79,35 +77,25 @@ class LidarConfig:
     (m) adds Gaussian range noise and ``dropout`` is the chance that a beam returns nothing.
     """
 
-    fov_deg: float = 270.0
-    resolution_deg: float = 0.25
-    range_min: float = 0.1
-    range_max: float = 30.0
-    noise_std: float = 0.0
-    dropout: float = 0.0
+    fov_deg: float = setting(270.0, gt=0, le=360, unit="deg")
+    resolution_deg: float = setting(0.25, ge=0.01, le=360, unit="deg")
+    range_min: float = setting(0.1, ge=0, le=100, unit="m")
+    range_max: float = setting(30.0, gt=0, le=1000, unit="m")
+    noise_std: float = setting(0.0, ge=0, le=10, unit="m")
+    dropout: float = setting(0.0, ge=0, lt=1)
 
     def __post_init__(self) -> None:
-        check(0 < self.fov_deg <= 360, "fov_deg", f"must be in (0, 360], got {self.fov_deg}")
-        check(self.resolution_deg > 0, "resolution_deg", f"must be > 0, got {self.resolution_deg}")
-        check_range(self.resolution_deg, "resolution_deg", 0.01, 360, unit="deg")
+        check_settings(self)
         k = self.fov_deg / self.resolution_deg
         check(
             abs(k - round(k)) < 1e-6 and round(k) >= 1,
             "resolution_deg",
             f"fov_deg / resolution_deg must be a whole number of beams, got {k}",
         )
-        check(self.range_min >= 0, "range_min", f"must be >= 0 m, got {self.range_min}")
         check(
             self.range_max > self.range_min,
             "range_max",
             f"must be > range_min ({self.range_min}), got {self.range_max}",
-        )
-        check(self.noise_std >= 0, "noise_std", f"must be >= 0 m, got {self.noise_std}")
-        check(0 <= self.dropout < 1, "dropout", f"must be in [0, 1), got {self.dropout}")
-        check_ranges(
-            self,
-            {"range_min": (0, 100), "range_max": (0, 1000, "(]"), "noise_std": (0, 10)},
-            unit="m",
         )
 
     @property
@@ -153,6 +141,20 @@ class CanonicalConfig:
     ``check_actions``: decode every kept action, place it in the world (pose, frame yaw) and
     sweep the footprint along it with the path validator's fcl check; a colliding one is
     rejected (``action_collision``). Off by default (the datasets of before).
+    ``reject_featureless``: drop a pose whose SDF window shows (almost) nothing: at most
+    ``featureless_fraction`` of its cells below the codec's top code (0: every cell at ``hi``,
+    the ``featureless`` measure of ``autopath-data stats``); counted as ``featureless``.
+    ``goal_direction``: store ``samples/goal_direction``, (cos, sin) of the local goal's bearing
+    in F_s ((1, 0) when goal-aligned), a state input of the model (the "w/o goal alignment"
+    ablation's goal). ``action_frame``: the polar action's angles theta_i are measured from F_s's
+    x axis (``"frame"``, default) or from the local goal's bearing in F_s (``"goal"``: the cone
+    [theta_min, theta_max] is centred on the goal wherever it lies, so no goal behind the robot
+    is rejected; decode, then rotate by ``goal_direction``). With ``goal_aligned`` both are the
+    same frame. ``"goal"`` without ``goal_aligned`` needs ``goal_direction`` (docs/canonical.md).
+    ``dedupe_radius`` (m, 0 = off): in the pipeline, a path whose pose lies within this distance
+    of a pose already kept in the same work unit, with a frame yaw within ``dedupe_angle``
+    (rad), is dropped and redrawn (``duplicate_pose``): paths to one goal converge, and their
+    poses there give the same window.
     """
 
     window: tuple[float, float, float, float] = (0.0, -2.1, 4.2, 2.1)
@@ -177,6 +179,12 @@ class CanonicalConfig:
     heading_spread: float = 0.0
     heading_tangent_weight: float = 0.5
     check_actions: bool = False
+    reject_featureless: bool = False
+    featureless_fraction: float = 0.0
+    goal_direction: bool = False
+    action_frame: Literal["frame", "goal"] = "frame"
+    dedupe_radius: float = 0.0
+    dedupe_angle: float = 0.1
 
     def __post_init__(self) -> None:
         for i, v in enumerate(self.window):
@@ -247,6 +255,23 @@ class CanonicalConfig:
             isinstance(self.check_actions, (bool, np.bool_)),
             "check_actions",
             f"must be true or false, got {self.check_actions!r}",
+        )
+        for name in ("reject_featureless", "goal_direction"):
+            v = getattr(self, name)
+            check(isinstance(v, (bool, np.bool_)), name, f"must be true or false, got {v!r}")
+        check_range(self.featureless_fraction, "featureless_fraction", 0, 1)
+        check_range(self.dedupe_radius, "dedupe_radius", 0, 10, unit="m")
+        check_range(self.dedupe_angle, "dedupe_angle", 0, math.pi, unit="rad")
+        check(
+            self.action_frame in ("frame", "goal"),
+            "action_frame",
+            f"must be 'frame' or 'goal', got {self.action_frame!r}",
+        )
+        check(
+            self.goal_aligned or self.action_frame == "frame" or self.goal_direction,
+            "action_frame",
+            "'goal' without goal_aligned needs goal_direction = true (the model must see the "
+            "direction the action is measured from)",
         )
         # the action space's own class checks only positivity: bound its size here
         check_range(self.action.n, "action.n", 1, 64)

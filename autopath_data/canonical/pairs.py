@@ -28,7 +28,7 @@ from autopath_data.canonical.action import PolarActionSpace, _curve
 from autopath_data.canonical.config import CanonicalConfig
 from autopath_data.canonical.lidar import Lidar
 from autopath_data.canonical.sdf import canonical_sdf, map_sdf
-from autopath_data.fields import fields
+from autopath_data.fields import fields, optional_keys
 from autopath_data.geometry import to_frame, wrap_angle
 from autopath_data.worlds.world import World
 
@@ -39,13 +39,20 @@ REASONS = {FLAG_TOO_LONG: "too_long", FLAG_OUTSIDE_CONE: "outside_cone", FLAG_FI
 
 # The stored pair fields and their dtypes come from the one field spec (the schema's
 # ``samples/*`` arrays); ``manifold_flags`` is the unit's, used for rejects and not stored.
-FIELDS = {s.name: s.dtype for s in fields("samples")} | {"manifold_flags": np.dtype(np.uint8)}
+# ``goal_direction`` (optional in the schema) is made only with ``canonical.goal_direction``.
+_SAMPLE_SPECS = fields("samples", optional_keys())
+FIELDS = {s.name: s.dtype for s in _SAMPLE_SPECS} | {"manifold_flags": np.dtype(np.uint8)}
+
+
+def _keys(config: CanonicalConfig) -> list[str]:
+    """The arrays :func:`sample_pairs_batch` returns for ``config``."""
+    return [k for k in FIELDS if k != "goal_direction" or config.goal_direction]
 
 
 def _empty(config: CanonicalConfig) -> dict[str, np.ndarray]:
     dims = {"D": config.action.dim, "Gy": config.grid[0], "Gx": config.grid[1]}
-    shapes = {s.name: s.row_shape_in(dims) for s in fields("samples")}
-    return {k: np.zeros((0, *shapes.get(k, ())), dtype=t) for k, t in FIELDS.items()}
+    shapes = {s.name: s.row_shape_in(dims) for s in _SAMPLE_SPECS}
+    return {k: np.zeros((0, *shapes.get(k, ())), dtype=FIELDS[k]) for k in _keys(config)}
 
 
 # The decoded spline is checked as a polyline whose chords are at most ``spacing`` long and
@@ -56,7 +63,16 @@ ACTION_TOL = 1e-3
 def new_stats() -> dict[str, int]:
     """Counters: poses drawn, kept, and poses dropped or flagged by reason."""
     return {"poses": 0, "kept": 0, "path_too_short": 0, "degenerate": 0, "too_long": 0,
-            "outside_cone": 0, "fit_error": 0, "clipped": 0, "action_collision": 0}  # fmt: skip
+            "outside_cone": 0, "fit_error": 0, "clipped": 0, "action_collision": 0,
+            "featureless": 0}  # fmt: skip
+
+
+def featureless(codes: np.ndarray, codec, fraction: float = 0.0) -> np.ndarray:
+    """bool [N]: SDF windows (uint8 codes [N, ny, nx]) with at most ``fraction`` of their cells
+    below the codec's top code (``fraction`` 0: every cell at ``hi``, nothing within reach)."""
+    c = np.asarray(codes).reshape(len(codes), -1)
+    below = (c < codec.levels).sum(1)
+    return below <= fraction * c.shape[1]
 
 
 def sample_headings(
@@ -243,13 +259,15 @@ def sample_pairs_batch(
     bearing = np.arctan2(rel[:, 1], rel[:, 0])
     psi = wrap_angle(bearing - yaw)
     frame_yaw = bearing if cfg.goal_aligned else yaw
-    # ---- expert segments in F_s
+    # the direction the action's angles are measured from: F_s's x axis, or the goal bearing
+    action_yaw = bearing if cfg.action_frame == "goal" else frame_yaw
+    # ---- expert segments in F_s (in the action's frame)
     too_long = l_eff > space.reach + 1e-9
     use_len = np.where(too_long, space.reach, l_eff) if cfg.out_of_manifold == "clip" else l_eff
     m_pts = max(4 * cfg.spline_count, 64)
     frac = np.linspace(0.0, 1.0, m_pts)
     t = s0[:, None] + frac[None] * use_len[:, None]
-    seg = to_frame(at(t.ravel()).reshape(len(s0), m_pts, 2) - pos[:, None], frame_yaw)
+    seg = to_frame(at(t.ravel()).reshape(len(s0), m_pts, 2) - pos[:, None], action_yaw)
     action, mean_err, max_err, inside = space.encode(
         seg, cfg.spline_count, cfg.fit_iterations, return_residual=True, rounds=cfg.fit_rounds
     )
@@ -265,33 +283,38 @@ def sample_pairs_batch(
         kept = (flags == 0) & ~degenerate
     else:
         kept = ~degenerate
-    if cfg.check_actions:  # on the stored (float32) action, pose and frame yaw
+    if cfg.check_actions:  # on the stored (float32) action, pose and the action's frame yaw
         cand = np.nonzero(kept)[0]
         f32 = [np.asarray(v, np.float32).astype(np.float64)
-               for v in (action[cand], pos[cand], wrap_angle(frame_yaw[cand]))]  # fmt: skip
+               for v in (action[cand], pos[cand], wrap_angle(action_yaw[cand]))]  # fmt: skip
         free = actions_free(validator, space, *f32, check_spacing)
         stats["action_collision"] += int((~free).sum())
         kept[cand[~free]] = False
-    if cfg.out_of_manifold != "reject":
-        stats["clipped"] += int((flags[kept] > 0).sum())
-    # ---- prev_action: previous kept pose of the same path (poses are in arc-length order)
-    prev = np.zeros_like(action)
-    kept_idx = np.nonzero(kept)[0]
-    for j in range(1, len(kept_idx)):
-        a, b = kept_idx[j - 1], kept_idx[j]
-        if pid[a] == pid[b]:
-            prev[b] = action[a]
-    sel = kept_idx
-    stats["kept"] += len(sel)
+    # ---- observation of every kept pose
+    sel = np.nonzero(kept)[0]
     poses = np.stack([pos[sel, 0], pos[sel, 1], yaw[sel]], -1)
-    # ---- observation
     if cfg.mode == "lidar":
         ranges = lidar.scan(world, poses, rng, window=cfg.window, window_yaw=frame_yaw[sel])
         d = canonical_sdf(lidar.points(ranges), psi[sel], cfg)
     else:
         d = map_sdf(world, poses, psi[sel], cfg)
+    codes = cfg.codec.encode(d)
+    if cfg.reject_featureless:  # a window that shows (almost) nothing drops its pose
+        empty = featureless(codes, cfg.codec, cfg.featureless_fraction)
+        stats["featureless"] += int(empty.sum())
+        kept[sel[empty]] = False
+        sel, poses, codes = sel[~empty], poses[~empty], codes[~empty]
+    if cfg.out_of_manifold != "reject":
+        stats["clipped"] += int((flags[kept] > 0).sum())
+    # ---- prev_action: previous kept pose of the same path (poses are in arc-length order)
+    prev = np.zeros_like(action)
+    for j in range(1, len(sel)):
+        a, b = sel[j - 1], sel[j]
+        if pid[a] == pid[b]:
+            prev[b] = action[a]
+    stats["kept"] += len(sel)
     out = {
-        "sdf": cfg.codec.encode(d),
+        "sdf": codes,
         "rho": rho[sel],
         "prev_action": prev[sel],
         "action": action[sel],
@@ -303,4 +326,7 @@ def sample_pairs_batch(
         "world_index": np.full(len(sel), world_index),
         "manifold_flags": flags[sel],
     }
+    if cfg.goal_direction:  # the local goal's bearing in F_s, as (cos, sin)
+        g = bearing[sel] - frame_yaw[sel]
+        out["goal_direction"] = np.stack([np.cos(g), np.sin(g)], -1)
     return {k: np.ascontiguousarray(v, dtype=FIELDS[k]) for k, v in out.items()}, stats

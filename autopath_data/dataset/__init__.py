@@ -11,7 +11,10 @@ One module per job:
 - ``reader``: ``open_dataset`` / ``AutoPathDataset`` (verified reads);
 - ``stats``: streaming per-field statistics (``compute_stats``);
 - ``validate``: ``scan_store``, ``dataset_info``, ``validate_dataset``;
-- ``chunks``, ``torch_data``: fast SDF decode and the torch loaders; ``hdf5``: HDF5 export.
+- ``chunks``, ``torch_data``: fast SDF decode and the torch loaders (ranks from
+  ``torch.distributed``, equal per-rank counts, ``state_dict`` resume);
+- ``export`` (``export(src, out, format)``) with ``export_common`` and one module per format:
+  ``hdf5``, ``export_parquet``, ``export_lerobot``, ``export_robomimic`` (docs/interop.md).
 """
 
 from autopath_data.dataset.layout import DatasetLayout, StorageConfig

@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from autopath_data.dataset.reader import open_dataset
 from autopath_data.errors import DatasetError
-from autopath_data.fields import fields
+from autopath_data.fields import stored_fields
 
 
 def _attr(v: Any) -> Any:
@@ -26,9 +27,14 @@ def _attr(v: Any) -> Any:
 
 
 def export_hdf5(
-    src: str | os.PathLike, out: str | os.PathLike, compression: str = "gzip", level: int = 4
-) -> None:
-    """Copy the dataset at ``src`` (path or URL) into the HDF5 file ``out``, shard by shard."""
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    compression: str = "gzip",
+    level: int = 4,
+    progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:
+    """Copy the dataset at ``src`` (path or URL) into the HDF5 file ``out``, shard by shard
+    (``progress(1)`` after each); returns the counts copied."""
     import h5py
 
     ds = open_dataset(src)
@@ -44,8 +50,9 @@ def export_hdf5(
     with f:
         f.attrs["format"] = "autopath-dataset-hdf5"
         f.attrs["autopath"] = json.dumps(ds.metadata)
+        copies = []  # (zarr array, HDF5 dataset, rows per shard)
         for grp, rows in (("samples", lay["samples_per_shard"]), ("paths", lay["paths_per_shard"])):
-            for spec in fields(grp):
+            for spec in stored_fields(grp, lay):
                 z = ds.group[spec.key]
                 chunks = (
                     (max(1, min(z.chunks[0], z.shape[0])), *z.shape[1:]) if z.shape[0] else None
@@ -53,8 +60,12 @@ def export_hdf5(
                 d = f.create_dataset(spec.key, shape=z.shape, dtype=z.dtype, chunks=chunks, **opts)
                 for k, v in z.attrs.items():
                     d.attrs[k] = _attr(v)
-                for s in range(lay["n_shards"]):
-                    d[s * rows : (s + 1) * rows] = z[s * rows : (s + 1) * rows]
+                copies.append((z, d, rows))
+        for s in range(lay["n_shards"]):
+            for z, d, rows in copies:
+                d[s * rows : (s + 1) * rows] = z[s * rows : (s + 1) * rows]
+            if progress is not None:
+                progress(1)
         wg = ds.group["worlds"]
         for name, z in wg.arrays():
             d = f.create_dataset(f"worlds/{name}", data=np.asarray(z[...]))
@@ -67,6 +78,7 @@ def export_hdf5(
             for an, z in g.arrays():
                 a = np.asarray(z[...])
                 hg.create_dataset(an, data=a, **(opts if a.size else {}))
+    return {"samples": len(ds), "paths": ds.n_paths, "worlds": ds.n_worlds}
 
 
 def read_hdf5(path: str | os.PathLike) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

@@ -21,7 +21,7 @@ from autopath_data.dataset.store import (  # Location: public API here too
     shard_key,
 )
 from autopath_data.errors import DatasetError
-from autopath_data.fields import PATH_FIELDS, SAMPLE_FIELDS, field_specs
+from autopath_data.fields import field_specs, stored_names
 
 __all__ = ["AutoPathDataset", "Location", "SampleSelection", "decode_sdf", "open_dataset"]
 
@@ -92,8 +92,9 @@ class AutoPathDataset:
         self.decode = decode
         self.allow_incomplete = bool(allow_incomplete)
         try:
-            self.samples = _Table(self.group["samples"], SAMPLE_FIELDS)
-            self.paths = _Table(self.group["paths"], PATH_FIELDS)
+            lay = self.metadata.get("layout")  # + the optional arrays the store lists
+            self.samples = _Table(self.group["samples"], stored_names("samples", lay))
+            self.paths = _Table(self.group["paths"], stored_names("paths", lay))
         except KeyError as e:
             raise DatasetError(f"{self.location.url}: group {e} missing") from None
         self.worlds = _Worlds(self)
@@ -307,7 +308,7 @@ class AutoPathDataset:
         present, checksummed, indices in range, floats finite."""
         shard = int(shard)
         self.require_complete([shard])
-        fields = fields or (SAMPLE_FIELDS if table == "samples" else PATH_FIELDS)
+        fields = fields or getattr(self, table).fields
         out = {}
         for f in fields:
             name = f"{table}/{f}"
@@ -363,7 +364,7 @@ class AutoPathDataset:
         shards = self._shards_of(index, n)
         self.require_complete(shards)
         out = {}
-        for f in fields or SAMPLE_FIELDS:
+        for f in fields or self.samples.fields:
             arr = self.samples[f]
             if isinstance(index, (int, slice)):
                 v = self._read(f"samples/{f}", shards, lambda a=arr: a[index])
@@ -386,7 +387,7 @@ class AutoPathDataset:
         s = i // self.paths_per_shard
         self.require_complete([s], "path")
         out = {}
-        for f in PATH_FIELDS:
+        for f in self.paths.fields:
             v = self._read(f"paths/{f}", [s], lambda a=self.paths[f]: a[i])
             self.check_values(f"paths/{f}", v, f"shard {s}")
             out[f] = v
@@ -416,6 +417,11 @@ class AutoPathDataset:
                     v[self.shard_rows(s)[0]] = self.read_shard(s, (name,))[name]
             self._cache[name] = v
         return self._cache[name]
+
+    def index_column(self, name: str) -> np.ndarray:
+        """A whole index column of ``samples/`` (``path_index``, ``world_index``), verified;
+        rows of incomplete shards are -1."""
+        return self._index(name)
 
     def select(
         self, world: int | list[int] | None = None, path: int | list[int] | None = None

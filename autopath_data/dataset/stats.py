@@ -7,11 +7,12 @@ subsample of at most ``max_pool`` rows (exact while the field has fewer rows).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from autopath_data.fields import FieldSpec, fields
+from autopath_data.fields import FieldSpec, stored_fields
 
 QUANTILES = (0.01, 0.05, 0.10, 0.25, 0.50, 0.75, 0.90, 0.95, 0.99)
 QUANTILE_KEYS = tuple(f"q{round(q * 100):02d}" for q in QUANTILES)
@@ -127,17 +128,22 @@ def make_accumulator(spec: FieldSpec, row_shape: tuple[int, ...], codec: dict[st
     return RunningStats(scalar=len(row_shape) == 0)
 
 
-def compute_stats(group, meta: dict[str, Any], shards: list[int]) -> dict[str, Any]:
+def compute_stats(
+    group, meta: dict[str, Any], shards: list[int], progress: Callable[[int], None] | None = None
+) -> dict[str, Any]:
     """Per-field stats of ``samples/*`` and ``paths/*`` (zarr ``group``) streamed shard by
-    shard over the complete ``shards``: ``{"samples/rho": {...}, ...}`` in schema order."""
+    shard over the complete ``shards`` (``progress(1)`` after each): ``{"samples/rho": {...},
+    ...}`` in schema order."""
     lay = meta["layout"]
     codec = meta["canonical"]["sdf_codec"]
-    out: dict[str, Any] = {}
+    acc: dict[str, tuple[Any, Any, int]] = {}  # key -> (array, accumulator, rows per shard)
     for grp, rows in (("samples", lay["samples_per_shard"]), ("paths", lay["paths_per_shard"])):
-        for spec in fields(grp):
+        for spec in stored_fields(grp, lay):
             arr = group[spec.key]
-            acc = make_accumulator(spec, tuple(arr.shape[1:]), codec)
-            for s in shards:
-                acc.update(arr[s * rows : (s + 1) * rows])
-            out[spec.key] = acc.result()
-    return out
+            acc[spec.key] = (arr, make_accumulator(spec, tuple(arr.shape[1:]), codec), rows)
+    for s in shards:
+        for arr, a, rows in acc.values():
+            a.update(arr[s * rows : (s + 1) * rows])
+        if progress is not None:
+            progress(1)
+    return {k: a.result() for k, (_, a, _) in acc.items()}

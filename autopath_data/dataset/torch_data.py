@@ -15,7 +15,7 @@ naming the array and shard, in the worker and so in the training loop, never sil
 from __future__ import annotations
 
 import os
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from typing import Any
 
 import numpy as np
@@ -32,6 +32,19 @@ from autopath_data.fields import LOADER_FIELDS, field_specs
 READ_FIELDS = LOADER_FIELDS
 SMALL_FIELDS = tuple(f for f in READ_FIELDS if not field_specs()[f"samples/{f}"].sdf_code)
 _INDEX_FIELDS = tuple(f for f in SMALL_FIELDS if field_specs()[f"samples/{f}"].index)
+# Optional loader fields (schema ``optional``), read from the stores that hold them.
+_OPTIONAL_SMALL = tuple(
+    s.name
+    for s in field_specs().values()
+    if s.group == "samples" and s.optional and s.loader and not s.sdf_code
+)
+
+
+def small_fields(ds: AutoPathDataset) -> tuple[str, ...]:
+    """The small loader fields of a store: ``SMALL_FIELDS`` plus the optional ones it holds."""
+    return (*SMALL_FIELDS, *(f for f in _OPTIONAL_SMALL if f in ds.samples.fields))
+
+
 _EPS = 1e-6
 
 
@@ -54,6 +67,20 @@ def _source(
         )
     idx = None if indices is None else np.asarray(indices, dtype=np.int64).reshape(-1)
     return str(source), idx, bool(allow_incomplete)
+
+
+def distributed_rank(rank: int | None = None, world_size: int | None = None) -> tuple[int, int]:
+    """(rank, world size): the given values, else ``torch.distributed``'s when its process
+    group is initialised, else (0, 1)."""
+    import torch.distributed as dist
+
+    if (rank is None or world_size is None) and dist.is_available() and dist.is_initialized():
+        rank = dist.get_rank() if rank is None else rank
+        world_size = dist.get_world_size() if world_size is None else world_size
+    rank, world_size = int(rank or 0), int(world_size or 1)
+    if world_size < 1 or not 0 <= rank < world_size:
+        raise DatasetError(f"rank {rank} / world_size {world_size}: need 0 <= rank < world_size")
+    return rank, world_size
 
 
 def _check_indices(ds: AutoPathDataset, idx: np.ndarray) -> None:
@@ -133,7 +160,7 @@ def to_tensors(
     else:
         out = {"sdf_code": _sdf_codes(codes)}
     row_index = torch.from_numpy(np.asarray(index, dtype=np.int64))
-    for f in SMALL_FIELDS:
+    for f in (*SMALL_FIELDS, *(f for f in _OPTIONAL_SMALL if f in rows)):
         if f in _INDEX_FIELDS:
             out.setdefault("index", row_index)
         kind = np.float32 if rows[f].dtype.kind == "f" else np.int64
@@ -300,7 +327,7 @@ class AutoPathTorchDataset(Dataset):
             self._small.clear()
         part = self._small.get(shard)
         if part is None:
-            part = self._lazy.ds.read_shard(shard, SMALL_FIELDS)
+            part = self._lazy.ds.read_shard(shard, small_fields(self._lazy.ds))
             self._small[shard] = part
             while len(self._small) > self.cache_shards:
                 self._small.popitem(last=False)
@@ -367,10 +394,13 @@ class AutoPathIterableDataset(IterableDataset):
     """Streaming loader: shard-aware block shuffling plus a shuffle buffer.
 
     Per epoch (``set_epoch``), the complete shards are permuted with ``(seed, epoch)``; each
-    consumer (DataLoader worker x ``world_size`` ranks) takes every C-th shard (every C-th
-    block when there are fewer shards than consumers) and reads its shards' blocks in a
-    permuted order through a buffer of ``buffer_size`` rows. Each sample is yielded exactly
-    once per epoch over all consumers; the order depends only on (seed, epoch, consumers).
+    consumer (DataLoader worker x ``world_size`` ranks) takes every C-th shard of the first
+    ``C * (S // C)`` and every C-th block of the others, and reads its blocks in a permuted
+    order through a buffer of ``buffer_size`` rows. Each sample is yielded exactly once per
+    epoch over all consumers (with ``equal_ranks``, the default over several ranks, some are
+    repeated so that every rank yields as many: see ``quotas``); the order depends only on
+    (seed, epoch, consumers). ``rank`` / ``world_size``: by default ``torch.distributed``'s
+    when it is initialised. ``state_dict`` / ``load_state_dict``: resume mid-epoch.
     ``batch_size``: yield batch dicts of that many rows (use ``DataLoader(batch_size=None)``,
     the fast path: no per-sample Python work), or ``None`` for single items. Blocks are
     ``block_rows`` rows, a multiple of the SDF chunk, so each chunk is decoded exactly once.
@@ -389,12 +419,13 @@ class AutoPathIterableDataset(IterableDataset):
         drop_last: bool = False,
         stage1_zero_prev_action: bool = True,
         indices: Any = None,
-        rank: int = 0,
-        world_size: int = 1,
+        rank: int | None = None,
+        world_size: int | None = None,
         epoch: int = 0,
         fast_decode: bool = True,
         decode_in_worker: bool = True,
         allow_incomplete: bool | None = None,
+        equal_ranks: bool = True,
     ):
         url, idx, allow = _source(source, indices, allow_incomplete)
         self.decode_in_worker = bool(decode_in_worker)
@@ -403,7 +434,7 @@ class AutoPathIterableDataset(IterableDataset):
         self.n = len(ds)
         self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
         self.sps = ds.samples_per_shard  # sizes from the arrays, not from metadata counts
-        crow = ds.sdf_chunk_rows
+        crow = self.chunk_rows = ds.sdf_chunk_rows
         if block_rows is None:
             # Chunk-aligned blocks. Direct chunk decode has little per-call cost, so ~1k-row
             # blocks (finer shuffling); through zarr, few large reads amortise its overhead.
@@ -423,10 +454,38 @@ class AutoPathIterableDataset(IterableDataset):
         self.batch_size, self.seed, self.shuffle = batch_size, int(seed), bool(shuffle)
         self.buffer_size, self.drop_last = max(1, int(buffer_size)), bool(drop_last)
         self.zero_prev = bool(stage1_zero_prev_action)
-        self.rank, self.world_size, self.epoch = int(rank), int(world_size), int(epoch)
+        self.rank, self.world_size = distributed_rank(rank, world_size)
+        self.epoch = int(epoch)
+        self.equal_ranks = bool(equal_ranks) and self.world_size > 1
+        self.resume_batches = 0  # batches of this epoch already consumed (load_state_dict)
+        self.tag_worker = False  # batches carry their worker id (AutoPathLoader's resume)
+        self._consumed = 0  # batches yielded in this process this epoch (num_workers=0)
 
     def set_epoch(self, epoch: int) -> None:
+        if int(epoch) != self.epoch:  # a new epoch starts from its first batch
+            self._consumed = self.resume_batches = 0
         self.epoch = int(epoch)
+
+    def state_dict(self) -> dict[str, int]:
+        """Where this rank's iteration stands: ``epoch`` and the ``batches`` of it consumed.
+        Counted here when the dataset is iterated in this process (``num_workers=0``);
+        ``AutoPathLoader.state_dict`` counts them over its workers."""
+        return {
+            "epoch": self.epoch,
+            "seed": self.seed,
+            "batches": self.resume_batches + self._consumed,
+        }
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        """Resume mid-epoch: the next iteration of ``state["epoch"]`` skips the first
+        ``state["batches"]`` batches of this rank (the same batches in the same order as
+        the interrupted run, which had the same seed, ranks and workers; the skipped part is
+        read again, not yielded)."""
+        if int(state.get("seed", self.seed)) != self.seed:
+            raise DatasetError(f"state_dict: seed {state['seed']} != this loader's {self.seed}")
+        self.epoch = int(state["epoch"])
+        self.resume_batches = max(0, int(state.get("batches", 0)))
+        self._consumed = 0
 
     def __len__(self) -> int:
         """Samples per epoch over all consumers (complete shards, selection applied)."""
@@ -438,30 +497,32 @@ class AutoPathIterableDataset(IterableDataset):
         rng = np.random.default_rng([self.seed, self.epoch])
         shards = list(rng.permutation(self.shards)) if self.shuffle else list(self.shards)
 
-        def blocks_of(s: int) -> list[tuple[int, int, int]]:
-            b = [
-                (s, a, min(a + self.block_rows, self.sps))
-                for a in range(0, self.sps, self.block_rows)
-            ]
+        def blocks_of(s: int, size: int = self.block_rows) -> list[tuple[int, int, int]]:
+            b = [(s, a, min(a + size, self.sps)) for a in range(0, self.sps, size)]
             if self.shuffle:
                 order = np.random.default_rng([self.seed, self.epoch, int(s)]).permutation(len(b))
                 b = [b[i] for i in order]
             return b
 
-        if len(shards) >= consumers:
-            return [blk for s in shards[consumer::consumers] for blk in blocks_of(s)]
-        return [blk for s in shards for blk in blocks_of(s)][consumer::consumers]
+        # whole shards while every consumer gets one; the rest dealt out a chunk at a time,
+        # the ranks in turn first (slot), so that the ranks' counts differ by one chunk at most
+        rank, wid = divmod(consumer, max(1, consumers // self.world_size))
+        slot = wid * self.world_size + rank
+        whole = (len(shards) // consumers) * consumers
+        rest = [blk for s in shards[whole:] for blk in blocks_of(s, self.chunk_rows)]
+        mine = [blk for s in shards[:whole][slot::consumers] for blk in blocks_of(s)]
+        return mine + rest[slot::consumers]
 
     def _read(
         self, ds: AutoPathDataset, cache: dict, shard: int, a: int, b: int
     ) -> dict[str, np.ndarray]:
         if cache.get("shard") != shard:  # small fields: one verified read per shard
             cache.clear()
-            cache.update(ds.read_shard(shard, SMALL_FIELDS))
+            cache.update(ds.read_shard(shard, small_fields(ds)))
             cache["shard"] = shard
         s0 = shard * self.sps
         rows = {"sdf": self._lazy.read_sdf(s0 + a, s0 + b)}
-        for f in SMALL_FIELDS:
+        for f in small_fields(ds):
             rows[f] = cache[f][a:b]
         rows["index"] = np.arange(s0 + a, s0 + b, dtype=np.int64)
         if self.mask is not None:
@@ -469,8 +530,10 @@ class AutoPathIterableDataset(IterableDataset):
             rows = {k: v[keep] for k, v in rows.items()}
         return rows
 
-    def _emit(self, rows: dict[str, np.ndarray]):
+    def _emit(self, rows: dict[str, np.ndarray], worker: int | None = None):
         t = to_tensors(rows, self.codec, self.zero_prev, rows["index"], self.decode_in_worker)
+        if worker is not None:
+            t["worker"] = torch.tensor(worker)
         if self.batch_size is not None:
             if not self.decode_in_worker:  # small fields travel pickled, not as shm tensors
                 t = {k: (v if k == "sdf_code" else v.numpy()) for k, v in t.items()}
@@ -479,44 +542,134 @@ class AutoPathIterableDataset(IterableDataset):
             for j in range(len(t["index"])):
                 yield {k: v[j] for k, v in t.items()}
 
-    def __iter__(self):
-        info = get_worker_info()
-        wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
+    def _count(self, consumer: int, consumers: int) -> int:
+        """Samples consumer ``consumer`` reads in this epoch (before equalising)."""
+        if self.mask is None:
+            return sum(b - a for _, a, b in self._blocks(consumer, consumers))
+        m = self.mask
+        return int(sum(m[s * self.sps + a : s * self.sps + b].sum() for s, a, b in
+                       self._blocks(consumer, consumers)))  # fmt: skip
+
+    def quotas(self, num_workers: int = 1) -> list[int]:
+        """Samples each DataLoader worker of this rank yields this epoch. With
+        ``equal_ranks`` (and ``world_size > 1``) every rank yields as many samples as the
+        largest rank reads (``ceil(len / world_size)`` without a selection: shards are dealt
+        whole while each rank gets one, their blocks after that), the others repeating some of
+        their own as ``DistributedSampler`` pads: every sample at least once, no rank waiting
+        for another at the epoch's end."""
+        nw = max(1, int(num_workers))
         consumers = nw * self.world_size
-        consumer = self.rank * nw + wid
-        ds = self._lazy.ds
-        blocks = self._blocks(consumer, consumers)
+        counts = [self._count(c, consumers) for c in range(consumers)]
+        own = counts[self.rank * nw : (self.rank + 1) * nw]
+        if not self.equal_ranks:
+            return own
+        target = max(sum(counts[r * nw : (r + 1) * nw]) for r in range(self.world_size))
+        have = sum(own)
+        if have == 0:
+            raise DatasetError(
+                f"rank {self.rank} of {self.world_size} has no samples (fewer blocks than ranks x "
+                "workers): use fewer ranks or workers, or smaller block_rows"
+            )
+        q = [target * n // have for n in own]
+        for w in [w for w in range(nw) if own[w]][: target - sum(q)]:
+            q[w] += 1
+        return q
+
+    def worker_order(self, num_workers: int = 1) -> list[int]:
+        """The worker of each batch of this rank's epoch, in the order a DataLoader yields
+        them: it takes one batch from each worker in turn, an exhausted worker dropping out."""
+        k = self.batch_size or 1
+        left = [(-(-q // k) if not self.drop_last else q // k) for q in self.quotas(num_workers)]
+        order: list[int] = []
+        while any(left):
+            for w in range(len(left)):
+                if left[w]:
+                    left[w] -= 1
+                    order.append(w)
+        return order
+
+    def _skip(self, wid: int, nw: int) -> int:
+        """Batches worker ``wid`` skips to resume after ``resume_batches`` of this rank."""
+        if not self.resume_batches:
+            return 0
+        return self.worker_order(nw)[: self.resume_batches].count(wid)
+
+    def _rows(self, ds, consumer: int, consumers: int, pad: int = 0):
+        """The consumer's rows in their final order (row dicts of any length); ``pad`` > 0:
+        the pad-th extra pass, shuffled with its own seed."""
         cache: dict = {}
+        blocks = self._blocks(consumer, consumers)
         k = self.batch_size or 1
         if not self.shuffle:
-            carry: dict[str, np.ndarray] | None = None
             for blk in blocks:
-                rows = self._read(ds, cache, *blk)
-                carry = (
-                    rows
-                    if carry is None
-                    else {q: np.concatenate([carry[q], rows[q]]) for q in rows}
-                )
-                while len(carry["index"]) >= k:
-                    yield from self._emit({q: v[:k] for q, v in carry.items()})
-                    carry = {q: v[k:] for q, v in carry.items()}
-            if carry is not None and len(carry["index"]) and not self.drop_last:
-                yield from self._emit(carry)
+                yield self._read(ds, cache, *blk)
             return
         pool = _Pool(
             self.buffer_size + self.block_rows,
-            np.random.default_rng([self.seed, self.epoch, consumer, 1]),
+            np.random.default_rng([self.seed, self.epoch, consumer, 1, *([pad] if pad else [])]),
         )
         for blk in blocks:
             rows = self._read(ds, cache, *blk)
             if len(rows["index"]):
                 pool.add(rows)
             while len(pool) >= max(self.buffer_size, k):
-                yield from self._emit(pool.take(k))
+                yield pool.take(k)
         while len(pool):
-            if len(pool) < k and self.drop_last:
-                break
-            yield from self._emit(pool.take(min(k, len(pool))))
+            yield pool.take(min(k, len(pool)))
+
+    def __iter__(self):
+        info = get_worker_info()
+        wid, nw = (info.id, info.num_workers) if info is not None else (0, 1)
+        consumers = nw * self.world_size
+        consumer = self.rank * nw + wid
+        ds = self._lazy.ds
+        quotas = self.quotas(nw)
+        rows = self._rows(ds, consumer, consumers)
+        if self.equal_ranks:  # pad with a second, differently shuffled pass over its rows
+            rows = _first(rows, quotas[wid], lambda p: self._rows(ds, consumer, consumers, p))
+        skip = self._skip(wid, nw)
+        for j, batch in enumerate(_batches(rows, self.batch_size or 1, self.drop_last)):
+            if j < skip:
+                continue
+            # AutoPathLoader puts resumed batches back in order by their worker
+            yield from self._emit(batch, wid if self.tag_worker else None)
+            if info is None:
+                self._consumed += 1
+
+
+def _first(rows, quota: int, again):
+    """The first ``quota`` rows of the stream ``rows``, continued by ``again(1)``,
+    ``again(2)``, ... while it is too short."""
+    n, p = 0, 0
+    while True:
+        for r in rows:
+            m = len(r["index"])
+            if n + m >= quota:
+                if quota > n:
+                    yield {q: v[: quota - n] for q, v in r.items()}
+                return
+            n += m
+            yield r
+        p += 1
+        rows = again(p)
+
+
+def _batches(rows, k: int, drop_last: bool):
+    """Row dicts re-cut into batches of exactly ``k`` rows (the last shorter unless
+    ``drop_last``)."""
+    carry = None
+    for r in rows:
+        if carry is None and len(r["index"]) == k:
+            yield r
+            continue
+        carry = r if carry is None else {q: np.concatenate([carry[q], r[q]]) for q in r}
+        while len(carry["index"]) >= k:
+            yield {q: v[:k] for q, v in carry.items()}
+            carry = {q: v[k:] for q, v in carry.items()}
+        if not len(carry["index"]):
+            carry = None
+    if carry is not None and len(carry["index"]) and not drop_last:
+        yield carry
 
 
 class AutoPathLoader:
@@ -543,6 +696,7 @@ class AutoPathLoader:
             raise DatasetError("AutoPathLoader needs an AutoPathIterableDataset with batch_size")
         dataset.decode_in_worker = False
         self.dataset, self.device = dataset, device
+        self._consumed = 0  # batches yielded this epoch (``state_dict``)
         self.dataloader = DataLoader(
             dataset,
             batch_size=None,
@@ -554,19 +708,50 @@ class AutoPathLoader:
         )
 
     def set_epoch(self, epoch: int) -> None:
+        if int(epoch) != self.dataset.epoch:
+            self._consumed = 0
         self.dataset.set_epoch(epoch)
+
+    def state_dict(self) -> dict[str, int]:
+        """``epoch``, ``seed`` and the ``batches`` of the epoch this rank has consumed: save it
+        with the model; ``load_state_dict`` resumes there (same seed, ranks and workers)."""
+        done = self.dataset.resume_batches + self._consumed
+        return {"epoch": self.dataset.epoch, "seed": self.dataset.seed, "batches": done}
+
+    def load_state_dict(self, state: dict[str, int]) -> None:
+        if self.dataloader.persistent_workers and int(state.get("batches", 0)):
+            raise DatasetError("resuming mid-epoch needs persistent_workers=False")
+        self.dataset.load_state_dict(state)
+        self._consumed = 0
+
+    def _in_order(self, it):
+        """The batches of ``it`` in the order of the epoch run without a stop: after a resume
+        the DataLoader starts again at worker 0, so each worker's batches are queued and
+        yielded in the epoch's worker order (``worker_order``)."""
+        nw = max(1, self.dataloader.num_workers)
+        order = deque(self.dataset.worker_order(nw)[self.dataset.resume_batches :])
+        queues: dict[int, deque] = {w: deque() for w in range(nw)}
+        for b in it:
+            queues[int(b.pop("worker"))].append(b)
+            while order and queues[order[0]]:
+                yield queues[order.popleft()].popleft()
+        for w in [*order, *range(nw)]:  # left only if the counts were not the expected ones
+            while queues[w]:
+                yield queues[w].popleft()
 
     def __iter__(self):
         codec = self.dataset.codec
-        it = iter(self.dataloader)
+        self.dataset.tag_worker = True
+        it = iter(self.dataloader)  # the workers get the dataset (and its resume point) now
         done = False
         try:
-            for b in it:
+            for b in self._in_order(it):
                 b = {
                     k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in b.items()
                 }
                 if self.device is not None:
                     b = {k: v.to(self.device, non_blocking=True) for k, v in b.items()}
+                self._consumed += 1
                 yield decode_batch(b, codec)
             done = True
         finally:

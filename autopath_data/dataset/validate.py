@@ -21,7 +21,7 @@ import numpy as np
 from autopath_data.dataset.metadata import check_stored_metadata
 from autopath_data.dataset.store import MANIFEST, Location, digest, open_group
 from autopath_data.errors import DatasetError
-from autopath_data.fields import PATH_FIELDS, SAMPLE_FIELDS, expected_shape, field_specs
+from autopath_data.fields import expected_shape, field_specs, stored_names
 
 MAX_MARKER_BYTES = 1 << 20
 LISTED_PER_KIND = 20  # incomplete shards / worlds listed one per line; more are summarised
@@ -154,7 +154,8 @@ def scan_store(path: str) -> StoreScan:
     problems: list[str] = []
     specs = field_specs()
     arrays: dict[str, Any] = {}
-    names = [f"samples/{f}" for f in SAMPLE_FIELDS] + [f"paths/{f}" for f in PATH_FIELDS]
+    names = [f"samples/{f}" for f in stored_names("samples", lay)]
+    names += [f"paths/{f}" for f in stored_names("paths", lay)]
     for name in names:
         try:
             a = group[name]
@@ -251,6 +252,11 @@ def dataset_info(path: str) -> dict[str, Any]:
         if k in ("samples/rho", "paths/length", "paths/min_clearance", "paths/cost")
         and isinstance(v, dict)
     }
+    ratio = stats.get("paths/optimality_ratio")  # solver.validation.reference_time stores it
+    if isinstance(ratio, dict):
+        summary["paths/optimality_ratio"] = {
+            q: ratio[q] for q in ("q50", "q95", "q99", "max") if q in ratio
+        }
     return {
         "path": scan.url,
         "schema_version": m["schema_version"],
@@ -300,9 +306,13 @@ class _ShardCheck:
 
 
 def validate_scan(
-    scan: StoreScan, deep: DeepCheck | None = None, allow_incomplete: bool = False
+    scan: StoreScan,
+    deep: DeepCheck | None = None,
+    allow_incomplete: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> list[str]:
-    """:func:`validate_dataset` of an already scanned store."""
+    """:func:`validate_dataset` of an already scanned store (``progress(1)`` after each shard
+    checked)."""
     markers = scan.shards
     problems: list[str] = []
     if not scan.finalized and not allow_incomplete:
@@ -338,6 +348,8 @@ def validate_scan(
     )
     for s in sorted(markers):
         problems += _check_shard(s, markers[s], ctx)
+        if progress is not None:
+            progress(1)
     for i in sorted(scan.worlds):
         problems += _check_world(scan.group, i, scan.worlds[i])
     if deep is not None and not problems:

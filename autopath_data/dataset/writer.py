@@ -27,10 +27,14 @@ import numpy as np
 
 from autopath_data.dataset import store as st
 from autopath_data.dataset.layout import (  # DatasetLayout, StorageConfig: public API here
+    COORDINATE_ATTRS,
     DatasetLayout,
     StorageConfig,
+    array_attributes,
+    dimension_names,
     make_compressors,
     make_filters,
+    window_coordinates,
 )
 from autopath_data.dataset.metadata import build_metadata, validate_metadata
 from autopath_data.dataset.stats import compute_stats
@@ -136,7 +140,7 @@ class DatasetWriter:
         dims = layout_dims(meta["layout"])
         for grp in ("samples", "paths"):
             rows = layout.rows_per_shard(grp)
-            for spec in fields(grp):
+            for spec in fields(grp, layout.optional_fields):
                 shape = spec.shape_in(dims)
                 row = int(np.prod(shape[1:], dtype=np.int64)) * spec.dtype.itemsize
                 codec = layout.compressor(spec.codec)
@@ -149,12 +153,15 @@ class DatasetWriter:
                     compressors=make_compressors(codec),
                     filters=make_filters(codec, spec.dtype),
                     fill_value=0,
-                    dimension_names=None,
+                    dimension_names=dimension_names(spec),
                     # every chunk is written, all-fill ones too (zarr skips them by default):
                     # then a missing chunk or shard of a marked shard always means damage
                     config={"write_empty_chunks": True},
                 )
-                a.attrs.update(spec.attrs)
+                a.attrs.update(array_attributes(spec, meta["canonical"], layout.action_dim))
+        # xarray coordinates of the SDF window: cell centres (m) along x and y
+        for name, v in window_coordinates(meta["canonical"]["grid"]).items():
+            _small_array(root["samples"], name, v, (name,), COORDINATE_ATTRS[name])
         root.create_group("worlds").create_group("items")
         root.attrs[ATTR_KEY] = meta
         return cls(loc, root, meta)
@@ -232,7 +239,7 @@ class DatasetWriter:
         shard_id = int(shard_id)
         given = {"samples": samples, "paths": paths}
         for grp, rows in given.items():
-            names = [s.name for s in fields(grp)]
+            names = [s.name for s in fields(grp, lay.optional_fields)]
             missing = [f for f in names if f not in rows]
             extra = [f for f in rows if f not in names]
             if missing or extra:
@@ -240,7 +247,7 @@ class DatasetWriter:
         data = {
             spec.key: self._coerce(spec, given[grp][spec.name], lay.rows_per_shard(grp))
             for grp in given
-            for spec in fields(grp)
+            for spec in fields(grp, lay.optional_fields)
         }
         world_items = self._world_items(shard_id, worlds)
         # An old marker (rewrite after a resume) goes first: a crash from here on leaves the
@@ -312,19 +319,18 @@ class DatasetWriter:
             for s in fields("worlds/items/{i}")
         }
         g = self.group.require_group("worlds/items").create_group(f"{index:06d}", overwrite=True)
-        for k, a in arrays.items():
-            chunks = a.shape if k != "sdf" else (min(a.shape[0], 512), min(a.shape[1], 512))
-            z = g.create_array(
-                k,
-                shape=a.shape,
-                dtype=a.dtype,
-                chunks=tuple(max(1, c) for c in chunks),
-                compressors=make_compressors(WORLD_CODEC),
-                fill_value=0,
-            )
-            if a.size:
-                z[...] = a
+        for s in fields("worlds/items/{i}"):
+            a = arrays[s.name]
+            chunks = a.shape if s.name != "sdf" else (min(a.shape[0], 512), min(a.shape[1], 512))
+            # the grid's int16 codes decode to metres through CF attributes, as samples/sdf does
+            cf = {"units": "m", "scale_factor": WORLD_GRID_QUANTUM, "add_offset": 0.0}
+            _small_array(g, s.name, a, dimension_names(s), cf if s.name == "sdf" else None, chunks)
         bounds = [float(v) for v in np.asarray(w["bounds"]).reshape(-1)]
+        res = float(np.asarray(w["resolution"]).reshape(-1)[0])
+        # xarray coordinates of the world grid: node (j, i) at origin + res * (i, j)
+        for name, n, o in zip(("grid_x", "grid_y"), grid.shape[::-1], bounds[:2], strict=True):
+            attrs = {"units": "m", "long_name": f"world {name[-1]} of the grid nodes"}
+            _small_array(g, name, o + res * np.arange(n), (name,), attrs)
         g.attrs.update(
             {
                 "family": str(w["family"]),
@@ -332,7 +338,7 @@ class DatasetWriter:
                 "params": json.dumps(w["params"], sort_keys=True, default=str),
                 "hash": w["hash"],
                 "bounds": bounds,
-                "resolution": float(np.asarray(w["resolution"]).reshape(-1)[0]),
+                "resolution": res,
                 "origin": bounds[:2],
                 "grid_quantum": WORLD_GRID_QUANTUM,
                 "grid_shape": [int(v) for v in grid.shape],
@@ -349,8 +355,11 @@ class DatasetWriter:
         return marker
 
     # ------------------------------------------------------------- finalize
-    def finalize(self, allow_incomplete: bool = False) -> dict[str, Any]:
-        """Stats over complete shards, world tables, root attributes and consolidated metadata."""
+    def finalize(
+        self, allow_incomplete: bool = False, progress: Callable[[int], None] | None = None
+    ) -> dict[str, Any]:
+        """Stats over complete shards (``progress(1)`` after each), world tables, root
+        attributes and consolidated metadata."""
         import zarr
 
         done = self.completed_shards()
@@ -363,7 +372,7 @@ class DatasetWriter:
                 f"{' ...' if len(missing) > 20 else ''}, missing worlds {wmissing[:20]}"
             )
         meta = dict(self.metadata)
-        meta["stats"] = compute_stats(self.group, meta, done)
+        meta["stats"] = compute_stats(self.group, meta, done, progress)
         meta["families"] = self._write_world_tables(sorted(wdone))
         meta["counts"] = {**meta["counts"], "complete_shards": len(done)}
         meta["finalized"] = True
@@ -391,17 +400,27 @@ class DatasetWriter:
                 v[i] = families.index(a["family"]) if k == "family_id" else a[k]
         wg = self.group["worlds"]
         for s in specs:
-            v = tab[s.name]
-            z = wg.create_array(
-                s.name,
-                shape=v.shape,
-                dtype=v.dtype,
-                chunks=v.shape if n else None,
-                compressors=make_compressors(WORLD_CODEC),
-                fill_value=0,
-                overwrite=True,
-            )
-            z.attrs.update(s.attrs)
-            if v.size:
-                z[...] = v
+            attrs = array_attributes(s, self.metadata["canonical"], self.layout.action_dim)
+            _small_array(wg, s.name, tab[s.name], dimension_names(s), attrs)
         return families
+
+
+def _small_array(group, name: str, v: np.ndarray, dims, attrs=None, chunks=None):
+    """A small unsharded array ``group/name`` holding ``v`` (world items, world tables,
+    coordinates): zstd + crc32c, named dimensions, replaced if present."""
+    v = np.asarray(v)
+    z = group.create_array(
+        name,
+        shape=v.shape,
+        dtype=v.dtype,
+        chunks=tuple(max(1, int(c)) for c in (v.shape if chunks is None else chunks)),
+        compressors=make_compressors(WORLD_CODEC),
+        fill_value=0,
+        dimension_names=tuple(dims),
+        overwrite=True,
+    )
+    if attrs:
+        z.attrs.update(attrs)
+    if v.size:
+        z[...] = v
+    return z

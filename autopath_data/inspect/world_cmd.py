@@ -4,13 +4,49 @@ write its picture, mesh and ROS map; print a one-line summary."""
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
 from autopath_data.cli import add_command
 from autopath_data.config import apply_overrides, check_range
 from autopath_data.errors import WorldError
+from autopath_data.inspect.common import add_options
 from autopath_data.worlds.world import DEFAULT_RESOLUTION
+
+OPTIONS = {
+    "family": {
+        "metavar": "FAMILY",
+        "help": "World family: random_dense, rects, cellular, rooms, barn or rosmap.",
+    },
+    "--seed": {
+        "type": int,
+        "default": 0,
+        "metavar": "S",
+        "help": "Seed of the world (for barn: the world index, 0 to 299).",
+    },
+    "--out": {"required": True, "metavar": "DIR", "help": "Output folder (created when missing)."},
+    "--set": {
+        "action": "append",
+        "default": [],
+        "metavar": "KEY=VALUE",
+        "help": "Override a family parameter (a TOML value), e.g. rows=4 or path=map.yaml for "
+        "rosmap; repeatable.",
+    },
+    "--resolution": {
+        "type": float,
+        "default": DEFAULT_RESOLUTION,
+        "metavar": "METRES",
+        "help": "Grid spacing of the occupancy and SDF grids.",
+    },
+    "--height": {
+        "type": float,
+        "default": 1.0,
+        "metavar": "METRES",
+        "help": "Wall height of the exported meshes.",
+    },
+    "--json": {"action": "store_true", "help": "Print the summary as JSON."},
+}
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -23,46 +59,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "summary.",
         example=(
             "autopath-data world rooms --seed 3 --out world/ --set rows=4",
-            "autopath-data world barn --seed 6 --out barn6/",
+            "autopath-data world barn --seed 6 --out barn6/ --json",
         ),
     )
-    p.add_argument(
-        "family",
-        metavar="FAMILY",
-        help="World family: random_dense, rects, cellular, rooms, barn or rosmap.",
-    )
-    p.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        metavar="S",
-        help="Seed of the world (for barn: the world index, 0 to 299).",
-    )
-    p.add_argument(
-        "--out", required=True, metavar="DIR", help="Output folder (created when missing)."
-    )
-    p.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="Override a family parameter (a TOML value), e.g. rows=4 or path=map.yaml for "
-        "rosmap; repeatable.",
-    )
-    p.add_argument(
-        "--resolution",
-        type=float,
-        default=DEFAULT_RESOLUTION,
-        metavar="METRES",
-        help="Grid spacing of the occupancy and SDF grids.",
-    )
-    p.add_argument(
-        "--height",
-        type=float,
-        default=1.0,
-        metavar="METRES",
-        help="Wall height of the exported meshes.",
-    )
+    add_options(p, OPTIONS, OPTIONS)
     p.set_defaults(func=run)
 
 
@@ -92,10 +92,24 @@ def run(args: argparse.Namespace) -> int:
         mesh.export(str(out / f"world{ext}"))
     export_rosmap(world, out, "world")
     x0, y0, x1, y1 = world.bounds
+    rep = {
+        "family": world.family,
+        "seed": int(world.seed),
+        "size_m": [round(x1 - x0, 6), round(y1 - y0, 6)],
+        "grid": [int(world.nx), int(world.ny)],
+        "resolution": float(world.resolution),
+        "primitives": int(world.n_primitives),
+        "free": round(float(world.free_fraction()), 6),
+        "hash": world.content_hash,
+        "build_ms": round(build_ms, 1),
+        "out": str(out),
+    }
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
     print(
         f"world family={world.family} seed={world.seed} size={x1 - x0:.2f}x{y1 - y0:.2f}m "
         f"grid={world.nx}x{world.ny}@{world.resolution:g}m primitives={world.n_primitives} "
-        f"free={world.free_fraction():.3f} hash={world.content_hash} build_ms={build_ms:.1f} "
-        f"out={out}"
+        f"free={rep['free']:.3f} hash={world.content_hash} build_ms={build_ms:.1f} out={out}"
     )
     return 0

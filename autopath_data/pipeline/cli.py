@@ -15,33 +15,36 @@ A run holds a lease on its store: a second run on it exits 2 naming the holder.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import sys
 from collections import Counter
 from typing import Any
 
-from autopath_data.cli import add_command, add_no_progress, root_parser, run_main, subcommands
+from autopath_data import cli
+from autopath_data.config import fields_from
 from autopath_data.errors import ConfigError
 
 PROG = "autopath-gen"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = root_parser(
+    parser = cli.root_parser(
         PROG,
         "Make expert-path datasets from recipes (generators/*.toml, or a TOML file of your own).",
         epilog="example:\n  autopath-gen run paper --paths 2000 --out out/demo --workers 2",
     )
-    sub = subcommands(parser)
-    p_list = add_command(
+    sub = cli.subcommands(parser)
+    p_list = cli.add_command(
         sub,
         "list",
         help="List the packaged recipes with a one-line description each.",
         example="autopath-gen list",
     )
+    p_list.add_argument("--json", action="store_true", help="Print the recipes as JSON.")
     p_list.set_defaults(func=cmd_list)
-    p_run = add_command(
+    p_run = cli.add_command(
         sub,
         "run",
         help="Run a recipe into a dataset.",
@@ -63,11 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument(
         "--paths", type=int, required=True, metavar="N", help="Number of expert paths to store."
     )
-    p_run.add_argument(
-        "--out",
-        required=True,
+    cli.add_out(
+        p_run,
+        "Dataset store to write: a directory or an fsspec URL (memory://, s3://, ...).",
         metavar="DATASET",
-        help="Dataset store to write: a directory or an fsspec URL (memory://, s3://, ...).",
     )
     p_run.add_argument(
         "--workers",
@@ -111,15 +113,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="Take over a store whose lease is stale (its run died); a live lease is never broken.",
     )
-    p_run.add_argument(
-        "--set",
+    cli.add_overrides(
+        p_run,
+        "Override a recipe value (a TOML value), e.g. solver.neural.steps=2000; repeatable.",
         dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="Override a recipe value (a TOML value), e.g. solver.neural.steps=2000; repeatable.",
     )
-    add_no_progress(p_run)
+    p_run.add_argument("--json", action="store_true", help="Print the run's summary as JSON.")
+    cli.add_no_progress(p_run)
     p_run.set_defaults(func=cmd_run)
     return parser
 
@@ -128,6 +128,10 @@ def cmd_list(args: argparse.Namespace) -> int:
     from autopath_data.pipeline.recipe import describe, list_recipes
 
     recipes = list_recipes()
+    if args.json:
+        rows = {n: {"path": str(p), "description": describe(p)} for n, p in recipes.items()}
+        print(json.dumps(rows, indent=2))
+        return 0
     width = max((len(n) for n in recipes), default=0)
     for name, path in recipes.items():
         print(f"{name:<{width}}  {describe(path)}")
@@ -139,22 +143,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise ConfigError("--workers", f"must be >= 1, got {args.workers}")
-    opts = RunOptions(
-        recipe=args.recipe,
+    # every other option is the flag of its name (--ray-address: ray_address, ...)
+    opts = fields_from(
+        RunOptions,
+        args,
         n_paths=args.paths,
-        out=args.out,
-        workers=args.workers,
-        executor=args.executor,
-        ray_address=args.ray_address,
-        seed=args.seed,
-        resume=args.resume,
-        overwrite=args.overwrite,
         overrides=tuple(args.overrides),
         progress=not args.no_progress,
-        break_lease=args.break_lease,
     )
     result = run(opts)
-    print(format_summary(result))
+    print(json.dumps(result, default=str) if args.json else format_summary(result))
     if result.get("interrupted"):
         return 128 + int(result.get("signal") or signal.SIGINT)
     return 0
@@ -185,7 +183,7 @@ def format_summary(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_main(PROG, build_parser(), argv)
+    return cli.run_main(PROG, build_parser(), argv)
 
 
 if __name__ == "__main__":

@@ -197,10 +197,13 @@ def run_ray(
     workers: int,
     on_result: OnResult,
     address: str | None = None,
+    max_retries: int = 3,
+    log_to_driver: bool = True,
 ) -> None:
     """Run units as Ray tasks (1 CPU each) on the cluster at ``address``, or on a local Ray
     with ``workers`` CPUs. Each task writes its shard into the shared store ``spec.out``
-    (a path every node sees, or a URL)."""
+    (a path every node sees, or a URL). ``max_retries``: how often Ray reruns a task whose
+    worker died; ``log_to_driver``: the workers' output shows in the driver's terminal."""
     try:
         import ray
     except ImportError:
@@ -209,7 +212,7 @@ def run_ray(
         ) from None
     started_here = not ray.is_initialized()
     if started_here:
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": log_to_driver}
         # ray.init installs its own SIGTERM handler (it aborts the driver): keep ours, so
         # SIGTERM / SIGHUP cancel the tasks and stop cleanly like Ctrl-C.
         handlers = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
@@ -221,7 +224,9 @@ def run_ray(
             for sig, h in handlers.items():
                 if h is not None:
                     signal.signal(sig, h)
-    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_unit)
+    # a task whose worker died (node lost, OOM kill) runs again up to max_retries times: safe,
+    # a unit rewrites its whole shard and marks it last; a unit's own error is not retried
+    remote = ray.remote(num_cpus=1, max_retries=max(0, int(max_retries)))(_ray_unit)
     spec_ref = ray.put(spec)
     refs = {remote.remote(spec_ref, u): u for u in units}
     pending = list(refs)

@@ -18,7 +18,6 @@ solver or family is nameable in a recipe without editing this module.
 from __future__ import annotations
 
 import os
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, is_dataclass, replace
 from pathlib import Path
@@ -31,8 +30,11 @@ from autopath_data.config import (
     check,
     check_keys,
     check_range,
-    check_ranges,
+    check_settings,
     coerce,
+    fields_from,
+    read_toml,
+    setting,
     to_dict,
 )
 from autopath_data.dataset.writer import StorageConfig
@@ -116,28 +118,14 @@ class RunSection:
     paths_per_world: int = 0
     paths_per_shard: int = 1000
     seed: int = 0
-    starts_per_goal: int = 100
-    oversample: float = 1.2
-    max_rounds: int = 12
-    threads: int = 1
+    starts_per_goal: int = setting(100, ge=1, le=10**5)
+    oversample: float = setting(1.2, ge=1, le=100)
+    max_rounds: int = setting(12, ge=1, le=1000)
+    threads: int = setting(1, ge=1, le=1024)
 
     def __post_init__(self) -> None:
         check_run_shape(self.paths_per_shard, self.worlds, self.paths_per_world, self.seed)
-        check(
-            self.starts_per_goal > 0, "starts_per_goal", f"must be > 0, got {self.starts_per_goal}"
-        )
-        check(self.oversample >= 1.0, "oversample", f"must be >= 1, got {self.oversample}")
-        check(self.max_rounds > 0, "max_rounds", f"must be > 0, got {self.max_rounds}")
-        check(self.threads > 0, "threads", f"must be > 0, got {self.threads}")
-        check_ranges(
-            self,
-            {
-                "starts_per_goal": (1, 10**5),
-                "oversample": (1, 100),
-                "max_rounds": (1, 1000),
-                "threads": (1, 1024),
-            },
-        )
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -148,28 +136,32 @@ class ValidationSection:
     ``spacing`` (m): pose spacing of a box footprint's sweep (None = automatic);
     ``clearance``: compute the exact fcl minimum clearance (stored as paths/min_clearance);
     ``resample`` (m): candidate paths are resampled to this spacing before the check.
+    ``cost_resolution`` (m): the stored ``paths/cost`` is computed on an exact-SDF grid of this
+    resolution (``SolverChain.cost_resolution``; 0, the default: on the world's bilinear grid).
+    ``reference_time``: store ``paths/reference_time``, the chain's per-query reference optimum
+    (see docs/solvers.md, "Optimality"; off by default: no such array).
     """
 
-    start_tol: float = 1e-6
-    goal_tol: float = 1e-6
-    spacing: float | None = None
+    start_tol: float = setting(1e-6, ge=0, le=1, unit="m")
+    goal_tol: float = setting(1e-6, ge=0, le=1, unit="m")
+    spacing: float | None = setting(None, ge=1e-3, le=10, unit="m")  # None: automatic
     clearance: bool = True
-    resample: float = 0.05
+    resample: float = setting(0.05, ge=1e-3, le=10, unit="m")
+    cost_resolution: float = setting(0.0, ge=0, le=1, unit="m")
+    reference_time: bool = False
 
     def __post_init__(self) -> None:
-        check(self.start_tol >= 0, "start_tol", f"must be >= 0 m, got {self.start_tol}")
-        check(self.goal_tol >= 0, "goal_tol", f"must be >= 0 m, got {self.goal_tol}")
+        check_settings(self)
         check(
-            self.spacing is None or self.spacing > 0,
-            "spacing",
-            f"must be > 0 m, got {self.spacing}",
+            self.cost_resolution == 0 or self.cost_resolution >= 0.002,
+            "cost_resolution",
+            f"must be 0 (the world's grid) or >= 0.002 m, got {self.cost_resolution}",
         )
-        check(self.resample > 0, "resample", f"must be > 0 m, got {self.resample}")
-        check_ranges(
-            self, {"start_tol": (0, 1), "goal_tol": (0, 1), "resample": (1e-3, 10)}, unit="m"
+        check(
+            isinstance(self.reference_time, bool),
+            "reference_time",
+            f"must be true or false, got {self.reference_time!r}",
         )
-        if self.spacing is not None:
-            check_range(self.spacing, "spacing", 1e-3, 10, unit="m")
 
 
 @dataclass(frozen=True)
@@ -336,31 +328,7 @@ def find_recipe(name_or_path: str | Path) -> Path:
 def read_recipe_table(name_or_path: str | Path) -> dict[str, Any]:
     """The raw TOML table of a recipe. ConfigError("recipe", ...) naming the file when it is
     missing, unreadable, larger than MAX_RECIPE_BYTES, not UTF-8 text or not valid TOML."""
-    path = find_recipe(name_or_path)
-    try:
-        with open(path, "rb") as f:
-            data = f.read(MAX_RECIPE_BYTES + 1)
-    except OSError as e:
-        raise ConfigError("recipe", f"cannot read {path}: {e.strerror or e}") from None
-    if len(data) > MAX_RECIPE_BYTES:
-        raise ConfigError(
-            "recipe", f"{path} is larger than {MAX_RECIPE_BYTES:_} bytes: not a recipe file"
-        )
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ConfigError(
-            "recipe",
-            f"{path} is not a UTF-8 text TOML file (byte {data[e.start : e.start + 1]!r} at "
-            f"offset {e.start})",
-        ) from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
-        raise ConfigError("recipe", f"{path} is not valid TOML: {first}") from None
-    except RecursionError:
-        raise ConfigError("recipe", f"{path} is not valid TOML: nested too deeply") from None
+    return read_toml(find_recipe(name_or_path), "recipe", MAX_RECIPE_BYTES, "recipe file")
 
 
 def describe(name_or_path: str | Path) -> str:
@@ -451,13 +419,12 @@ def _resolve(data: dict[str, Any], n_paths: int | None) -> Recipe:
         # still store exactly n_paths.
         pps = exact_shards(n_paths, run.paths_per_shard, run.paths_per_world)
         run = replace(run, paths_per_shard=pps)
-        plan = RunPlan(
+        plan = fields_from(  # worlds, paths_per_world and seed: the [run] section's
+            RunPlan,
+            run,
             n_paths=n_paths,
             paths_per_shard=pps,
             poses_per_path=canonical.poses_per_path,
-            worlds=run.worlds,
-            paths_per_world=run.paths_per_world,
-            seed=run.seed,
             seed_mode=world.seeds,
             seed_offset=world.seed_offset,
         )

@@ -24,7 +24,7 @@ from autopath_data.errors import AutoPathError, ConfigError, DatasetError
 from autopath_data.pipeline import recipe as rc
 from autopath_data.pipeline.executors import Interrupted, run_local, run_ray, signals_interrupt
 from autopath_data.pipeline.plan import RunPlan, check_paths
-from autopath_data.pipeline.unit import STAGES, UnitSpec, unit_key
+from autopath_data.pipeline.unit import STAGES, UnitSpec, optional_fields, unit_key
 
 META_KEY = "pipeline"
 
@@ -64,6 +64,7 @@ def _layout(recipe: rc.Recipe):
         worlds_per_shard=0,
         action_dim=2 * recipe.canonical.action.n,
         sdf_shape=tuple(recipe.canonical.grid),
+        optional_fields=optional_fields(recipe),  # the recipe's optional arrays (none by default)
         **recipe.storage.layout_kwargs(),
     )
 

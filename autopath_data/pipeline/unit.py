@@ -35,9 +35,35 @@ if TYPE_CHECKING:
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
 # Pair fields the unit stores from canonical pairs; the index fields (path_index, world_index)
-# are set from the unit's plan.
+# are set from the unit's plan. (A recipe can add optional ones: ``optional_fields``.)
 SAMPLE_KEYS = tuple(f.name for f in fields("samples") if f.index is None)
 CANONICAL_REASONS = ("path_too_short", "degenerate", "too_long", "outside_cone", "fit_error")
+# Reject reasons counted only when their setting is on (a run without it reports as before).
+OPTIONAL_REASONS = {"action_collision": "check_actions", "featureless": "reject_featureless"}
+
+
+def optional_fields(recipe: Recipe) -> tuple[str, ...]:
+    """Keys of the optional arrays (schema ``optional``) a run of ``recipe`` stores:
+    ``samples/goal_direction`` with ``canonical.goal_direction``; ``paths/reference_time`` and
+    ``paths/optimality_ratio`` with ``solver.validation.reference_time``. None by default."""
+    out = []
+    if recipe.canonical.goal_direction:
+        out.append("samples/goal_direction")
+    if recipe.solver.validation.reference_time:
+        out += ["paths/reference_time", "paths/optimality_ratio"]
+    return tuple(out)
+
+
+def chain_reference_is_exact(recipe: Recipe) -> bool:
+    """True when the chain's ``extra["reference_time"]`` is the 4x exact-SDF optimum of
+    ``solvers.reference`` (docs/solvers.md, "Optimality"): the chain's FMM solves with
+    ``refine >= 4``, ``exact_sdf``, ``margin = 0`` and ``inside_bounds``. Otherwise a unit that
+    stores the reference computes it with ``solvers.reference.Reference`` (one 4x solve per
+    goal)."""
+    if "fmm" not in recipe.solver.chain:
+        return False
+    c = recipe.solver.config("fmm")
+    return c.refine >= 4 and bool(c.exact_sdf) and c.margin == 0 and bool(c.inside_bounds)
 
 
 class Rejected(StrEnum):
@@ -46,6 +72,10 @@ class Rejected(StrEnum):
     NO_QUERIES = "no_queries"  # a round drew no query at all
     CANONICAL = "canonical"  # a pose of the path was rejected by the canonical transform
     STORED_RESAMPLE_COLLIDES = "stored_resample_collides"  # the stored polyline cuts a corner
+    # solver.validation.reference_time: the 4x reference grid closes the path's passage
+    NO_REFERENCE = "no_reference"
+    # canonical.dedupe_radius: a pose (nearly) repeats one already kept in the unit
+    DUPLICATE_POSE = "duplicate_pose"
 
 
 @dataclass(frozen=True)
@@ -122,7 +152,14 @@ class UnitContext:
         self.solvers = r.solver.make_solvers()
         self.validation = r.solver.validation
         self.speed = r.solver.speed
+        self.optional = optional_fields(r)
+        self.sample_keys = tuple(
+            f.name for f in fields("samples", self.optional) if f.index is None
+        )
+        self.store_reference = bool(r.solver.validation.reference_time)
+        self.chain_reference_exact = chain_reference_is_exact(r)
         self._worlds: dict[int, Any] = {}
+        self._reference: tuple[int, Any] | None = None
         self._writer = None
 
     def world(self, w: int):
@@ -148,7 +185,23 @@ class UnitContext:
                 clearance=v.clearance,
             )
         )
-        return SolverChain(self.solvers, validator, spacing=v.resample, speed=self.speed)
+        return SolverChain(
+            self.solvers,
+            validator,
+            spacing=v.resample,
+            speed=self.speed,
+            cost_resolution=v.cost_resolution,
+        )
+
+    def reference(self, w: int, world):
+        """World ``w``'s ``solvers.reference.Reference`` (4x, exact SDF), cached per world."""
+        if self._reference is None or self._reference[0] != w:
+            from autopath_data.solvers.reference import Reference, ReferenceConfig
+
+            self._reference = None  # free the previous world's grid first
+            cfg = ReferenceConfig(speed=self.speed, refine=4)
+            self._reference = (w, Reference(world, self.footprint, cfg))
+        return self._reference[1]
 
     @property
     def writer(self):
@@ -241,6 +294,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
     pose_rejects: Counter[str] = Counter()
     queries = 0
     yield_rate = 1.0 / r.run.oversample
+    seen = _KeptPoses(need * k, ctx.canonical.dedupe_radius, ctx.canonical.dedupe_angle)
     for _round in range(r.run.max_rounds):
         short = need - len(kept_paths)
         if short <= 0:
@@ -279,10 +333,15 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
             )  # fmt: skip
         for key in CANONICAL_REASONS:
             pose_rejects[key] += int(cstats.get(key, 0))
-        if check_actions:  # its own reason, counted only when the check runs
-            pose_rejects["action_collision"] += int(cstats["action_collision"])
+        for key, setting in OPTIONAL_REASONS.items():  # counted only when their check runs
+            if getattr(ctx.canonical, setting):
+                pose_rejects[key] += int(cstats.get(key, 0))
         rows_of = np.asarray(pairs["path_index"])
         counts = np.bincount(rows_of, minlength=len(ok))
+        ref_t = None
+        if ctx.store_reference:
+            with timer("solve"):
+                ref_t = _reference_times(ctx, w, world, batch, starts, goals, ok, counts, k)
         first_row = np.concatenate([[0], np.cumsum(counts)[:-1]])
         solver_index = np.asarray(batch.extra["solver_index"])
         round_kept = 0
@@ -293,14 +352,24 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
                 rejected[Rejected.CANONICAL.value] += 1
                 continue
             rows = slice(first_row[m], first_row[m] + k)
+            if seen.repeats(pairs["pose"][rows], pairs["frame_yaw"][rows]):
+                rejected[Rejected.DUPLICATE_POSE.value] += 1
+                continue
             row = _path_row(batch, q, int(solver_index[q]), w, ctx.path_points, starts[q], goals[q])
+            if ref_t is not None:
+                if not (np.isfinite(ref_t[q]) and ref_t[q] > 0):
+                    rejected[Rejected.NO_REFERENCE.value] += 1
+                    continue
+                row["reference_time"] = ref_t[q]
+                row["optimality_ratio"] = row["cost"] / ref_t[q]
             with timer("validate"):
                 stored_ok = _stored_points_valid(chain.validator, row)
             if not stored_ok:  # the fixed-count resampling cut a corner into an obstacle
                 rejected[Rejected.STORED_RESAMPLE_COLLIDES.value] += 1
                 continue
             kept_paths.append(row)
-            kept_pairs.append({key: pairs[key][rows] for key in SAMPLE_KEYS})
+            kept_pairs.append({key: pairs[key][rows] for key in ctx.sample_keys})
+            seen.add(pairs["pose"][rows], pairs["frame_yaw"][rows])
             mix[r.solver.chain[int(solver_index[q])]] += 1
             round_kept += 1
         # Adapt the next round's over-sampling to the yield seen so far (deterministic).
@@ -311,7 +380,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
             f"valid paths in {r.run.max_rounds} rounds (rejected: {dict(rejected)}); "
             "raise run.max_rounds or relax [queries]"
         )
-    samples, paths = _assemble(kept_paths, kept_pairs, offset, w, k)
+    samples, paths = _assemble(kept_paths, kept_pairs, offset, w, k, ctx.optional)
     return UnitRows(
         samples=samples,
         paths=paths,
@@ -322,6 +391,50 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
         solver_mix=dict(mix),
         canonical_pose_rejects=dict(pose_rejects),
     )
+
+
+class _KeptPoses:
+    """The poses kept so far in a unit, for ``canonical.dedupe_radius`` (off when 0)."""
+
+    def __init__(self, capacity: int, radius: float, angle: float):
+        self.radius, self.angle = float(radius), float(angle)
+        self.xy = np.empty((capacity if radius > 0 else 0, 2))
+        self.yaw = np.empty(len(self.xy))
+        self.n = 0
+
+    def repeats(self, pose: np.ndarray, frame_yaw: np.ndarray) -> bool:
+        """True when one of ``pose`` [k, 3] lies within the radius (and angle) of a kept one."""
+        if self.radius <= 0 or self.n == 0:
+            return False
+        xy, yaw = self.xy[: self.n], self.yaw[: self.n]
+        p = np.asarray(pose, np.float64)[:, :2]
+        d2 = ((xy[None] - p[:, None]) ** 2).sum(-1)
+        dy = np.abs(np.angle(np.exp(1j * (yaw[None] - np.asarray(frame_yaw, np.float64)[:, None]))))
+        return bool(((d2 <= self.radius**2) & (dy <= self.angle)).any())
+
+    def add(self, pose: np.ndarray, frame_yaw: np.ndarray) -> None:
+        if self.radius <= 0:
+            return
+        k = len(pose)
+        self.xy[self.n : self.n + k] = np.asarray(pose, np.float64)[:, :2]
+        self.yaw[self.n : self.n + k] = frame_yaw
+        self.n += k
+
+
+def _reference_times(ctx, w, world, batch, starts, goals, ok, counts, k) -> np.ndarray:
+    """Reference optimum T_ref (s) per query of a round (inf where not needed or unreachable):
+    the chain's ``reference_time`` when it is the 4x exact-SDF optimum
+    (:func:`chain_reference_is_exact`), else ``Reference.time`` for the solved queries whose
+    poses were all kept (the only ones that can be stored)."""
+    n = len(starts)
+    t = np.full(n, np.inf)
+    if ctx.chain_reference_exact:
+        t[:] = np.asarray(batch.extra.get("reference_time", t), dtype=np.float64)
+    cand = np.asarray([q for m, q in enumerate(ok) if counts[m] == k], dtype=np.int64)
+    need = cand[~np.isfinite(t[cand])] if len(cand) else cand
+    if len(need):
+        t[need] = ctx.reference(w, world).time(starts[need], goals[need])
+    return t
 
 
 def _path_row(batch, q: int, solver_id: int, w: int, points: int, start, goal) -> dict[str, Any]:
@@ -354,10 +467,14 @@ def _stored_points_valid(validator, row: dict[str, Any]) -> bool:
     return bool(ok)
 
 
-def _assemble(paths: list[dict], pairs: list[dict], offset: int, w: int, k: int):
+def _assemble(
+    paths: list[dict], pairs: list[dict], offset: int, w: int, k: int, optional: tuple = ()
+):
     n = len(paths)
     # every stored path field, from the rows of ``_path_row``, as the schema types it
-    out_paths = {f.name: np.asarray([p[f.name] for p in paths], f.dtype) for f in fields("paths")}
+    out_paths = {
+        f.name: np.asarray([p[f.name] for p in paths], f.dtype) for f in fields("paths", optional)
+    }
     samples = {
         key: np.concatenate(
             [np.asarray(pp[key]).reshape(k, *np.shape(pp[key])[1:]) for pp in pairs]

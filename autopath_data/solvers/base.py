@@ -14,12 +14,14 @@ from typing import Protocol
 
 import numpy as np
 
-from autopath_data.config import check, check_ranges
+from autopath_data.config import check, check_settings, setting
 from autopath_data.geometry import (  # noqa: F401 (re-exported: the solvers' path helpers)
+    PolylinePieces,
     arclength,
     path_length,
     resample_by_count,
     resample_by_spacing,
+    split_polylines,
     turning_per_metre,
 )
 from autopath_data.worlds.footprint import Footprint
@@ -52,18 +54,15 @@ class SpeedModel:
     radius, so S falls to ``v_max * d_min / d_max`` at contact. Speeds in m/s.
     """
 
-    v_max: float = 1.0
-    d_min: float = 0.02
-    d_max: float = 0.3
+    v_max: float = setting(1.0, gt=0, le=100, unit="m/s")
+    d_min: float = setting(0.02, gt=0, le=10, unit="m")
+    d_max: float = setting(0.3, gt=0, le=100, unit="m")
     # uniform=True: S = v_max everywhere (pure shortest path; the cost is length / v_max).
     uniform: bool = False
 
     def __post_init__(self) -> None:
-        check(self.v_max > 0, "v_max", f"must be > 0 m/s, got {self.v_max}")
-        check(self.d_min > 0, "d_min", f"must be > 0 m, got {self.d_min}")
+        check_settings(self)
         check(self.d_max > self.d_min, "d_max", f"must be > d_min ({self.d_min}), got {self.d_max}")
-        check_ranges(self, {"v_max": (0, 100, "(]")}, unit="m/s")
-        check_ranges(self, {"d_min": (0, 10, "(]"), "d_max": (0, 100, "(]")}, unit="m")
 
     def speed_from_distance(self, d: np.ndarray, radius: float) -> np.ndarray:
         if self.uniform:
@@ -102,50 +101,46 @@ def path_metrics(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Travel time (s), length (m) and minimum clearance (m) of each path, vectorised.
 
-    The one path-cost integrator (``SpeedModel.path_cost`` is its single-path form). Each
-    segment is split into pieces of at most ``spacing`` m; the cost is the midpoint rule of
-    ds / S, the clearance the footprint's clearance on the bilinear SDF grid at the piece ends
-    (heading = segment direction for a box); NaN when ``clearance`` is False (callers that
-    have an exact fcl clearance skip it). Paths of fewer than 2 points: inf, NaN, NaN.
+    :func:`travel_times` with the speed of the bilinear SDF grid (``SpeedModel.path_cost``
+    is its single-path form): each segment is split into pieces of at most ``spacing`` m, the
+    cost is the midpoint rule of ds / S, the clearance the footprint's clearance on that grid
+    at the piece ends (heading = segment direction for a box); NaN when ``clearance`` is
+    False (callers that have an exact fcl clearance skip it). Paths of fewer than 2 points:
+    inf, NaN, NaN.
     """
     n = len(paths)
-    cost = np.full(n, np.inf)
-    length = np.full(n, np.nan)
     clear = np.full(n, np.nan)
-    keep = [k for k in range(n) if len(paths[k]) >= 2]
-    if not keep:
-        return cost, length, clear
-    a = np.concatenate([paths[k][:-1] for k in keep]).astype(np.float64)
-    b = np.concatenate([paths[k][1:] for k in keep]).astype(np.float64)
-    owner = np.concatenate([np.full(len(paths[k]) - 1, q) for q, k in enumerate(keep)])
-    seg = b - a
-    ds = np.linalg.norm(seg, axis=1)
-    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
-    rep = np.repeat(np.arange(len(a)), m)
-    first = np.cumsum(m) - m
-    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
-    mid = a[rep] + seg[rep] * t[:, None]
-    piece = ds[rep] / m[rep]
-    s = speed.speed(world, footprint, mid)
-    per_seg = np.bincount(rep, weights=piece / s, minlength=len(a))
-    kk = np.asarray(keep)
-    cost[kk] = np.bincount(owner, weights=per_seg, minlength=len(keep))
-    length[kk] = np.bincount(owner, weights=ds, minlength=len(keep))
+    pc = split_polylines(paths, spacing)
+    if pc is None:
+        return np.full(n, np.inf), clear.copy(), clear
+    cost = travel_times(pc, speed.speed(world, footprint, pc.mid))
     if not clearance:
-        return cost, length, clear
+        return cost, pc.lengths(), clear
     # Clearance at the piece ends (the midpoints shifted by half a piece, plus the last point).
-    ends = np.concatenate([a[rep] + seg[rep] * (t - 0.5 / m[rep])[:, None], b])
-    end_owner = np.concatenate([owner[rep], owner])
+    rep, seg = pc.rep, pc.seg
+    ends = np.concatenate([pc.a[rep] + seg[rep] * (pc.t - 0.5 / pc.m[rep])[:, None], pc.b])
+    end_owner = np.concatenate([pc.owner[rep], pc.owner])
     if footprint.kind == "disc":
         c = footprint.clearance(world, ends, exact=False)
     else:
         yaw = np.arctan2(seg[:, 1], seg[:, 0])
         yaw = np.concatenate([yaw[rep], yaw])
         c = footprint.clearance(world, np.concatenate([ends, yaw[:, None]], 1), exact=False)
-    out = np.full(len(keep), np.inf)
+    out = np.full(len(pc.keep), np.inf)
     np.minimum.at(out, end_owner, c)
-    clear[kk] = out
-    return cost, length, clear
+    clear[pc.keep] = out
+    return cost, pc.lengths(), clear
+
+
+def travel_times(pieces: PolylinePieces, speed: np.ndarray) -> np.ndarray:
+    """Travel time [n] (s) of each polyline of ``pieces``: the one cost integrator.
+
+    The midpoint rule of ds / S, with ``speed`` [P] (m/s) at the piece midpoints
+    (``pieces.mid``); inf for a polyline of fewer than 2 points.
+    """
+    cost = np.full(pieces.n, np.inf)
+    cost[pieces.keep] = pieces.per_polyline(pieces.piece / speed)
+    return cost
 
 
 @dataclass

@@ -106,19 +106,30 @@ class SolverChain:
         band = footprint.circumscribed_radius + self.speed.d_max + 2 * self.cost_resolution
         key = (id(world), world.content_hash, self.cost_resolution, band)
         if self._cost_grid is None or self._cost_grid[0] != key:
-            grid = World(
-                bounds=world.bounds,
-                circles=world.circles,
-                boxes=world.boxes,
-                polygons=world.polygons,
-                resolution=self.cost_resolution,
-                family=world.family,
-                seed=world.seed,
-                params=world.params,
-                exact_band=max(band, world.exact_band),
-            )
+            grid = self._solver_grid(world, footprint, band)  # a solver's own, if the same
+            if grid is None:
+                grid = world.regrid(self.cost_resolution, max(band, world.exact_band))
             self._cost_grid = (key, grid)
         return self._cost_grid[1]
+
+    def _solver_grid(self, world: World, footprint: Footprint, band: float) -> World | None:
+        """A solver's exact-SDF grid of ``world`` at ``cost_resolution`` whose exact band covers
+        ``band`` (the FMM's with ``refine``, ``exact_sdf``: the same nodes and values), so the
+        cost grid is not built twice; None when no solver has one."""
+        for s in self.solvers:
+            grid_of = getattr(s, "grid", None)
+            cfg = getattr(s, "config", None)
+            if grid_of is None or not getattr(cfg, "exact_sdf", False):
+                continue
+            g = grid_of(world, footprint)
+            if (
+                isinstance(g, World)
+                and g is not world
+                and abs(g.resolution - self.cost_resolution) < 1e-12
+                and g.exact_band >= band
+            ):
+                return g
+        return None
 
     def plan(
         self,

@@ -19,8 +19,8 @@ import numpy as np
 import skfmm
 from scipy import ndimage
 
-from autopath_data.config import check, check_ranges
-from autopath_data.geometry import cell_corners, grid_cell
+from autopath_data.config import check, check_settings, setting
+from autopath_data.geometry import cell_corners, finite_bilinear, grid_cell, nodes_in_bounds
 from autopath_data.solvers.base import (  # path_metrics: also importable from here
     PlanBatch,
     SpeedModel,
@@ -66,53 +66,27 @@ class FmmConfig:
     """
 
     speed: SpeedModel = field(default_factory=SpeedModel)
-    order: int = 2
-    step: float = 0.5
-    max_step: float = 1.0
-    clearance_gain: float = 0.5
-    max_steps: int = 0
-    goal_tol: float = 0.0
-    source_radius: float = 1.0
-    snap: float = 4.0
-    margin: float = 0.0
+    order: int = setting(2, choices=(1, 2))
+    step: float = setting(0.5, gt=0, le=1, unit="cells")
+    max_step: float = setting(1.0, gt=0, le=100, unit="cells")
+    clearance_gain: float = setting(0.5, ge=0, le=100, unit="cells")
+    max_steps: int = setting(0, ge=0, le=10**7)
+    goal_tol: float = setting(0.0, ge=0, le=10, unit="m")
+    source_radius: float = setting(1.0, ge=0.5, le=5, unit="cells")
+    snap: float = setting(4.0, ge=0, le=1000, unit="cells")
+    margin: float = setting(0.0, ge=0, le=10, unit="m")
     inside_bounds: bool = True
-    cost_spacing: float = 0.01
-    refine: int = 1
+    cost_spacing: float = setting(0.01, ge=1e-4, le=10, unit="m")
+    refine: int = setting(1, ge=1, le=8)
     exact_sdf: bool = False
     strict_bounds: bool = False
 
     def __post_init__(self) -> None:
-        check(self.order in (1, 2), "order", f"must be 1 or 2, got {self.order}")
-        check(0 < self.step <= 1.0, "step", f"must be in (0, 1] cells, got {self.step}")
+        check_settings(self)
         check(
             self.max_step >= self.step,
             "max_step",
             f"must be >= step ({self.step}), got {self.max_step}",
-        )
-        check(
-            self.clearance_gain >= 0, "clearance_gain", f"must be >= 0, got {self.clearance_gain}"
-        )
-        check(self.max_steps >= 0, "max_steps", f"must be >= 0 (0 = auto), got {self.max_steps}")
-        check(self.goal_tol >= 0, "goal_tol", f"must be >= 0 m (0 = 2 cells), got {self.goal_tol}")
-        check(
-            0.5 <= self.source_radius <= 5,
-            "source_radius",
-            f"must be in [0.5, 5] cells, got {self.source_radius}",
-        )
-        check(self.snap >= 0, "snap", f"must be >= 0 cells, got {self.snap}")
-        check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
-        check(self.cost_spacing > 0, "cost_spacing", f"must be > 0 m, got {self.cost_spacing}")
-        check(1 <= self.refine <= 8, "refine", f"must be in 1..8, got {self.refine}")
-        check_ranges(
-            self,
-            {"max_step": (0, 100, "(]"), "clearance_gain": (0, 100), "snap": (0, 1000)},
-            unit="cells",
-        )
-        check_ranges(self, {"max_steps": (0, 10**7)})
-        check_ranges(
-            self,
-            {"goal_tol": (0, 10), "margin": (0, 10), "cost_spacing": (1e-4, 10)},
-            unit="m",
         )
 
 
@@ -165,22 +139,32 @@ def solve_grid(world: World, refine: int, exact: bool, band: float) -> World | S
         return world
     res = world.resolution / refine
     if exact:
-        return World(
-            bounds=world.bounds,
-            circles=world.circles,
-            boxes=world.boxes,
-            polygons=world.polygons,
-            resolution=res,
-            family=world.family,
-            seed=world.seed,
-            params=world.params,
-            exact_band=max(band, world.exact_band),
-        )
+        return world.regrid(res, max(band, world.exact_band))
     xs = world.xs[0] + res * np.arange((world.nx - 1) * refine + 1)
     ys = world.ys[0] + res * np.arange((world.ny - 1) * refine + 1)
     gx, gy = np.meshgrid(xs, ys)
     sdf = world.interpolate_sdf(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(gx.shape)
     return SolveGrid(xs=xs, ys=ys, resolution=res, sdf=sdf)
+
+
+def travel_time(
+    phi: np.ndarray, free: np.ndarray, speed: np.ndarray, dx: float, order: int
+) -> np.ndarray:
+    """scikit-fmm travel time [ny, nx] (s) from the zero contour of ``phi`` [ny, nx] (the
+    source disc's edge, ``phi < 0`` inside) through the ``free`` nodes at ``speed`` (m/s);
+    inf where unreached. Inside the source disc skfmm gives the (positive) time to its edge:
+    it is negated there, so that T keeps falling towards the goal."""
+    T = np.full(phi.shape, np.inf)
+    if (phi[free] < 0).any() and (phi[free] > 0).any():
+        try:
+            out = skfmm.travel_time(np.ma.MaskedArray(phi, ~free), speed, dx=dx, order=order)
+            mask = np.ma.getmaskarray(out)
+            T = np.where(mask, np.inf, np.ma.getdata(out)).astype(np.float64)
+            inner = (phi < 0) & free
+            T[inner] = -T[inner]
+        except ValueError:
+            pass
+    return T
 
 
 def cells(world: World | SolveGrid, points: np.ndarray):
@@ -201,13 +185,7 @@ def gather(table: np.ndarray, cell) -> np.ndarray:
 def bilinear(world: World | SolveGrid, table: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Bilinear interpolation [N, C] of a node table [ny*nx, C] at world points [N, 2]
     (``world``: any grid with ``nx``, ``origin``, ``resolution``, ``shape``)."""
-    nx = world.nx
-    i, j, tx, ty = grid_cell(points, world.origin, world.resolution, world.shape)
-    tx, ty = tx[:, None], ty[:, None]
-    b = j * nx + i
-    v0 = table[b] * (1 - tx) + table[b + 1] * tx
-    v1 = table[b + nx] * (1 - tx) + table[b + nx + 1] * tx
-    return v0 * (1 - ty) + v1 * ty
+    return gather(table, cells(world, points))
 
 
 class FmmSolver:
@@ -237,9 +215,7 @@ class FmmSolver:
         r = footprint.circumscribed_radius
         free = g.sdf >= r + self.config.margin
         if self.config.inside_bounds:
-            gx, gy = np.meshgrid(g.xs, g.ys)
-            x0, y0, x1, y1 = world.bounds
-            free &= (gx >= x0 + r) & (gx <= x1 - r) & (gy >= y0 + r) & (gy <= y1 - r)
+            free &= nodes_in_bounds(g.xs, g.ys, world.bounds, r)
         return free
 
     def _speed_grid(self, world: World, footprint: Footprint, grid=None) -> np.ndarray:
@@ -302,20 +278,7 @@ class FmmSolver:
             if ia < ib and ja < jb:
                 wx, wy = np.meshgrid(g.xs[ia:ib], g.ys[ja:jb])
                 phi[ja:jb, ia:ib] = np.hypot(wx - goal[0], wy - goal[1]) - rho
-        T = np.full(g.shape, np.inf)
-        if (phi[free] < 0).any() and (phi[free] > 0).any():
-            try:
-                out = skfmm.travel_time(
-                    np.ma.MaskedArray(phi, ~free), speed_grid, dx=res, order=cfg.order
-                )
-                mask = np.ma.getmaskarray(out)
-                T = np.where(mask, np.inf, np.ma.getdata(out)).astype(np.float64)
-                # Inside the source disc skfmm gives the (positive) time to its edge; negate it so
-                # T keeps falling towards the goal.
-                inner = (phi < 0) & free
-                T[inner] = -T[inner]
-            except ValueError:
-                pass
+        T = travel_time(phi, free, speed_grid, res, cfg.order)
         reach = np.isfinite(T)
         filled = T.copy()
         if reach.any() and not reach.all():
@@ -385,25 +348,7 @@ class FmmSolver:
         """T at starts [K, 2] (s), bilinear over the reached corners of each cell only."""
         g = world if tf.grid is None else tf.grid
         i, j, tx, ty = grid_cell(starts, g.origin, g.resolution, g.shape)
-        num = np.zeros(len(starts))
-        den = np.zeros(len(starts))
-        for di, dj, wgt in (
-            (0, 0, (1 - tx) * (1 - ty)),
-            (1, 0, tx * (1 - ty)),
-            (0, 1, (1 - tx) * ty),
-            (1, 1, tx * ty),
-        ):
-            t = tf.T[j + dj, i + di]
-            ok = np.isfinite(t)
-            num += np.where(ok, wgt * np.where(ok, t, 0.0), 0.0)
-            den += np.where(ok, wgt, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = np.where(den > 0, num / np.maximum(den, 1e-300), np.inf)
-        # A start exactly on a reached node of zero weight elsewhere: fall back to the nearest.
-        zero = (den == 0) & cell_corners(tf.reachable, i, j).any(1)
-        if zero.any():
-            out[zero] = cell_corners(tf.T, i, j)[zero].min(1)
-        return out + tf.offset
+        return finite_bilinear(tf.T, i, j, tx, ty) + tf.offset
 
     @staticmethod
     def _start_reachable(world: World, tf: TimeField, starts: np.ndarray) -> np.ndarray:

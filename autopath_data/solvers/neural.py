@@ -16,7 +16,6 @@ import contextlib
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -26,7 +25,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from autopath_data.config import check, check_range, check_ranges, to_dict
+from autopath_data.config import check, check_settings, fields_from, fraction, setting, to_dict
 from autopath_data.geometry import path_length, resample_by_count, resample_by_spacing
 from autopath_data.solvers.base import PlanBatch, SpeedModel, Status
 from autopath_data.solvers.neural_model import (
@@ -103,190 +102,61 @@ class NeuralConfig:
     """
 
     speed: SpeedModel = field(default_factory=SpeedModel)
-    frequencies: int = 128
-    fourier_scale: float = 8.0
-    width: int = 128
-    layers: int = 3
-    activation: Literal["elu", "silu"] = "elu"
-    smooth_beta: float = 10.0
-    steps: int = 300
-    batch: int = 1024
-    lr: float = 3e-3
-    lr_final_factor: float = 0.1
-    weight_decay: float = 0.1
-    viscosity: float = 0.001
-    laplace_h: float = 0.01
-    aux_fraction: float = 0.25
-    hinge_weight: float = 0.08
-    hinge_length: float = 0.05
-    alpha_start: float = 0.5
-    alpha_ramp: float = 0.7
-    band_fraction: float = 0.6
-    near_goal_fraction: float = 0.3
-    near_goal_radius: float = 0.15
-    epoch_steps: int = 50
-    reload_factor: float = 1.2
-    reload_lr_factor: float = 0.7
-    max_train_seconds: float = 0.0
-    step: float = 0.03
-    meet: float = 2.0
-    max_step_m: float = 0.08
-    min_step_fraction: float = 0.25
-    max_steps: int = 500
-    repair_vias: tuple[int, ...] = (5, 10, 20, 40)
-    repair_radius: float = 0.1
-    repair_growth: float = 2.0
-    repair_depth: int = 2
-    repair_beam: int = 3
-    check_spacing: float = 0.02
-    clamp_margin_m: float = 0.02
-    stall_steps: int = 30
-    relax_iters: int = 150
-    relax_points: int = 96
-    relax_lr: float = 0.002
-    batch_queries: int = 8192
-    seed: int = 0
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    threads: int = 0
+    frequencies: int = setting(128, ge=1, le=4096)
+    fourier_scale: float = setting(8.0, gt=0, le=1000)
+    width: int = setting(128, ge=1, le=4096)
+    layers: int = setting(3, ge=1, le=64)
+    activation: Literal["elu", "silu"] = setting("elu", choices=("elu", "silu"))
+    smooth_beta: float = setting(10.0, gt=0, le=10**4)
+    # training (the fields that determine the weights, with the network's)
+    steps: int = setting(300, ge=1, le=10**7)
+    batch: int = setting(1024, ge=1, le=2**20)
+    lr: float = setting(3e-3, gt=0, le=10)
+    lr_final_factor: float = fraction(0.1)
+    weight_decay: float = setting(0.1, ge=0, le=10)
+    viscosity: float = setting(0.001, ge=0, le=10)
+    laplace_h: float = setting(0.01, gt=0, le=1)
+    aux_fraction: float = fraction(0.25)
+    hinge_weight: float = setting(0.08, ge=0, le=1000)
+    hinge_length: float = setting(0.05, gt=0, le=10)
+    alpha_start: float = fraction(0.5)
+    alpha_ramp: float = setting(0.7, gt=0, le=1)
+    band_fraction: float = fraction(0.6)
+    near_goal_fraction: float = fraction(0.3)
+    near_goal_radius: float = setting(0.15, gt=0, le=10)
+    epoch_steps: int = setting(50, ge=1, le=10**7)
+    reload_factor: float = setting(1.2, gt=1, le=100)
+    reload_lr_factor: float = fraction(0.7)
+    max_train_seconds: float = setting(0.0, ge=0, le=10**6, unit="s")
+    # paths
+    step: float = setting(0.03, ge=1e-5, le=1)
+    meet: float = setting(2.0, gt=0, le=1000)
+    max_step_m: float = setting(0.08, ge=1e-4, le=100, unit="m")
+    min_step_fraction: float = fraction(0.25)
+    max_steps: int = setting(500, ge=1, le=10**6)
+    repair_vias: tuple[int, ...] = setting((5, 10, 20, 40), ge=1, le=10**4)
+    repair_radius: float = setting(0.1, gt=0, le=10)
+    repair_growth: float = setting(2.0, ge=1, le=100)
+    repair_depth: int = setting(2, ge=0, le=16)
+    repair_beam: int = setting(3, ge=1, le=64)
+    check_spacing: float = setting(0.02, ge=1e-4, le=10, unit="m")
+    clamp_margin_m: float = setting(0.02, ge=0, le=10, unit="m")
+    stall_steps: int = setting(30, ge=0, le=10**6)
+    relax_iters: int = setting(150, ge=0, le=10**5)
+    relax_points: int = setting(96, ge=3, le=10**4)
+    relax_lr: float = setting(0.002, ge=0, le=1)
+    batch_queries: int = setting(8192, ge=1, le=2**20)
+    # runtime
+    seed: int = setting(0, ge=0, lt=2**63)
+    device: Literal["auto", "cpu", "cuda"] = setting("auto", choices=("auto", "cpu", "cuda"))
+    threads: int = setting(0, ge=0, le=1024)  # 0 = leave torch's setting
     cache: bool = True
     cache_dir: str = ""
 
     def __post_init__(self) -> None:
-        pos_int = (
-            "frequencies",
-            "width",
-            "layers",
-            "steps",
-            "batch",
-            "epoch_steps",
-            "max_steps",
-            "batch_queries",
-            "repair_beam",
-        )
-        for name in pos_int:
-            v = getattr(self, name)
-            check(isinstance(v, int) and v >= 1, name, f"must be an integer >= 1, got {v!r}")
-        pos = (
-            "fourier_scale",
-            "smooth_beta",
-            "lr",
-            "laplace_h",
-            "step",
-            "max_step_m",
-            "meet",
-            "repair_radius",
-            "check_spacing",
-            "near_goal_radius",
-            "hinge_length",
-        )
-        for name in pos:
-            v = getattr(self, name)
-            check(v > 0 and math.isfinite(v), name, f"must be a finite number > 0, got {v!r}")
-        for name in ("repair_depth", "stall_steps", "relax_iters"):  # 0 = off
-            v = getattr(self, name)
-            check(isinstance(v, int) and v >= 0, name, f"must be an integer >= 0, got {v!r}")
-        check(
-            isinstance(self.relax_points, int) and self.relax_points >= 3,
-            "relax_points",
-            f"must be an integer >= 3, got {self.relax_points!r}",
-        )
-        nonneg = (
-            "relax_lr",
-            "weight_decay",
-            "viscosity",
-            "hinge_weight",
-            "max_train_seconds",
-            "clamp_margin_m",
-        )
-        for name in nonneg:
-            v = getattr(self, name)
-            check(v >= 0 and math.isfinite(v), name, f"must be a finite number >= 0, got {v!r}")
-        for name in (
-            "band_fraction",
-            "near_goal_fraction",
-            "aux_fraction",
-            "alpha_start",
-            "lr_final_factor",
-            "min_step_fraction",
-            "reload_lr_factor",
-        ):
-            v = getattr(self, name)
-            check(0.0 <= v <= 1.0, name, f"must be in [0, 1], got {v!r}")
-        check(
-            0.0 < self.alpha_ramp <= 1.0,
-            "alpha_ramp",
-            f"must be in (0, 1], got {self.alpha_ramp!r}",
-        )
-        check(
-            self.repair_growth >= 1.0 and math.isfinite(self.repair_growth),
-            "repair_growth",
-            f"must be a finite number >= 1, got {self.repair_growth!r}",
-        )
-        check(self.reload_factor > 1.0, "reload_factor", f"must be > 1, got {self.reload_factor!r}")
-        check(
-            self.activation in ("elu", "silu"),
-            "activation",
-            f"must be 'elu' or 'silu', got {self.activation!r}",
-        )
-        check(
-            self.device in ("auto", "cpu", "cuda"),
-            "device",
-            f"must be 'auto', 'cpu' or 'cuda', got {self.device!r}",
-        )
-        check(
-            all(isinstance(k, int) and k >= 1 for k in self.repair_vias),
-            "repair_vias",
-            f"must be integers >= 1, got {self.repair_vias!r}",
-        )
-        check(
-            isinstance(self.threads, int) and self.threads >= 0,
-            "threads",
-            f"must be an integer >= 0 (0 = leave torch's setting), got {self.threads!r}",
-        )
+        check_settings(self)
         check(isinstance(self.speed, SpeedModel), "speed", "must be a SpeedModel")
-        # upper bounds: network size, training and planning budgets (docs/reliability.md)
-        check_ranges(
-            self,
-            {
-                "frequencies": (1, 4096),
-                "width": (1, 4096),
-                "layers": (1, 64),
-                "steps": (1, 10**7),
-                "batch": (1, 2**20),
-                "epoch_steps": (1, 10**7),
-                "max_steps": (1, 10**6),
-                "batch_queries": (1, 2**20),
-                "repair_beam": (1, 64),
-                "repair_depth": (0, 16),
-                "stall_steps": (0, 10**6),
-                "relax_iters": (0, 10**5),
-                "relax_points": (3, 10**4),
-                "threads": (0, 1024),
-                "seed": (0, 2**63, "[)"),
-                "max_train_seconds": (0, 10**6),
-                "fourier_scale": (0, 1000, "(]"),
-                "smooth_beta": (0, 10**4, "(]"),
-                "lr": (0, 10, "(]"),
-                "laplace_h": (0, 1, "(]"),
-                "step": (1e-5, 1),
-                "max_step_m": (1e-4, 100),
-                "meet": (0, 1000, "(]"),
-                "repair_radius": (0, 10, "(]"),
-                "check_spacing": (1e-4, 10),
-                "near_goal_radius": (0, 10, "(]"),
-                "hinge_length": (0, 10, "(]"),
-                "relax_lr": (0, 1),
-                "weight_decay": (0, 10),
-                "viscosity": (0, 10),
-                "hinge_weight": (0, 1000),
-                "clamp_margin_m": (0, 10),
-                "repair_growth": (1, 100),
-                "reload_factor": (1, 100, "(]"),
-            },
-        )
         check(len(self.repair_vias) <= 64, "repair_vias", "must have at most 64 rounds")
-        for i, k in enumerate(self.repair_vias):
-            check_range(k, f"repair_vias[{i}]", 1, 10**4)
 
     def training_key(self) -> str:
         """Hash (16 hex) of the fields that determine the trained weights."""
@@ -442,27 +312,7 @@ class NeuralTimeField:
             from autopath_data.errors import WorldError
 
             raise WorldError("neural solver: the world has no free space for the footprint")
-        s = TrainSettings(
-            steps=c.steps,
-            batch=c.batch,
-            lr=c.lr,
-            weight_decay=c.weight_decay,
-            viscosity=c.viscosity,
-            laplace_h=c.laplace_h,
-            aux_fraction=c.aux_fraction,
-            hinge_weight=c.hinge_weight,
-            hinge_length=c.hinge_length,
-            alpha_start=c.alpha_start,
-            alpha_ramp=c.alpha_ramp,
-            band_fraction=c.band_fraction,
-            near_goal_fraction=c.near_goal_fraction,
-            near_goal_radius=c.near_goal_radius,
-            epoch_steps=c.epoch_steps,
-            reload_factor=c.reload_factor,
-            reload_lr_factor=c.reload_lr_factor,
-            lr_final_factor=c.lr_final_factor,
-            max_seconds=c.max_train_seconds,
-        )
+        s = fields_from(TrainSettings, c, max_seconds=c.max_train_seconds)
         model.train()
         return train_field(model, sampler, speed_fn, s, gen, clear_fn)
 

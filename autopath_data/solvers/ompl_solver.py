@@ -18,7 +18,7 @@ from typing import Literal, get_args
 
 import numpy as np
 
-from autopath_data.config import check, check_ranges
+from autopath_data.config import check_settings, setting
 from autopath_data.geometry import grid_cell, resample_by_count, scalar_bilinear
 from autopath_data.solvers.base import PlanBatch, SpeedModel, Status, path_metrics
 from autopath_data.worlds.footprint import Footprint
@@ -38,6 +38,7 @@ PlannerName = Literal[
     "KPIECE1",
 ]
 PLANNERS = get_args(PlannerName)
+Objective = Literal["travel_time", "length_clearance"]
 
 
 def query_seed(seed: int, start: np.ndarray, goal: np.ndarray) -> int:
@@ -75,84 +76,28 @@ class OmplConfig:
     clearance between obstacles and, with ``margin``, closes passages the footprint fits.
     """
 
-    planner: PlannerName = "RRTConnect"
-    objective: Literal["travel_time", "length_clearance"] = "travel_time"
-    iterations: int = 20_000
-    time_budget: float = 30.0
+    planner: PlannerName = setting("RRTConnect", choices=PLANNERS)
+    objective: Objective = setting("travel_time", choices=get_args(Objective))
+    iterations: int = setting(20_000, ge=1, le=10**9)
+    time_budget: float = setting(30.0, gt=0, le=3600, unit="s")
     simplify: bool = True
     smooth: bool = False
-    resolution: float = 0.005
-    margin: float = 0.01
-    clearance_weight: float = 0.05
-    cost_step: float = 0.05
+    resolution: float = setting(0.005, gt=0, le=0.1)
+    margin: float = setting(0.01, ge=0, le=10, unit="m")
+    clearance_weight: float = setting(0.05, ge=0, le=100, unit="m")
+    cost_step: float = setting(0.05, ge=1e-4, le=10, unit="m")
     speed: SpeedModel = field(default_factory=SpeedModel)
-    seed: int = 0
+    seed: int = setting(0, ge=0, lt=2**31)  # OMPL's RNG takes a 32-bit seed
     log_level: Literal["error", "warn", "info"] = "error"
-    optimise: int = 0
-    optimise_spacing: float = 0.05
-    optimise_margin: float = 0.01
-    optimise_resolution: float = 0.01
-    restarts: int = 1
+    optimise: int = setting(0, ge=0, le=10**5)
+    optimise_spacing: float = setting(0.05, ge=1e-3, le=1, unit="m")
+    optimise_margin: float = setting(0.01, ge=0, le=1, unit="m")
+    optimise_resolution: float = setting(0.01, ge=1e-3, le=1, unit="m")
+    restarts: int = setting(1, ge=1, le=100)
     exact_validity: bool = False
 
     def __post_init__(self) -> None:
-        check(
-            self.planner in PLANNERS,
-            "planner",
-            f"must be one of {list(PLANNERS)}, got {self.planner!r}",
-        )
-        check(
-            self.objective in ("travel_time", "length_clearance"),
-            "objective",
-            f"must be 'travel_time' or 'length_clearance', got {self.objective!r}",
-        )
-        check(self.time_budget > 0, "time_budget", f"must be > 0 s, got {self.time_budget}")
-        check(
-            0 < self.resolution <= 0.1, "resolution", f"must be in (0, 0.1], got {self.resolution}"
-        )
-        check(self.margin >= 0, "margin", f"must be >= 0 m, got {self.margin}")
-        check(
-            self.clearance_weight >= 0,
-            "clearance_weight",
-            f"must be >= 0 m, got {self.clearance_weight}",
-        )
-        check(self.cost_step > 0, "cost_step", f"must be > 0 m, got {self.cost_step}")
-        check(self.seed >= 0, "seed", f"must be >= 0, got {self.seed}")
-        check_ranges(self, {"time_budget": (0, 3600, "(]")}, unit="s")
-        check_ranges(self, {"iterations": (1, 10**9)})
-        check_ranges(
-            self,
-            {"margin": (0, 10), "clearance_weight": (0, 100), "cost_step": (1e-4, 10)},
-            unit="m",
-        )
-        check_ranges(self, {"seed": (0, 2**31, "[)")})  # OMPL's RNG takes a 32-bit seed
-        check(self.optimise >= 0, "optimise", f"must be >= 0 iterations, got {self.optimise}")
-        check(
-            self.optimise_spacing > 0,
-            "optimise_spacing",
-            f"must be > 0 m, got {self.optimise_spacing}",
-        )
-        check(
-            self.optimise_margin >= 0,
-            "optimise_margin",
-            f"must be >= 0 m, got {self.optimise_margin}",
-        )
-        check(
-            self.optimise_resolution > 0,
-            "optimise_resolution",
-            f"must be > 0 m, got {self.optimise_resolution}",
-        )
-        check(self.restarts >= 1, "restarts", f"must be >= 1, got {self.restarts}")
-        check_ranges(self, {"optimise": (0, 10**5), "restarts": (1, 100)})
-        check_ranges(
-            self,
-            {
-                "optimise_spacing": (1e-3, 1),
-                "optimise_margin": (0, 1),
-                "optimise_resolution": (1e-3, 1),
-            },
-            unit="m",
-        )
+        check_settings(self)
 
 
 def _import_ompl():
@@ -208,17 +153,7 @@ def _make_objective(ob, si, cfg: OmplConfig, sdf: Callable[[float, float], float
 def exact_sdf_grid(world: World, resolution: float, band: float) -> World:
     """The world's primitives on a ``resolution`` m grid whose SDF is exact at every node
     nearer than ``band`` to an obstacle (``World``'s ``exact_band``)."""
-    return World(
-        bounds=world.bounds,
-        circles=world.circles,
-        boxes=world.boxes,
-        polygons=world.polygons,
-        resolution=resolution,
-        family=world.family,
-        seed=world.seed,
-        params=world.params,
-        exact_band=max(band, world.exact_band),
-    )
+    return world.regrid(resolution, max(band, world.exact_band))
 
 
 def _sdf_and_gradient(grid: World, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

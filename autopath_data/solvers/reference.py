@@ -14,10 +14,10 @@ What it computes (units: metres, seconds, world frame):
   the footprint's circumscribed radius to the bounds masked. ``T_ref(start)`` is the bilinear
   interpolation over the reached corners of the start's cell plus the time across the source
   disc (``source_radius * h / S(goal)``, S from the exact SDF at the goal).
-- ``exact_path_metrics``: a polyline's travel time under the same speed model with the exact
-  SDF (``World.exact_signed_distance``, brute force over the primitives), the midpoint rule
-  at ``spacing`` (1 cm), its length and its minimum exact clearance (disc footprint; a box
-  uses its circumscribed disc, as the speed model does).
+- ``exact_path_metrics(world, footprint, paths, config)``: a polyline's travel time under the
+  same speed model with the exact SDF (``World.exact_signed_distance``, brute force over the
+  primitives), the midpoint rule at ``spacing`` (1 cm), its length and its minimum exact
+  clearance (disc footprint; a box uses its circumscribed disc, as the speed model does).
 - ``ratio = exact cost / T_ref``: the per-path optimality ratio.
 
 What ``T_ref`` is: an estimate of the continuous optimum T* of the exact model (clearance >= 0,
@@ -39,11 +39,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import skfmm
 
-from autopath_data.config import check, check_ranges
-from autopath_data.geometry import cell_corners, grid_cell
-from autopath_data.solvers.base import SpeedModel
+from autopath_data.config import check_settings, setting
+from autopath_data.geometry import finite_bilinear, grid_cell, nodes_in_bounds, split_polylines
+from autopath_data.solvers.base import SpeedModel, travel_times
+from autopath_data.solvers.fmm import travel_time
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -56,87 +56,52 @@ class ReferenceConfig:
     (m, the exact-cost integration step)."""
 
     speed: SpeedModel = field(default_factory=SpeedModel)
-    refine: int = 4
-    resolution: float = 0.0
-    order: int = 2
-    source_radius: float = 1.5
+    refine: int = setting(4, ge=1, le=16)
+    resolution: float = setting(0.0, ge=0, le=10, unit="m")
+    order: int = setting(2, choices=(1, 2))
+    source_radius: float = setting(1.5, ge=0.5, le=5, unit="cells")
     inside_bounds: bool = True
-    spacing: float = 0.01
+    spacing: float = setting(0.01, ge=1e-4, le=1, unit="m")
 
     def __post_init__(self) -> None:
-        check(self.order in (1, 2), "order", f"must be 1 or 2, got {self.order}")
-        check(1 <= self.refine <= 16, "refine", f"must be in 1..16, got {self.refine}")
-        check(self.resolution >= 0, "resolution", f"must be >= 0 m, got {self.resolution}")
-        check(
-            0.5 <= self.source_radius <= 5,
-            "source_radius",
-            f"must be in [0.5, 5] cells, got {self.source_radius}",
-        )
-        check(self.spacing > 0, "spacing", f"must be > 0 m, got {self.spacing}")
-        check_ranges(self, {"resolution": (0, 10), "spacing": (1e-4, 1)}, unit="m")
+        check_settings(self)
 
 
 def exact_grid(world: World, resolution: float, footprint: Footprint, speed: SpeedModel) -> World:
     """The world's primitives on a grid of ``resolution`` m, SDF exact at every node within
     ``radius + d_max`` (>= 0.5 m) of a primitive (beyond it the speed is saturated)."""
     band = max(0.5, footprint.circumscribed_radius + speed.d_max + 2.0 * resolution)
-    return World(
-        bounds=world.bounds,
-        circles=world.circles,
-        boxes=world.boxes,
-        polygons=world.polygons,
-        resolution=resolution,
-        family=world.family,
-        seed=world.seed,
-        params=world.params,
-        exact_band=band,
-    )
+    return world.regrid(resolution, band)
 
 
 def exact_path_metrics(
     world: World,
     footprint: Footprint,
-    speed: SpeedModel,
     paths: list[np.ndarray],
-    spacing: float = 0.01,
+    config: ReferenceConfig | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Travel time (s), length (m) and minimum clearance (m) of each path under the EXACT SDF.
 
-    The midpoint rule of ds / S at pieces of at most ``spacing`` m (as ``base.path_metrics``,
-    but S from ``World.exact_signed_distance``); the clearance is the exact SDF minus the
-    circumscribed radius, at the piece ends and midpoints. Paths of < 2 points: inf, NaN, NaN.
+    The midpoint rule of ds / S (``base.travel_times``) at pieces of at most
+    ``config.spacing`` m, S of ``config.speed`` from ``World.exact_signed_distance``; the
+    clearance is the exact SDF minus the circumscribed radius, at the piece ends and
+    midpoints. Paths of < 2 points: inf, NaN, NaN.
     """
+    cfg = config or ReferenceConfig()
     n = len(paths)
-    cost = np.full(n, np.inf)
-    length = np.full(n, np.nan)
     clear = np.full(n, np.nan)
-    keep = [k for k in range(n) if len(paths[k]) >= 2]
-    if not keep:
-        return cost, length, clear
+    pc = split_polylines(paths, cfg.spacing)
+    if pc is None:
+        return np.full(n, np.inf), clear.copy(), clear
     r = footprint.circumscribed_radius
-    a = np.concatenate([np.asarray(paths[k], np.float64)[:-1] for k in keep])
-    b = np.concatenate([np.asarray(paths[k], np.float64)[1:] for k in keep])
-    owner = np.concatenate([np.full(len(paths[k]) - 1, q) for q, k in enumerate(keep)])
-    seg = b - a
-    ds = np.linalg.norm(seg, axis=1)
-    m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
-    rep = np.repeat(np.arange(len(a)), m)
-    first = np.cumsum(m) - m
-    t = (np.arange(m.sum()) - np.repeat(first, m) + 0.5) / m[rep]
-    mid = a[rep] + seg[rep] * t[:, None]
-    d_mid = world.exact_signed_distance(mid)
-    s = speed.speed_from_distance(d_mid, r)
-    per_seg = np.bincount(rep, weights=(ds[rep] / m[rep]) / s, minlength=len(a))
-    kk = np.asarray(keep)
-    cost[kk] = np.bincount(owner, weights=per_seg, minlength=len(keep))
-    length[kk] = np.bincount(owner, weights=ds, minlength=len(keep))
-    ends = np.concatenate([a, b])
-    d_end = world.exact_signed_distance(ends)
-    c = np.full(len(keep), np.inf)
-    np.minimum.at(c, owner[rep], d_mid - r)
-    np.minimum.at(c, np.concatenate([owner, owner]), d_end - r)
-    clear[kk] = c
-    return cost, length, clear
+    d_mid = world.exact_signed_distance(pc.mid)
+    cost = travel_times(pc, cfg.speed.speed_from_distance(d_mid, r))
+    d_end = world.exact_signed_distance(np.concatenate([pc.a, pc.b]))
+    c = np.full(len(pc.keep), np.inf)
+    np.minimum.at(c, pc.owner[pc.rep], d_mid - r)
+    np.minimum.at(c, np.concatenate([pc.owner, pc.owner]), d_end - r)
+    clear[pc.keep] = c
+    return cost, pc.lengths(), clear
 
 
 @dataclass
@@ -167,9 +132,7 @@ class Reference:
         sdf = g.sdf.astype(np.float64)
         free = sdf >= r
         if cfg.inside_bounds:
-            gx, gy = np.meshgrid(g.xs, g.ys)
-            x0, y0, x1, y1 = world.bounds
-            free &= (gx >= x0 + r) & (gx <= x1 - r) & (gy >= y0 + r) & (gy <= y1 - r)
+            free &= nodes_in_bounds(g.xs, g.ys, world.bounds, r)
         self.free = free
         self.speed_grid = cfg.speed.speed_from_distance(sdf, r)
         self._fields: dict[bytes, GoalField] = {}
@@ -188,21 +151,7 @@ class Reference:
         rho = cfg.source_radius * g.resolution
         gx, gy = np.meshgrid(g.xs, g.ys)
         phi = np.hypot(gx - goal[0], gy - goal[1]) - rho
-        T = np.full(g.shape, np.inf)
-        if (phi[self.free] < 0).any() and (phi[self.free] > 0).any():
-            try:
-                out = skfmm.travel_time(
-                    np.ma.MaskedArray(phi, ~self.free),
-                    self.speed_grid,
-                    dx=g.resolution,
-                    order=cfg.order,
-                )
-                mask = np.ma.getmaskarray(out)
-                T = np.where(mask, np.inf, np.ma.getdata(out)).astype(np.float64)
-                inner = (phi < 0) & self.free
-                T[inner] = -T[inner]  # inside the source disc: time to its edge, negated
-            except ValueError:
-                pass
+        T = travel_time(phi, self.free, self.speed_grid, g.resolution, cfg.order)
         d_goal = self.world.exact_signed_distance(goal[None])
         s_goal = float(
             self.config.speed.speed_from_distance(d_goal, self.footprint.circumscribed_radius)[0]
@@ -216,24 +165,7 @@ class Reference:
     def _at(self, gf: GoalField, starts: np.ndarray) -> np.ndarray:
         g = self.grid
         i, j, tx, ty = grid_cell(starts, g.origin, g.resolution, g.shape)
-        num = np.zeros(len(starts))
-        den = np.zeros(len(starts))
-        for di, dj, wgt in (
-            (0, 0, (1 - tx) * (1 - ty)),
-            (1, 0, tx * (1 - ty)),
-            (0, 1, (1 - tx) * ty),
-            (1, 1, tx * ty),
-        ):
-            t = gf.T[j + dj, i + di]
-            ok = np.isfinite(t)
-            num += np.where(ok, wgt * np.where(ok, t, 0.0), 0.0)
-            den += np.where(ok, wgt, 0.0)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            out = np.where(den > 0, num / np.maximum(den, 1e-300), np.inf)
-        zero = (den == 0) & np.isfinite(cell_corners(gf.T, i, j)).any(1)
-        if zero.any():
-            out[zero] = cell_corners(gf.T, i, j)[zero].min(1)
-        return out + gf.offset
+        return finite_bilinear(gf.T, i, j, tx, ty) + gf.offset
 
     def time(self, starts: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """T_ref [N] (s) of each query (starts/goals [N, 2]); one solve per unique goal."""
@@ -251,9 +183,7 @@ class Reference:
 
     def cost(self, paths: list[np.ndarray]) -> np.ndarray:
         """Exact travel time [N] (s) of each path (``exact_path_metrics``)."""
-        return exact_path_metrics(
-            self.world, self.footprint, self.config.speed, paths, self.config.spacing
-        )[0]
+        return exact_path_metrics(self.world, self.footprint, paths, self.config)[0]
 
     def ratio(
         self, paths: list[np.ndarray], starts: np.ndarray, goals: np.ndarray

@@ -1,4 +1,5 @@
-"""``autopath-train``: Stage I maximum-likelihood training and evaluation of the path prior.
+"""``autopath-train``: Stage I maximum-likelihood training and evaluation of the path prior, and
+Stage II refinement (``autopath-train stage2 --init CKPT --recipe R --out DIR``).
 
 ``autopath-train stage1 DS --out DIR [--epochs E] [--batch B] [--device D] [--resume]
 [--set key=value ...] [--no-progress]`` trains; ``autopath-train eval DS --ckpt C [--json]``
@@ -18,6 +19,8 @@ from autopath_data.cli import (
     add_command,
     add_dataset,
     add_no_progress,
+    add_out,
+    add_overrides,
     root_parser,
     run_main,
     subcommands,
@@ -27,8 +30,9 @@ from autopath_data.errors import ConfigError
 
 PROG = "autopath-train"
 
-# Upper bounds of the training / evaluation settings (docs/reliability.md, "Bounded inputs");
-# the config classes check the lower bounds. (lo, hi) closed, (lo, hi, "(]") open at lo.
+# Upper bounds of the training settings (docs/reliability.md, "Bounded inputs"); Stage1Config
+# checks the lower bounds. (lo, hi) closed, (lo, hi, "(]") open at lo. (EvalConfig declares
+# its ranges with its fields.)
 STAGE1_RANGES = {
     "epochs": (1, 10**6),
     "max_steps": (0, 10**9),
@@ -44,14 +48,6 @@ STAGE1_RANGES = {
     "eval_every": (0, 10**9),
     "ckpt_every": (0, 10**9),
     "val_max_batches": (0, 10**9),
-    "seed": (0, 2**63, "[)"),
-}
-EVAL_RANGES = {
-    "samples": (1, 10**4),
-    "path_points": (2, 10**4),
-    "max_pairs": (0, 10**7),
-    "batch_size": (1, 2**20),
-    "collision_margin": (-10, 10),
     "seed": (0, 2**63, "[)"),
 }
 
@@ -145,7 +141,6 @@ def _eval(args: argparse.Namespace) -> int:
         ),
         field="eval",
     )
-    _bound(ecfg, "eval", EVAL_RANGES)
     report = evaluate_prior(
         model,
         splits.val,
@@ -166,10 +161,45 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _stage2(args: argparse.Namespace) -> int:
+    from autopath_data.pipeline.recipe import load_recipe
+    from autopath_data.train.stage1 import load_checkpoint
+    from autopath_data.train.stage2 import Stage2Config, format_history, train_stage2
+
+    data = to_dict(Stage2Config())
+    last = Path(args.out) / "last.pt"
+    if args.resume and last.is_file():
+        data = load_checkpoint(last).get("stage2", {}).get("config", data)
+    recipe_set = [s.split(".", 1)[1] for s in args.set or [] if s.startswith("recipe.")]
+    sets = [s for s in args.set or [] if not s.startswith("recipe.")]
+    sets += [f"utility.{t}.enabled=false" for t in args.ablate or []]
+    if args.trials is not None:
+        data["trials"] = args.trials
+    if args.no_progress:
+        data["progress"] = False
+    cfg = build(Stage2Config, apply_overrides(data, sets), field="stage2")
+    if Path(args.init).is_dir():
+        raise ConfigError("--init", f"{args.init} is a directory, expected a checkpoint file")
+    _check_out_dir(args.out)
+    recipe = load_recipe(args.recipe, recipe_set)
+    res = train_stage2(args.init, recipe, cfg, args.out, resume=args.resume)
+    print(format_history(res.history))
+    first = res.history[0].get("eval", {}).get("mean", {})
+    end = res.history[-1].get("eval", {}).get("mean", {})
+    print(
+        f"stage2: {res.trials} trials in {res.seconds:.0f} s; held-out mean-path success "
+        f"{first.get('success', float('nan')):.3f} -> {end.get('success', float('nan')):.3f}, "
+        f"U {first.get('U', float('nan')):.3f} -> {end.get('U', float('nan')):.3f} "
+        f"-> {res.checkpoint}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = root_parser(
         PROG,
-        "Stage I maximum-likelihood training and evaluation of the AutoPath path prior.",
+        "Stage I maximum-likelihood training and evaluation of the AutoPath path prior, "
+        "and its Stage II refinement.",
         epilog="example:\n  autopath-train stage1 data/paper --out runs/prior --epochs 5",
     )
     sub = subcommands(parser)
@@ -185,12 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
         ),
     )
     add_dataset(s, option="--data")
-    s.add_argument(
-        "--out",
-        required=True,
-        metavar="DIR",
-        help="Checkpoint folder (last.pt, best.pt), created when missing.",
-    )
+    add_out(s, "Checkpoint folder (last.pt, best.pt), created when missing.")
     s.add_argument(
         "--epochs",
         type=int,
@@ -223,12 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="Continue from DIR/last.pt with its settings (flags given here override them).",
     )
-    s.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="Override a Stage1Config value (a TOML value), e.g. lr=3e-4; repeatable.",
-    )
+    add_overrides(s, "Override a Stage1Config value (a TOML value), e.g. lr=3e-4; repeatable.")
     add_no_progress(s, "--quiet")
     s.set_defaults(func=_stage1)
     e = add_command(
@@ -272,14 +292,61 @@ def build_parser() -> argparse.ArgumentParser:
         help="Collision margin: a path point collides where the SDF is below it. "
         "Default: the dataset's footprint (its circumscribed radius).",
     )
-    e.add_argument(
-        "--set",
-        action="append",
-        metavar="KEY=VALUE",
-        help="Override an EvalConfig value (a TOML value), e.g. path_points=32; repeatable.",
+    add_overrides(
+        e, "Override an EvalConfig value (a TOML value), e.g. path_points=32; repeatable."
     )
     e.add_argument("--json", action="store_true", help="Print the report as JSON.")
     e.set_defaults(func=_eval)
+    t = add_command(
+        sub,
+        "stage2",
+        help="Refine a prior by one-step interaction with the risk-sensitive utility (PPO).",
+        description="Stage II: refine a Stage I prior on a recipe's training worlds by one-step "
+        "trials (sample, decode, execute once, score with the utility U) and PPO's clipped "
+        "objective; checkpoints DIR/last.pt and DIR/best.pt load like Stage I's. The learning "
+        "curve (held-out one-step measures) goes to DIR/history.json.",
+        example=(
+            "autopath-train stage2 --init runs/prior/last.pt --recipe paper --out runs/stage2",
+            "autopath-train stage2 --init runs/prior/last.pt --recipe paper --out runs/no-curv "
+            "--ablate curv_var --trials 32768",
+        ),
+    )
+    t.add_argument(
+        "--init", required=True, metavar="CKPT", help="The Stage I checkpoint to refine."
+    )
+    t.add_argument(
+        "--recipe",
+        required=True,
+        metavar="RECIPE",
+        help="Recipe whose training worlds give the contexts (name or TOML file).",
+    )
+    add_out(t, "Checkpoint folder, created when missing.")
+    t.add_argument(
+        "--trials",
+        type=int,
+        metavar="N",
+        help="One-step trials in all; the default is Stage2Config's, or the checkpoint's with "
+        "--resume.",
+    )
+    t.add_argument(
+        "--ablate",
+        action="append",
+        choices=("safe", "len", "curv_var", "len_var", "temp"),
+        metavar="TERM",
+        help="Leave a shaping term out of U (safe, len, curv_var, len_var, temp); repeatable.",
+    )
+    t.add_argument(
+        "--resume",
+        action="store_true",
+        help="Continue from DIR/last.pt with its settings (flags given here override them).",
+    )
+    add_overrides(
+        t,
+        "Override a Stage2Config value (a TOML value), e.g. lr=3e-5 or contexts.worlds=64; "
+        "keys starting with 'recipe.' override the recipe; repeatable.",
+    )
+    add_no_progress(t)
+    t.set_defaults(func=_stage2)
     return parser
 
 

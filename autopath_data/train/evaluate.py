@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch.utils.data import Subset
 
-from autopath_data.config import build, check
+from autopath_data.config import build, check, check_settings, setting
 from autopath_data.errors import ConfigError
 from autopath_data.train.model import GaussianPathPrior
 from autopath_data.train.stage1 import (
@@ -82,24 +82,16 @@ class EvalConfig:
     footprint, its circumscribed radius); ``samples``: M; ``path_points``: points per decoded
     path; ``max_pairs``: held-out pairs checked (0: all)."""
 
-    collision_margin: float | None = None
-    samples: int = 16
-    path_points: int = 64
-    max_pairs: int = 2000
-    batch_size: int = 256
-    seed: int = 0
+    collision_margin: float | None = setting(None, ge=-10, le=10, unit="m")
+    samples: int = setting(16, ge=1, le=10**4)
+    path_points: int = setting(64, ge=2, le=10**4)
+    max_pairs: int = setting(2000, ge=0, le=10**7)
+    batch_size: int = setting(256, ge=1, le=2**20)
+    seed: int = setting(0, ge=0, lt=2**63)
     use_prev_action: bool = False
 
     def __post_init__(self) -> None:
-        check(self.samples >= 1, "samples", f"must be >= 1, got {self.samples}")
-        check(self.path_points >= 2, "path_points", f"must be >= 2, got {self.path_points}")
-        check(self.max_pairs >= 0, "max_pairs", f"must be >= 0, got {self.max_pairs}")
-        check(self.batch_size >= 1, "batch_size", f"must be >= 1, got {self.batch_size}")
-        check(
-            self.collision_margin is None or math.isfinite(self.collision_margin),
-            "collision_margin",
-            "must be finite",
-        )
+        check_settings(self)
 
 
 def footprint_radius(metadata: Mapping[str, Any]) -> float:

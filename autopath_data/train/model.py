@@ -1,7 +1,9 @@
 """The Gaussian path prior pi_theta(a | s) of the paper (Stage I model).
 
 A small CNN encodes the goal-aligned SDF (metres, [B, 1, 105, 105]); an MLP on the CNN
-features concatenated with [rho (m), prev_action (a_norm, [2n])] gives the mean and the
+features concatenated with [rho (m), prev_action (a_norm, [2n])] (and, with
+``PriorConfig.goal_direction``, the goal direction (cos, sin) in the canonical frame: the
+non-goal-aligned ablation's goal input, ``samples/goal_direction``) gives the mean and the
 log-std of a diagonal Gaussian over the latent ``z`` in R^2n; the action is
 ``a_norm = tanh(z)`` in (-1, 1)^2n, layout ``[r_1..r_n, theta_1..theta_n]``, decoded to a path
 in the canonical frame by :class:`autopath_data.canonical.PolarActionSpace`.
@@ -16,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from autopath_data.config import check
+from autopath_data.config import check, check_settings, setting
 
 LOG_2 = math.log(2.0)
 LOG_2PI = math.log(2.0 * math.pi)
@@ -32,34 +34,30 @@ class PriorConfig:
     widths, each conv has stride 2; ``features``: CNN feature size; ``hidden``: MLP width
     (``layers`` hidden layers); ``log_std_min/max``: log-std range (soft clamp);
     ``sdf_scale`` (m) and ``rho_scale`` (m): input normalisation divisors.
+    ``goal_direction``: the state also holds ``goal_direction`` [B, 2] (cos, sin), fed to the
+    MLP beside rho (the trainer sets it when the dataset stores that field).
     """
 
-    n: int = 6
-    grid: int = 105
-    channels: tuple[int, ...] = (8, 16, 32, 64)
-    features: int = 256
-    hidden: int = 256
-    layers: int = 2
-    log_std_min: float = -7.0
-    log_std_max: float = 2.0
-    sdf_scale: float = 1.0
-    rho_scale: float = 4.0
+    n: int = setting(6, ge=1, le=64)
+    grid: int = setting(105, ge=8, le=1024)
+    channels: tuple[int, ...] = setting((8, 16, 32, 64), ge=1, le=2**16)
+    features: int = setting(256, ge=1, le=2**16)
+    hidden: int = setting(256, ge=1, le=2**16)
+    layers: int = setting(2, ge=1, le=64)
+    log_std_min: float = setting(-7.0, ge=-30, le=30)
+    log_std_max: float = setting(2.0, ge=-30, le=30)
+    sdf_scale: float = setting(1.0, gt=0, le=100, unit="m")
+    rho_scale: float = setting(4.0, gt=0, le=100, unit="m")
+    goal_direction: bool = False
 
     def __post_init__(self) -> None:
-        check(self.n >= 1, "n", f"must be >= 1, got {self.n}")
-        check(self.grid >= 8, "grid", f"must be >= 8, got {self.grid}")
+        check_settings(self)
         check(len(self.channels) >= 1, "channels", "needs at least one conv layer")
-        check(all(c >= 1 for c in self.channels), "channels", "widths must be >= 1")
-        check(self.features >= 1, "features", f"must be >= 1, got {self.features}")
-        check(self.hidden >= 1, "hidden", f"must be >= 1, got {self.hidden}")
-        check(self.layers >= 1, "layers", f"must be >= 1, got {self.layers}")
         check(
             self.log_std_min < self.log_std_max,
             "log_std_min",
             f"must be < log_std_max ({self.log_std_min} >= {self.log_std_max})",
         )
-        check(self.sdf_scale > 0, "sdf_scale", "must be > 0")
-        check(self.rho_scale > 0, "rho_scale", "must be > 0")
 
     @property
     def action_dim(self) -> int:
@@ -118,14 +116,16 @@ class GaussianPathPrior(nn.Module):
     """pi_theta(a | s) = tanh_* N(mu(s), diag(sigma(s)^2)) over a_norm in (-1, 1)^2n.
 
     State: dict with ``sdf`` float32 [B, 1, H, W] (m), ``rho`` float32 [B] (m) and
-    ``prev_action`` float32 [B, 2n] (a_norm).
+    ``prev_action`` float32 [B, 2n] (a_norm); with ``config.goal_direction`` also
+    ``goal_direction`` float32 [B, 2] (cos, sin of the goal's bearing in the canonical frame).
     """
 
     def __init__(self, config: PriorConfig | None = None, action_space=None):
         super().__init__()
         self.config = cfg = config or PriorConfig()
         self.encoder = SdfEncoder(cfg)
-        dims = [cfg.features + 1 + cfg.action_dim] + [cfg.hidden] * cfg.layers
+        extra = 2 if cfg.goal_direction else 0
+        dims = [cfg.features + 1 + extra + cfg.action_dim] + [cfg.hidden] * cfg.layers
         mlp: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:], strict=True):
             mlp += [nn.Linear(a, b), nn.SiLU()]
@@ -146,7 +146,10 @@ class GaussianPathPrior(nn.Module):
         feats = self.encoder(sdf / cfg.sdf_scale)
         rho = state["rho"].reshape(-1, 1).to(feats.dtype) / cfg.rho_scale
         prev = state["prev_action"].to(feats.dtype)
-        out = self.head(self.mlp(torch.cat([feats, rho, prev], dim=-1)))
+        parts = [feats, rho, prev]
+        if cfg.goal_direction:
+            parts.insert(2, state["goal_direction"].reshape(-1, 2).to(feats.dtype))
+        out = self.head(self.mlp(torch.cat(parts, dim=-1)))
         mean, raw = out.float().chunk(2, dim=-1)
         return mean, self._squash_log_std(raw)
 

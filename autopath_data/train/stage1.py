@@ -17,7 +17,7 @@ import math
 import os
 import time
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -27,7 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from autopath_data.config import build, check, to_dict
 from autopath_data.errors import ConfigError, DatasetError
-from autopath_data.fields import STATE_FIELDS
+from autopath_data.fields import STATE_FIELDS, field_specs
 from autopath_data.train.model import (
     GaussianPathPrior,
     PriorConfig,
@@ -39,6 +39,10 @@ from autopath_data.train.model import (
 
 CKPT_FORMAT = 1
 STATE_KEYS = STATE_FIELDS  # the model's state: the stored fields of the schema's "state" role
+# ... plus the optional state fields a dataset may hold (``samples/goal_direction``)
+OPTIONAL_STATE_KEYS = tuple(
+    s.name for s in field_specs().values() if s.group == "samples" and s.optional and s.state
+)
 
 
 @dataclass(frozen=True)
@@ -232,7 +236,11 @@ def state_of(batch: Mapping[str, torch.Tensor], device, use_prev_action: bool) -
     prev = batch["prev_action"].to(device, non_blocking=True).float()
     if not use_prev_action:
         prev = torch.zeros_like(prev)
-    return {"sdf": sdf, "rho": rho, "prev_action": prev}
+    state = {"sdf": sdf, "rho": rho, "prev_action": prev}
+    for k in OPTIONAL_STATE_KEYS:  # present when the dataset stores them
+        if k in batch:
+            state[k] = batch[k].to(device, non_blocking=True).float()
+    return state
 
 
 def latent_of(batch: Mapping[str, torch.Tensor], device) -> torch.Tensor:
@@ -443,6 +451,14 @@ def train_stage1(
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+    has_goal = "goal_direction" in splits.train[0]
+    if has_goal and not cfg.model.goal_direction:  # the dataset's goal input: feed it
+        cfg = replace(cfg, model=replace(cfg.model, goal_direction=True))
+    elif cfg.model.goal_direction and not has_goal:
+        raise ConfigError(
+            "stage1.model.goal_direction",
+            "the dataset stores no samples/goal_direction (canonical.goal_direction = false)",
+        )
     if cfg.model.n * 2 != _action_dim(splits.train):
         raise ConfigError(
             "stage1.model.n",

@@ -16,7 +16,15 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from autopath_data.config import build, check, check_range, check_ranges, to_dict
+from autopath_data.config import (
+    build,
+    check,
+    check_range,
+    check_settings,
+    fraction,
+    setting,
+    to_dict,
+)
 from autopath_data.errors import ConfigError, WorldError
 from autopath_data.worlds import barn, rosmap
 from autopath_data.worlds.footprint import Footprint
@@ -76,13 +84,9 @@ def connected_fraction(labels: np.ndarray) -> tuple[float, int]:
     return (float(counts.max()) / total if total else 0.0), total
 
 
-def _check_size(size: float) -> None:
-    check(size > 0 and np.isfinite(size), "size", f"must be > 0 m, got {size}")
-    check_range(size, "size", 0, MAX_WORLD_SIZE, lo_open=True, unit="m")
-
-
-def _check_range(lo: float, hi: float, name_lo: str, name_hi: str) -> None:
-    check(lo > 0, name_lo, f"must be > 0, got {lo}")
+def _check_order(cfg: Any, name_lo: str, name_hi: str) -> None:
+    """ConfigError(name_hi, ...) unless setting ``name_hi`` >= ``name_lo``."""
+    lo, hi = getattr(cfg, name_lo), getattr(cfg, name_hi)
     check(hi >= lo, name_hi, f"must be >= {name_lo} ({lo}), got {hi}")
 
 
@@ -99,44 +103,24 @@ class RandomDenseConfig:
     of the free space; otherwise the next attempt's seed is tried, up to ``max_tries``.
     """
 
-    size: float = 10.0
-    density: float = 0.2
-    circle_fraction: float = 0.5
-    radius_min: float = 0.1
-    radius_max: float = 0.35
-    side_min: float = 0.2
-    side_max: float = 0.7
+    size: float = setting(10.0, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    density: float = setting(0.2, ge=0, le=0.6)
+    circle_fraction: float = fraction(0.5)
+    radius_min: float = setting(0.1, gt=0, le=100, unit="m")
+    radius_max: float = setting(0.35, gt=0, le=100, unit="m")
+    side_min: float = setting(0.2, gt=0, le=100, unit="m")
+    side_max: float = setting(0.7, gt=0, le=100, unit="m")
     walls: bool = True
-    wall_thickness: float = 0.1
-    max_obstacles: int = 1000
-    robot_radius: float = 0.2
-    min_connected: float = 0.8
-    max_tries: int = 20
+    wall_thickness: float = setting(0.1, gt=0, le=10, unit="m")
+    max_obstacles: int = setting(1000, ge=0, le=10**6)
+    robot_radius: float = setting(0.2, gt=0, le=10, unit="m")
+    min_connected: float = setting(0.8, gt=0, le=1)
+    max_tries: int = setting(20, ge=1, le=10**4)
 
     def __post_init__(self) -> None:
-        _check_size(self.size)
-        check(0.0 <= self.density <= 0.6, "density", f"must be in [0, 0.6], got {self.density}")
-        check(0.0 <= self.circle_fraction <= 1.0, "circle_fraction", "must be in [0, 1]")
-        _check_range(self.radius_min, self.radius_max, "radius_min", "radius_max")
-        _check_range(self.side_min, self.side_max, "side_min", "side_max")
-        check(
-            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
-        )
-        check(self.max_obstacles >= 0, "max_obstacles", "must be >= 0")
-        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
-        check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
-        check(self.max_tries >= 1, "max_tries", "must be >= 1")
-        check_ranges(
-            self,
-            {
-                "radius_max": (0, 100, "(]"),
-                "side_max": (0, 100, "(]"),
-                "wall_thickness": (0, 10, "(]"),
-                "robot_radius": (0, 10, "(]"),
-            },
-            unit="m",
-        )
-        check_ranges(self, {"max_obstacles": (0, 10**6), "max_tries": (1, 10**4)})
+        check_settings(self)
+        _check_order(self, "radius_min", "radius_max")
+        _check_order(self, "side_min", "side_max")
 
 
 def _random_dense_layout(cfg: RandomDenseConfig, rng: np.random.Generator):
@@ -196,32 +180,19 @@ class RectsConfig:
     size*side_max_frac), at least ``min_gap`` m apart (and from the walls); border walls.
     ``min_gap`` None means 0.1 * size (PC-Planner's 0.1 in the unit box)."""
 
-    size: float = 10.0
-    n: int = 10
-    side_min_frac: float = 0.05
-    side_max_frac: float = 0.2
+    size: float = setting(10.0, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    n: int = setting(10, ge=0, le=500)
+    side_min_frac: float = setting(0.05, gt=0, lt=1)
+    side_max_frac: float = setting(0.2, gt=0, lt=1)
     min_gap: float | None = None
     walls: bool = True
-    wall_thickness: float = 0.1
-    max_tries: int = 20000
+    wall_thickness: float = setting(0.1, gt=0, le=10, unit="m")
+    max_tries: int = setting(20000, ge=1, le=10**6)
 
     def __post_init__(self) -> None:
-        _check_size(self.size)
-        check(self.n >= 0, "n", f"must be >= 0, got {self.n}")
-        _check_range(self.side_min_frac, self.side_max_frac, "side_min_frac", "side_max_frac")
-        check(self.side_max_frac < 1.0, "side_max_frac", "must be < 1")
-        check(
-            self.min_gap is None or self.min_gap >= 0,
-            "min_gap",
-            f"must be >= 0 m, got {self.min_gap}",
-        )
-        check(
-            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
-        )
-        check(self.max_tries >= 1, "max_tries", "must be >= 1")
-        check_ranges(self, {"n": (0, 500), "max_tries": (1, 10**6)})
-        check_range(self.wall_thickness, "wall_thickness", 0, 10, lo_open=True, unit="m")
-        if self.min_gap is not None:
+        check_settings(self)
+        _check_order(self, "side_min_frac", "side_max_frac")
+        if self.min_gap is not None:  # at most the world's side
             check_range(self.min_gap, "min_gap", 0, self.size, unit="m")
 
 
@@ -294,40 +265,29 @@ class CellularConfig:
     tried, up to ``max_tries``.
     """
 
-    size: float = 10.0
-    cell: float = 0.15
-    fill_min: float = 0.15
-    fill_max: float = 0.30
-    smooth_min: int = 2
-    smooth_max: int = 4
-    fill_threshold: int = 5
-    clear_threshold: int = 1
+    size: float = setting(10.0, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    cell: float = setting(0.15, gt=0, le=MAX_WORLD_SIZE / 4, unit="m")
+    fill_min: float = fraction(0.15)
+    fill_max: float = fraction(0.30)
+    smooth_min: int = setting(2, ge=0, le=100)
+    smooth_max: int = setting(4, ge=0, le=100)
+    fill_threshold: int = setting(5, ge=0, le=8)
+    clear_threshold: int = setting(1, ge=0, le=8)
     walls: bool = True
-    robot_radius: float = 0.2
-    min_connected: float = 0.99
-    max_tries: int = 50
+    robot_radius: float = setting(0.2, gt=0, le=10, unit="m")
+    min_connected: float = setting(0.99, gt=0, le=1)
+    max_tries: int = setting(50, ge=1, le=10**4)
 
     def __post_init__(self) -> None:
-        _check_size(self.size)
-        check(self.cell > 0, "cell", f"must be > 0 m, got {self.cell}")
+        check_settings(self)
         check(self.size / self.cell >= 4, "cell", f"must be <= size / 4, got {self.cell}")
-        check(0 <= self.fill_min <= 1, "fill_min", f"must be in [0, 1], got {self.fill_min}")
-        check(self.fill_min <= self.fill_max <= 1, "fill_max", "must be in [fill_min, 1]")
-        check(self.smooth_min >= 0, "smooth_min", f"must be >= 0, got {self.smooth_min}")
-        check(self.smooth_max >= self.smooth_min, "smooth_max", "must be >= smooth_min")
-        check(0 <= self.fill_threshold <= 8, "fill_threshold", "must be in [0, 8]")
+        _check_order(self, "fill_min", "fill_max")
+        _check_order(self, "smooth_min", "smooth_max")
         check(
-            0 <= self.clear_threshold < self.fill_threshold,
+            self.clear_threshold < self.fill_threshold,
             "clear_threshold",
-            "must be in [0, fill_threshold)",
+            f"must be < fill_threshold ({self.fill_threshold}), got {self.clear_threshold}",
         )
-        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
-        check(0 < self.min_connected <= 1, "min_connected", "must be in (0, 1]")
-        check(self.max_tries >= 1, "max_tries", "must be >= 1")
-        check_ranges(
-            self, {"smooth_min": (0, 100), "smooth_max": (0, 100), "max_tries": (1, 10**4)}
-        )
-        check_range(self.robot_radius, "robot_radius", 0, 10, lo_open=True, unit="m")
         # the connectivity raster has (size / cell * ceil(cell / 0.05))^2 cells
         n = int(round(self.size / self.cell))
         fine = n * max(int(np.ceil(self.cell / 0.05)), 1)
@@ -401,43 +361,26 @@ class RoomsConfig:
     neighbouring room opens onto). Doors form a random spanning tree (every room reachable)
     plus extra doors with probability ``extra_door_prob``."""
 
-    size: float = 10.0
-    rows: int = 3
-    cols: int = 3
-    wall_thickness: float = 0.1
-    door_width: float = 0.8
-    jitter: float = 0.2
+    size: float = setting(10.0, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    rows: int = setting(3, ge=1, le=100)
+    cols: int = setting(3, ge=1, le=100)
+    wall_thickness: float = setting(0.1, gt=0, le=10, unit="m")
+    door_width: float = setting(0.8, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    jitter: float = setting(0.2, ge=0, lt=0.5)
     corridor: bool = True
-    corridor_width: float = 1.0
-    extra_door_prob: float = 0.3
-    robot_radius: float = 0.2
+    corridor_width: float = setting(1.0, gt=0, le=MAX_WORLD_SIZE, unit="m")
+    extra_door_prob: float = fraction(0.3)
+    robot_radius: float = setting(0.2, gt=0, le=10, unit="m")
 
     def __post_init__(self) -> None:
-        _check_size(self.size)
-        check(self.rows >= 1, "rows", f"must be >= 1, got {self.rows}")
-        check(self.cols >= 1, "cols", f"must be >= 1, got {self.cols}")
-        check(
-            self.wall_thickness > 0, "wall_thickness", f"must be > 0 m, got {self.wall_thickness}"
-        )
-        check(self.robot_radius > 0, "robot_radius", f"must be > 0 m, got {self.robot_radius}")
+        check_settings(self)
         check(
             self.door_width >= 2 * self.robot_radius,
             "door_width",
             f"must be >= 2 * robot_radius ({2 * self.robot_radius} m), got {self.door_width}",
         )
-        check(0 <= self.jitter < 0.5, "jitter", f"must be in [0, 0.5), got {self.jitter}")
-        check(0 <= self.extra_door_prob <= 1, "extra_door_prob", "must be in [0, 1]")
-        check_ranges(self, {"rows": (1, 100), "cols": (1, 100)})
-        check_ranges(
-            self,
-            {
-                "wall_thickness": (0, 10, "(]"),
-                "robot_radius": (0, 10, "(]"),
-                "door_width": (0, self.size, "(]"),
-                "corridor_width": (0, self.size, "(]"),
-            },
-            unit="m",
-        )
+        for name in ("door_width", "corridor_width"):  # at most the world's side
+            check_range(getattr(self, name), name, 0, self.size, lo_open=True, unit="m")
         check(
             self.corridor_width >= 2 * self.robot_radius + self.wall_thickness,
             "corridor_width",

@@ -6,12 +6,57 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, PolyCollection
 from matplotlib.figure import Figure
 
 from autopath_data.worlds.primitives import box_corners
 from autopath_data.worlds.world import World
+
+# Obstacles: filled grey with a darker edge (matplotlib collection keyword arguments).
+OBSTACLE_STYLE = {"facecolors": "0.35", "edgecolors": "0.15", "linewidths": 0.3}
+
+
+def world_figure(
+    world: World, size_in: float = 7.0, dpi: int = 110, margin_in: tuple[float, float] = (1.2, 0.6)
+) -> tuple[Figure, Axes]:
+    """An Agg figure (no pyplot state) with one equal-aspect axis spanning ``world.bounds``:
+    ``size_in`` inches along the longer side plus ``margin_in`` (width, height) for labels."""
+    x0, y0, x1, y1 = world.bounds
+    aspect = (y1 - y0) / (x1 - x0)
+    w_in = size_in if aspect <= 1 else size_in / aspect
+    fig = Figure(figsize=(w_in + margin_in[0], w_in * aspect + margin_in[1]), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    return fig, ax
+
+
+def draw_obstacles(ax: Axes, world: World, **style) -> None:
+    """The world's boxes and polygons (filled) and circles on ``ax``, in world coordinates (m);
+    ``style``: collection keyword arguments (default :data:`OBSTACLE_STYLE`)."""
+    face = style or OBSTACLE_STYLE
+    polys = list(box_corners(world.boxes)) if len(world.boxes) else []
+    polys += list(world.polygons)
+    if polys:
+        ax.add_collection(PolyCollection(polys, **face))
+    c = world.circles
+    if len(c):
+        d = 2 * c[:, 2]
+        ax.add_collection(
+            EllipseCollection(
+                d,
+                d,
+                np.zeros(len(c)),
+                units="xy",
+                offsets=c[:, :2],
+                offset_transform=ax.transData,
+                **face,
+            )
+        )
 
 
 def render_world(
@@ -32,36 +77,10 @@ def render_world(
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    x0, y0, x1, y1 = world.bounds
-    aspect = (y1 - y0) / (x1 - x0)
-    w_in = size_in if aspect <= 1 else size_in / aspect
-    fig = Figure(figsize=(w_in + 1.2, w_in * aspect + 0.6), dpi=dpi)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.set_xlim(x0, x1)
-    ax.set_ylim(y0, y1)
-    ax.set_aspect("equal")
+    fig, ax = world_figure(world, size_in, dpi)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    face = dict(facecolors="0.35", edgecolors="0.15", linewidths=0.3)
-    polys = list(box_corners(world.boxes)) if len(world.boxes) else []
-    polys += list(world.polygons)
-    if polys:
-        ax.add_collection(PolyCollection(polys, **face))
-    c = world.circles
-    if len(c):
-        d = 2 * c[:, 2]
-        ax.add_collection(
-            EllipseCollection(
-                d,
-                d,
-                np.zeros(len(c)),
-                units="xy",
-                offsets=c[:, :2],
-                offset_transform=ax.transData,
-                **face,
-            )
-        )
+    draw_obstacles(ax, world)
     levels = sorted({0.0, *(float(v) for v in contours)})
     cs = ax.contour(world.xs, world.ys, world.sdf, levels=levels, cmap="viridis", linewidths=0.7)
     ax.clabel(cs, fontsize=6, fmt="%.1f")

@@ -285,6 +285,21 @@ class World:
             & (p[:, 1] <= y1 - margin)
         )
 
+    def regrid(self, resolution: float, exact_band: float) -> World:
+        """The same primitives (and family, seed, params) on a grid of ``resolution`` m whose
+        SDF is exact at every node nearer than ``exact_band`` m to a primitive."""
+        return World(
+            bounds=self.bounds,
+            circles=self.circles,
+            boxes=self.boxes,
+            polygons=self.polygons,
+            resolution=resolution,
+            family=self.family,
+            seed=self.seed,
+            params=self.params,
+            exact_band=exact_band,
+        )
+
     def _cell(self, points: np.ndarray):
         """(i, j, tx, ty) of world points [N, 2] on the node grid (``geometry.grid_cell``)."""
         return grid_cell(points, self.origin, self.resolution, self.shape)

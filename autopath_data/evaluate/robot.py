@@ -1,0 +1,186 @@
+"""The robot: exact unicycle kinematics under TurtleBot2-like limits, and a pure-pursuit tracker.
+
+Frames and units: world frame, metres, seconds, radians; yaw measured from +x, counter-
+clockwise. A command (v, omega) is held for one control period, so the robot moves along an
+exact circular arc of radius v / omega (a straight segment when omega = 0); :func:`integrate`
+is that closed form, written with the chord (length ``v t sinc(omega t / 2)`` at the mid-arc
+heading) so that it stays exact and stable as omega -> 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopath_data.evaluate.config import RobotConfig, TrackerConfig
+
+MAX_CHORDS = 256
+
+
+def wrap(a: float | np.ndarray) -> float | np.ndarray:
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """Pose (x, y m; yaw rad) and the velocity (v m/s, omega rad/s) held over the last period."""
+
+    x: float
+    y: float
+    yaw: float
+    v: float = 0.0
+    omega: float = 0.0
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.array([self.x, self.y])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """World-frame velocity [2] (m/s)."""
+        return self.v * np.array([math.cos(self.yaw), math.sin(self.yaw)])
+
+
+def _sinc_half(th: np.ndarray) -> np.ndarray:
+    """sin(th / 2) / (th / 2), 1 at 0."""
+    return np.sinc(np.asarray(th) / (2 * math.pi))
+
+
+def integrate(x, y, yaw, v, omega, t):
+    """Pose (x, y, yaw) after moving for ``t`` s at constant (v, omega) from (x, y, yaw);
+    broadcasts over array arguments."""
+    th = np.asarray(omega) * t
+    chord = np.asarray(v) * t * _sinc_half(th)
+    mid = np.asarray(yaw) + 0.5 * th
+    return x + chord * np.cos(mid), y + chord * np.sin(mid), yaw + th
+
+
+def chord_count(v: float, omega: float, t: float, tol: float) -> int:
+    """Chords needed so that each one's sagitta (its largest distance to the arc) is <= tol."""
+    th = abs(omega * t)
+    if th < 1e-12 or abs(v) < 1e-12:
+        return 1
+    r = abs(v / omega)
+    if r <= tol:
+        return 1  # turning on the spot: the whole arc lies within tol of the centre
+    half = math.acos(1.0 - tol / r)  # half the angle of a chord with sagitta tol
+    return int(min(max(math.ceil(th / (2 * half)), 1), MAX_CHORDS))
+
+
+def arc_points(state: RobotState, v: float, omega: float, t: float, tol: float):
+    """Points [K + 1, 2] on the arc at equal time steps, their times [K + 1] (s) and the
+    largest sagitta (m) of the K chords joining them (<= tol unless K hit MAX_CHORDS)."""
+    k = chord_count(v, omega, t, tol)
+    ts = np.linspace(0.0, t, k + 1)
+    xs, ys, _ = integrate(state.x, state.y, state.yaw, v, omega, ts)
+    th = abs(omega * t) / k
+    sag = abs(v / omega) * (1 - math.cos(0.5 * th)) if abs(omega) > 1e-12 else 0.0
+    return np.stack([xs, ys], 1), ts, float(sag)
+
+
+class Unicycle:
+    """Limits and one control period of the robot (see :class:`RobotConfig`)."""
+
+    def __init__(self, config: RobotConfig):
+        self.config = config
+
+    def limit(self, state: RobotState, v: float, omega: float) -> tuple[float, float]:
+        """The command (v, omega) clipped to the acceleration window around the state's
+        velocity, then to the velocity bounds. NaN commands become a stop."""
+        c = self.config
+        v = 0.0 if not math.isfinite(v) else float(v)
+        omega = 0.0 if not math.isfinite(omega) else float(omega)
+        dv, dw = c.acc_max * c.dt, c.alpha_max * c.dt
+        v = min(max(v, state.v - dv), state.v + dv)
+        omega = min(max(omega, state.omega - dw), state.omega + dw)
+        v = min(max(v, c.v_min), c.v_max)
+        omega = min(max(omega, -c.omega_max), c.omega_max)
+        return v, omega
+
+    def step(self, state: RobotState, v: float, omega: float):
+        """Apply (v, omega) (already limited) for one period: the new state, the arc's points
+        [K + 1, 2], their times [K + 1] and the chords' largest sagitta."""
+        c = self.config
+        pts, ts, sag = arc_points(state, v, omega, c.dt, c.arc_tol)
+        x, y, yaw = integrate(state.x, state.y, state.yaw, v, omega, c.dt)
+        new = RobotState(float(x), float(y), float(wrap(float(yaw))), float(v), float(omega))
+        return new, pts, ts, sag
+
+
+# ---------------------------------------------------------------------- tracking
+def _arc_length(path: np.ndarray) -> np.ndarray:
+    d = np.hypot(*np.diff(path, axis=0).T) if len(path) > 1 else np.zeros(0)
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+def point_along(path: np.ndarray, s: float) -> np.ndarray:
+    """The point at arc length ``s`` (m) along the polyline ``path`` [M, 2] (clamped)."""
+    cum = _arc_length(path)
+    if len(path) == 1 or cum[-1] <= 0:
+        return path[-1].copy()
+    s = min(max(s, 0.0), cum[-1])
+    i = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2))
+    seg = cum[i + 1] - cum[i]
+    u = 0.0 if seg <= 0 else (s - cum[i]) / seg
+    return path[i] + u * (path[i + 1] - path[i])
+
+
+class PurePursuit:
+    """Pure pursuit of a path for a unicycle (see :class:`TrackerConfig`)."""
+
+    def __init__(self, config: TrackerConfig, robot: RobotConfig):
+        self.config = config
+        self.robot = robot
+
+    def follow(
+        self, state: RobotState, path: np.ndarray, speed: float, lookahead: float | None = None
+    ) -> tuple[float, float]:
+        """(v, omega) to follow ``path`` [M, 2] (world frame, starting near the robot) at
+        ``speed`` m/s, the carrot ``lookahead`` m ahead (default: from the speed, see
+        :class:`TrackerConfig`); a stop when the path is empty."""
+        c = self.config
+        p = np.asarray(path, dtype=np.float64).reshape(-1, 2)
+        if len(p) == 0 or not np.isfinite(p).all():
+            return 0.0, 0.0
+        # start from the path point nearest the robot
+        d = np.hypot(p[:, 0] - state.x, p[:, 1] - state.y)
+        p = p[int(np.argmin(d)) :]
+        look = (
+            min(max(abs(speed) * c.lookahead_time, c.lookahead_min), c.lookahead_max)
+            if lookahead is None
+            else float(lookahead)
+        )
+        target = point_along(p, look)
+        dx, dy = target[0] - state.x, target[1] - state.y
+        dist = math.hypot(dx, dy)
+        if dist < 1e-3:
+            return 0.0, 0.0
+        alpha = float(wrap(math.atan2(dy, dx) - state.yaw))
+        if abs(alpha) > c.turn_in_place:
+            return 0.0, c.k_turn * alpha
+        v = max(speed, 0.0) * max(math.cos(alpha), 0.0)
+        omega = 2.0 * v * math.sin(alpha) / max(dist, 1e-6)
+        if v < 1e-3:
+            omega = c.k_turn * alpha if dist > 0.05 else 0.0
+        return v, omega
+
+    def follow_trajectory(
+        self, state: RobotState, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray
+    ) -> tuple[float, float]:
+        """(v, omega) to track a time-parametrised trajectory (times [T] s, positions and
+        velocities [T, 2] world frame): the speed is the trajectory's one control period ahead,
+        the geometry is pursued as a path."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+        if len(t) == 0 or len(vel) != len(t):
+            return 0.0, 0.0
+        t_ref = t[0] + self.robot.dt
+        speed = float(
+            np.interp(t_ref, t, np.hypot(vel[:, 0], vel[:, 1]), left=np.nan, right=np.nan)
+        )
+        if not math.isfinite(speed):
+            speed = float(np.hypot(*vel[-1]))
+        return self.follow(state, positions, min(speed, self.robot.v_max))

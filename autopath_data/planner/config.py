@@ -1,0 +1,368 @@
+"""Typed settings of the online planner: the platform constraint set K, the optimiser, the
+selection cost, the Bern-Samp baseline, and the whole planner (``PlannerConfig``).
+
+Units: metres, seconds, radians. Frames: the planner works in the robot frame F_r (origin at
+the robot, x along its heading) and reports in the world frame.
+
+``PlannerConfig.from_toml(path)`` / ``from_dict(table)`` build a config the way recipes are
+built (unknown keys, wrong types and out-of-range values raise one :class:`ConfigError`
+naming the dotted field). ``profile = "turtlebot" | "quadruped"`` picks the platform defaults
+(:data:`PROFILES`); a ``[platform]`` table overrides single values of that profile::
+
+    method = "autopath"
+    profile = "quadruped"
+    [platform]
+    v_max = 0.8
+    [optimizer]
+    inner = 13
+"""
+
+from __future__ import annotations
+
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from autopath_data.canonical.config import CanonicalConfig
+from autopath_data.config import build, check, check_range, check_ranges, to_dict
+from autopath_data.errors import ConfigError
+
+METHODS = ("autopath", "bern-samp", "ng-only", "mean")
+MAX_CONFIG_BYTES = 1 << 20  # a planner config is a small text file
+MAX_CANDIDATES = 4096
+MAX_POINTS = 1000
+
+
+@dataclass(frozen=True)
+class PlatformConfig:
+    """The platform-dependent constraint set K (paper Sec. III-E).
+
+    ``drive``: ``"diff"`` (differential drive: the trajectory starts along the heading with the
+    robot's speed) or ``"omni"`` (same equality constraints; documented for a legged base).
+    ``v_max`` / ``a_max``: bounds on |velocity| (m/s) and |acceleration| (m/s^2) at every
+    trajectory point; ``v_nominal``: the cruise speed the selection cost prefers (m/s).
+    ``semi_axes`` (a, b): the footprint's semi-axes (m, along the robot's x and y at planning
+    time); every scan point is inflated to the ellipse with semi-axes ``semi_axes + margin``
+    and the robot centre must stay outside it. ``footprint_radius`` (m): the clearance reported
+    is the centre's distance to the nearest scan point minus this.
+    """
+
+    name: str = "turtlebot"
+    drive: Literal["diff", "omni"] = "diff"
+    v_max: float = 0.5
+    a_max: float = 1.0
+    v_nominal: float = 0.45
+    semi_axes: tuple[float, float] = (0.2, 0.2)
+    margin: float = 0.03
+    footprint_radius: float = 0.2
+
+    def __post_init__(self) -> None:
+        check(
+            self.drive in ("diff", "omni"), "drive", f"must be 'diff' or 'omni', got {self.drive!r}"
+        )
+        check_ranges(self, {"v_max": (0, 20, "(]"), "v_nominal": (0, 20, "(]")}, unit="m/s")
+        check_range(self.a_max, "a_max", 0, 100, lo_open=True, unit="m/s^2")
+        check(
+            self.v_nominal <= self.v_max,
+            "v_nominal",
+            f"must be <= v_max ({self.v_max}), got {self.v_nominal}",
+        )
+        for i, v in enumerate(self.semi_axes):
+            check_range(v, f"semi_axes[{i}]", 0, 5, lo_open=True, unit="m")
+        check_range(self.margin, "margin", 0, 5, unit="m")
+        check_range(self.footprint_radius, "footprint_radius", 0, 5, unit="m")
+
+    @property
+    def inflation(self) -> tuple[float, float]:
+        """Semi-axes (m) of the inflated obstacle ellipse: ``semi_axes + margin``."""
+        return (self.semi_axes[0] + self.margin, self.semi_axes[1] + self.margin)
+
+
+#: Platform profiles: two configs of one optimiser. TurtleBot2-like diff drive (paper: v_max
+#: 0.5 m/s, 0.2 m disc as in the dataset); a Go2-like quadruped (0.70 x 0.31 m body, so
+#: semi-axes 0.35 x 0.16 m, faster and more agile).
+PROFILES: dict[str, PlatformConfig] = {
+    "turtlebot": PlatformConfig(),
+    "quadruped": PlatformConfig(
+        name="quadruped",
+        drive="omni",
+        v_max=1.0,
+        a_max=2.0,
+        v_nominal=0.8,
+        semi_axes=(0.35, 0.16),
+        margin=0.05,
+        footprint_radius=0.16,
+    ),
+}
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """The PRIEST-like refinement (facts from PRIEST's code: batch 110, 80 elites, temperature
+    0.9, smoothing 0.7; the paper: 2 outer x 13 inner iterations).
+
+    ``outer``: CEM iterations, each a projection of ``inner`` alternating steps followed by an
+    elite update; ``elites``: the batch members (lowest residual) that form the elite set;
+    ``temperature``: the CEM weights ``exp(-(cost - min) / temperature)``; ``smoothing``: the
+    new mean / covariance are ``(1 - s) * old + s * elite estimate``; ``upsample``: the CEM
+    draws ``upsample * (batch - elites)`` coefficient vectors and keeps the ``batch - elites``
+    with the smallest obstacle penalty (PRIEST draws 30x; 10x here, see docs/planner.md).
+    ``rho_proj`` / ``rho_obs`` / ``rho_ineq``: the projection's weights on the seed, on the
+    obstacle targets and on the velocity / acceleration targets (one fixed KKT matrix).
+    ``obstacle_tol`` (m), ``speed_tol`` (m/s), ``accel_tol`` (m/s^2): a refined trajectory is
+    feasible when no point is deeper than ``obstacle_tol`` inside an inflated scan point and
+    the limits hold within these tolerances. ``voxel`` (m): scan points are thinned to one per
+    ``voxel`` cell (0: all points) for the optimiser, and the feasible ones are confirmed
+    against every point; ``obstacle_range`` (m): points farther away are ignored.
+    ``blind_range`` (m): how far the robot centre may move into the LiDAR's blind sector
+    (behind a 270 deg scanner): virtual scan points close it on an arc of radius
+    ``blind_range`` + the larger inflated semi-axis, so no trajectory runs into unseen space
+    behind the robot (0: off, the blind sector counts as free). ``visibility``: a feasible
+    trajectory must also stay where the scan sees: no point farther than the beam ranges
+    around its bearing (min-filtered over ``visibility_window_deg``), i.e. none behind an
+    obstacle's seen surface; the projection pulls such points back in front of it.
+    """
+
+    outer: int = 2
+    inner: int = 13
+    elites: int = 80
+    temperature: float = 0.9
+    smoothing: float = 0.7
+    upsample: int = 10
+    rho_proj: float = 1.0
+    rho_obs: float = 1.0
+    rho_ineq: float = 1.0
+    obstacle_tol: float = 0.02
+    speed_tol: float = 0.02
+    accel_tol: float = 0.1
+    voxel: float = 0.05
+    obstacle_range: float = 5.0
+    blind_range: float = 0.1
+    visibility: bool = True
+    visibility_window_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self, {"outer": (0, 100), "inner": (1, 1000), "elites": (1, MAX_CANDIDATES),
+                   "upsample": (1, 1000)},
+        )  # fmt: skip
+        check_range(self.temperature, "temperature", 0, 1e6, lo_open=True)
+        check_range(self.smoothing, "smoothing", 0, 1)
+        check_ranges(self, {"rho_proj": (0, 1e6, "(]"), "rho_obs": (0, 1e6), "rho_ineq": (0, 1e6)})
+        check_ranges(
+            self,
+            {
+                "obstacle_tol": (0, 1),
+                "voxel": (0, 1),
+                "obstacle_range": (0, 100, "(]"),
+                "blind_range": (0, 100),
+            },
+            unit="m",
+        )
+        check_range(self.speed_tol, "speed_tol", 0, 10, unit="m/s")
+        check(
+            isinstance(self.visibility, bool),
+            "visibility",
+            f"must be true or false, got {self.visibility!r}",
+        )
+        check_range(self.visibility_window_deg, "visibility_window_deg", 0, 360, unit="deg")
+        check_range(self.accel_tol, "accel_tol", 0, 100, unit="m/s^2")
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    """The selection cost (also the CEM's elite cost) of a refined trajectory, lower is better:
+
+    ``goal * |p(T) - g| / rho  +  smooth * mean |a|^2 / a_max^2  +  clearance * mean(max(0,
+    1 - c_t / safe_distance))  +  speed * mean((|v| - v_nominal) / v_nominal)^2  +  residual *
+    r / sqrt(N)  +  unseen * (fraction of points the scan did not see)``, with g the nominal
+    local goal, rho its (clipped) range, c_t the clearance (m) of point t, r the projection
+    residual (m; the distance still to go to the constraint set), N the points.
+    """
+
+    goal: float = 1.0
+    smooth: float = 0.05
+    clearance: float = 0.5
+    safe_distance: float = 0.3
+    speed: float = 0.1
+    residual: float = 1.0
+    unseen: float = 2.0
+
+    def __post_init__(self) -> None:
+        check_ranges(
+            self,
+            {"goal": (0, 1e6), "smooth": (0, 1e6), "clearance": (0, 1e6), "speed": (0, 1e6),
+             "residual": (0, 1e6), "unseen": (0, 1e6)},
+        )  # fmt: skip
+        check_range(self.safe_distance, "safe_distance", 0, 10, lo_open=True, unit="m")
+
+
+@dataclass(frozen=True)
+class BernSampConfig:
+    """The Bern-Samp baseline (paper Sec. IV-C): order-10 Bernstein coefficients of the straight
+    segment (0, 0) -> nominal goal, end points fixed, the inner ones perturbed by Gaussian noise
+    correlated across control-point indices (RBF kernel of ``length_scale`` indices), with
+    standard deviations ``tangent`` and ``normal`` times the goal range (larger normal)."""
+
+    tangent: float = 0.08
+    normal: float = 0.35
+    length_scale: float = 2.0
+
+    def __post_init__(self) -> None:
+        check_ranges(self, {"tangent": (0, 10), "normal": (0, 10)})
+        check_range(self.length_scale, "length_scale", 0, 100, lo_open=True)
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """The whole planner (paper Sec. III-E, simulation settings by default).
+
+    ``method``: ``"autopath"`` (K goals, prior samples, refinement), ``"bern-samp"`` (no prior:
+    Bernstein perturbations, same refinement), ``"ng-only"`` (K = 1: all samples for the
+    nominal goal), ``"mean"`` (the prior's mean path for the nominal goal, no sampling, no
+    optimiser; executed at ``v_nominal``). ``goals``: K provisional goals on the circle of
+    radius rho; ``candidates``: the batch (110); ``horizon`` (s) and ``points``: the
+    trajectory's time grid; ``order``: the Bernstein order (10); ``path_points``: points per
+    decoded path. ``on_infeasible``: what ``plan`` returns when no refined trajectory is
+    feasible: ``"stop"`` (brake at a_max along the current velocity), ``"least_violating"``
+    (the candidate with the smallest residual) or ``"keep_last"`` (the previous plan, shifted
+    in time, if it is still feasible against the new scan; else stop); ``feasible`` is False
+    in every case. The ``"mean"`` method always returns the mean path (the paper's ablation
+    executes it without optimisation); its ``feasible`` says whether it clears the inflated
+    scan points and the seen space. ``profile`` names the platform (:data:`PROFILES`) whose
+    constraint set ``platform`` is when not given (``from_dict`` merges a partial
+    ``[platform]`` table onto the profile's values). ``canonical``: the dataset's canonical
+    parameters (window, codec, LiDAR, action manifold, rho range). ``seed``: the root of every
+    draw (cycle c draws from
+    ``default_rng([seed, c])`` unless ``plan(seed=...)``).
+    """
+
+    method: Literal["autopath", "bern-samp", "ng-only", "mean"] = "autopath"
+    profile: str = "turtlebot"
+    goals: int = 20
+    candidates: int = 110
+    horizon: float = 4.0
+    points: int = 50
+    order: int = 10
+    path_points: int = 64
+    on_infeasible: Literal["stop", "least_violating", "keep_last"] = "stop"
+    seed: int = 0
+    # None until __post_init__ fills in the profile's (typed as the dataclass so that a bad
+    # [platform] value's error names its own field, platform.v_max, ...)
+    platform: PlatformConfig = None  # type: ignore[assignment]
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    bern_samp: BernSampConfig = field(default_factory=BernSampConfig)
+    canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
+
+    def __post_init__(self) -> None:
+        check(
+            self.method in METHODS,
+            "method",
+            f"must be one of {', '.join(METHODS)}, got {self.method!r}",
+        )
+        check(
+            self.profile in PROFILES,
+            "profile",
+            f"unknown profile {self.profile!r} (known: {', '.join(PROFILES)})",
+        )
+        if self.platform is None:  # the profile's constraint set
+            object.__setattr__(self, "platform", PROFILES[self.profile])
+        check_ranges(
+            self,
+            {"goals": (1, 360), "candidates": (1, MAX_CANDIDATES), "points": (4, MAX_POINTS),
+             "order": (2, 20), "path_points": (4, MAX_POINTS), "seed": (0, 2**63 - 1)},
+        )  # fmt: skip
+        check_range(self.horizon, "horizon", 0, 60, lo_open=True, unit="s")
+        check(
+            self.points > self.order,
+            "points",
+            f"must exceed the Bernstein order ({self.order}) for a least-squares fit, "
+            f"got {self.points}",
+        )
+        check(
+            self.on_infeasible in ("stop", "least_violating", "keep_last"),
+            "on_infeasible",
+            f"must be 'stop', 'least_violating' or 'keep_last', got {self.on_infeasible!r}",
+        )
+        if self.method in ("autopath", "ng-only", "bern-samp") and self.optimizer.outer > 0:
+            check(
+                self.optimizer.elites < self.candidates,
+                "optimizer.elites",
+                f"must be < candidates ({self.candidates}), got {self.optimizer.elites}",
+            )
+        check(
+            self.goals <= self.candidates,
+            "goals",
+            f"must be <= candidates ({self.candidates}), got {self.goals}",
+        )
+
+    @property
+    def effective_goals(self) -> int:
+        """K actually used: ``goals`` for autopath, 1 for ng-only, mean and bern-samp."""
+        return self.goals if self.method == "autopath" else 1
+
+    @property
+    def effective_candidates(self) -> int:
+        """The batch actually used: 1 for the mean path, else ``candidates``."""
+        return 1 if self.method == "mean" else self.candidates
+
+    def replace(self, **changes: Any) -> PlannerConfig:
+        """A copy with top-level fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_table(self) -> dict[str, Any]:
+        """Plain TOML/JSON-able data (every default filled in)."""
+        return to_dict(self)
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_dict(cls, table: Mapping[str, Any] | None, field: str = "") -> PlannerConfig:
+        """Build from a (TOML) mapping; ``profile`` picks the platform defaults that a
+        ``[platform]`` table then overrides key by key."""
+        data = dict(table or {})
+        prefix = f"{field}." if field else ""
+        profile = data.get("profile", "turtlebot")
+        if not isinstance(profile, str) or profile not in PROFILES:
+            raise ConfigError(
+                f"{prefix}profile",
+                f"unknown profile {profile!r} (known: {', '.join(PROFILES)})",
+            )
+        plat = data.get("platform", {})
+        if isinstance(plat, Mapping):
+            data["platform"] = {**to_dict(PROFILES[profile]), **dict(plat)}
+        return build(cls, data, field=field)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> PlannerConfig:
+        """Read a planner TOML file; ConfigError("planner", ...) names an unreadable file."""
+        return cls.from_dict(read_table(path))
+
+
+def read_table(path: str | Path) -> dict[str, Any]:
+    """The raw table of a planner TOML file (ConfigError("planner", ...) when the file is
+    missing, unreadable, too large, not UTF-8 or not TOML)."""
+    p = Path(path)
+    try:
+        with open(p, "rb") as f:
+            raw = f.read(MAX_CONFIG_BYTES + 1)
+    except OSError as e:
+        raise ConfigError("planner", f"cannot read {p}: {e.strerror or e}") from None
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise ConfigError("planner", f"{p} is larger than {MAX_CONFIG_BYTES:_} bytes")
+    try:
+        table = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError("planner", f"{p} is not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else "parse error"
+        raise ConfigError("planner", f"{p} is not valid TOML: {first}") from None
+    return table
+
+
+def rho_range(config: PlannerConfig) -> tuple[float, float]:
+    """(rho_min, rho_max) m: the dataset's goal-range interval the prior was trained on."""
+    c = config.canonical
+    return float(c.rho_min), float(c.rho_max)

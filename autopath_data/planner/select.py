@@ -1,0 +1,114 @@
+"""Feasibility, the selection cost and the behaviour when nothing is feasible (robot frame).
+
+A refined trajectory is **feasible** when, after its projection, no point is more than
+``obstacle_tol`` (m) from the constraint set's obstacle part (the distance the projection would
+still move it out of an inflated scan point; the fixed first point is exempt), and its speed
+and acceleration exceed ``v_max`` / ``a_max`` by at most ``speed_tol`` / ``accel_tol``, and
+(``optimizer.visibility``) no point after the first is unseen (:class:`~.priest.Visibility`).
+The optimiser works on the scan thinned to one point per ``voxel``; the planner confirms the
+feasible candidates against every scan point (same tolerance).
+
+The **selection cost** (:class:`~autopath_data.planner.config.CostConfig`, lower is better)::
+
+    J = goal * |p(T) - g| / rho                         progress to the nominal goal g
+      + smooth * mean_t |a_t|^2 / a_max^2               smoothness
+      + clearance * mean_t max(0, 1 - c_t / safe)       clearance c_t (m) beyond the inflation
+      + speed * mean_t ((|v_t| - v_nom) / v_nom)^2       nominal speed
+      + residual * r / sqrt(N)                           PRIEST's residual norm r (m)
+      + unseen * (fraction of points the scan did not see)   behind seen surfaces
+
+The chosen trajectory is the feasible one of least J. When none is feasible ``plan`` returns
+(``PlannerConfig.on_infeasible``): ``"stop"`` a braking trajectory (:func:`braking`),
+``"least_violating"`` the candidate of least residual, or ``"keep_last"`` the previous plan
+shifted to now if it is still feasible against the new scan (else braking).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopath_data.planner.config import CostConfig, OptimizerConfig, PlatformConfig
+from autopath_data.planner.priest import ObstacleSet, Projected, Visibility
+
+
+def point_clearance(
+    pos: np.ndarray, obstacles: ObstacleSet | None, reach: float, distance: bool = True
+):
+    """(metric [N, C], distance [N, C] m) of trajectory points [N, C, 2]: the ellipse metric
+    and the Euclidean distance to the nearest scan point within ``reach`` (inf beyond)."""
+    shape = pos.shape[:2]
+    if obstacles is None or not len(obstacles):
+        return np.full(shape, np.inf), np.full(shape, np.inf)
+    m, _, d = obstacles.query(pos.reshape(-1, 2), reach, distance)
+    return m.reshape(shape), d.reshape(shape)
+
+
+def trajectory_costs(
+    proj: Projected,
+    goal: np.ndarray,
+    rho: float,
+    obstacles: ObstacleSet | None,
+    platform: PlatformConfig,
+    cost: CostConfig,
+    visibility: Visibility | None = None,
+) -> np.ndarray:
+    """The selection cost J [C] of a projected batch (see the module docstring)."""
+    pos, vel, acc = proj.pos, proj.vel, proj.acc
+    n = pos.shape[0]
+    inner = min(platform.inflation)
+    m, _ = point_clearance(pos, obstacles, max(platform.inflation) + cost.safe_distance, False)
+    clr = np.where(np.isfinite(m), (m - 1.0) * inner, cost.safe_distance)
+    j_goal = np.hypot(*(pos[-1] - np.asarray(goal)[None]).T) / max(rho, 1e-6)
+    j_smooth = (acc[..., 0] ** 2 + acc[..., 1] ** 2).mean(0) / platform.a_max**2
+    j_clear = np.maximum(0.0, 1.0 - clr[1:] / cost.safe_distance).mean(0)
+    speed = np.sqrt(vel[..., 0] ** 2 + vel[..., 1] ** 2)
+    j_speed = (((speed - platform.v_nominal) / platform.v_nominal) ** 2).mean(0)
+    j_unseen = unseen_points(pos, visibility).mean(0) if visibility is not None else 0.0
+    return (
+        cost.unseen * j_unseen
+        + cost.goal * j_goal
+        + cost.smooth * j_smooth
+        + cost.clearance * j_clear
+        + cost.speed * j_speed
+        + cost.residual * proj.residual / np.sqrt(n)
+    )
+
+
+def unseen_points(pos: np.ndarray, visibility: Visibility | None) -> np.ndarray:
+    """bool [N, C]: trajectory points [N, C, 2] the scan did not see (the first never)."""
+    if visibility is None:
+        return np.zeros(pos.shape[:2], bool)
+    u = visibility.unseen(pos)
+    u[0] = False
+    return u
+
+
+def feasible_mask(
+    proj: Projected, opt: OptimizerConfig, visibility: Visibility | None = None
+) -> np.ndarray:
+    """bool [C]: obstacle push <= obstacle_tol, speed / acceleration excess within tolerance,
+    and (with ``visibility``) no unseen point."""
+    ok = (
+        (proj.push <= opt.obstacle_tol)
+        & (proj.speed_excess <= opt.speed_tol)
+        & (proj.accel_excess <= opt.accel_tol)
+    )
+    if visibility is not None:
+        ok &= ~unseen_points(proj.pos, visibility).any(0)
+    return ok
+
+
+def braking(times: np.ndarray, v0: np.ndarray, a_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """(positions [T, 2], velocities [T, 2]) of braking at ``a_max`` from velocity ``v0`` [2]
+    (robot frame, from the origin) along its direction, then standing still."""
+    v0 = np.asarray(v0, dtype=np.float64)
+    speed = float(np.hypot(*v0))
+    t = np.asarray(times, dtype=np.float64)
+    if speed < 1e-9:
+        return np.zeros((len(t), 2)), np.zeros((len(t), 2))
+    u = v0 / speed
+    t_stop = speed / a_max
+    tc = np.minimum(t, t_stop)
+    s = speed * tc - 0.5 * a_max * tc**2
+    v = np.maximum(speed - a_max * t, 0.0)
+    return s[:, None] * u, v[:, None] * u

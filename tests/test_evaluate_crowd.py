@@ -1,0 +1,92 @@
+"""Social-force pedestrians: pysocialforce loaded cleanly, our vectorised obstacle force equal
+to the library's, speeds, flowing goals, determinism."""
+
+from __future__ import annotations
+
+import importlib.util
+import io
+import logging
+import os
+
+import numpy as np
+import pytest
+
+if importlib.util.find_spec("pysocialforce") is None:  # importing it writes ./file.log
+    pytest.skip("pysocialforce is not installed", allow_module_level=True)
+
+from autopath_data.evaluate.config import CrowdConfig, load_suite_config  # noqa: E402
+from autopath_data.evaluate.crowd import (  # noqa: E402
+    Crowd,
+    _make_simulator_class,
+    load_pysocialforce,
+    obstacle_lines,
+)
+from autopath_data.evaluate.suites import build_world  # noqa: E402
+
+
+def test_import_leaves_no_file_and_no_debug_root_logger(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    load_pysocialforce()
+    assert not (tmp_path / "file.log").exists()
+    assert root.level == level and list(root.handlers) == handlers
+    assert logging.getLogger("numba").getEffectiveLevel() >= logging.WARNING
+    assert os.getcwd() == str(tmp_path)
+
+
+def test_vectorised_obstacle_force_equals_the_library():
+    psf = load_pysocialforce()
+    world = build_world(load_suite_config("crowd35"), 0)
+    rng = np.random.default_rng(1)
+    n = 40
+    st = np.zeros((n, 6))
+    st[:, 0], st[:, 1] = rng.uniform(0.3, 19.7, n), rng.uniform(0.3, 9.7, n)
+    st[:, 2:4] = rng.normal(0, 1, (n, 2))
+    st[:, 4], st[:, 5] = rng.uniform(0, 20, n), rng.uniform(0, 10, n)
+    cfg = "agent_radius = 0.3\nstep_width = 0.1\n[scene]\nenable_group = false\n"
+    lines = obstacle_lines(world)
+    ref = psf.Simulator(st.copy(), obstacles=lines, config_file=io.StringIO(cfg))
+    fast = _make_simulator_class(psf)(st.copy(), obstacles=lines, config_file=io.StringIO(cfg))
+    f_ref, f_fast = ref.forces[2].get_force(), fast.forces[2].get_force()
+    assert type(ref.forces[2]).__name__ == "ObstacleForce"
+    assert np.abs(f_ref).max() > 1.0  # some pedestrians are near walls
+    assert np.allclose(f_fast, f_ref, atol=1e-9, rtol=1e-12)
+    ref.step(5)
+    fast.step(5)
+    assert np.allclose(fast.peds.state, ref.peds.state, atol=1e-9)
+
+
+def _crowd(seed: int, n: int = 20, **kw) -> Crowd:
+    world = build_world(load_suite_config("crowd35"), 0)
+    cfg = CrowdConfig(pedestrians=n, **kw)
+    return Crowd(world, cfg, 0.1, np.random.default_rng(seed), robot_xy=np.array([2.0, 5.0]))
+
+
+def test_speeds_step_and_determinism():
+    a, b = _crowd(3), _crowd(3)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.speeds, b.speeds)
+    # desired speeds are the library's caps (max_speeds), from N(1.2, 0.26) clipped
+    assert np.allclose(a.sim.peds.max_speeds[: a.n], a.speeds)
+    assert a.sim.peds.step_width == pytest.approx(0.1)
+    for _ in range(30):
+        for c in (a, b):
+            c.step(np.array([2.0, 5.0]), np.array([0.3, 0.0]))
+    assert np.array_equal(a.positions, b.positions)
+    sp = np.hypot(*a.velocities.T)
+    assert np.all(sp <= a.speeds + 1e-9)  # never above its desired speed
+    assert sp.mean() > 0.5  # walking, not stuck
+    assert a.robot_agent and a.sim.peds.state.shape[0] == a.n + 1
+
+
+def test_goals_keep_the_crowd_flowing():
+    c = _crowd(5, n=10)
+    for _ in range(150):
+        c.step(np.array([2.0, 5.0]), np.zeros(2))
+    assert max(len(g) for g in c.goal_log) >= 2  # someone reached a goal and got a new one
+    assert c.world.in_bounds(c.positions).all()
+
+
+def test_speed_distribution():
+    c = _crowd(7, n=200)
+    assert abs(c.speeds.mean() - 1.2) < 0.05 and abs(c.speeds.std() - 0.26) < 0.04

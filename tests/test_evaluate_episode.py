@@ -1,0 +1,189 @@
+"""Closed-loop episodes: corridor success for every method, unreachable = timeout,
+determinism, the 2-episode smoke suite (CLI, workers), BARN score, reports."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+from autopath_data.evaluate.cli import main
+from autopath_data.evaluate.config import load_suite_config
+from autopath_data.evaluate.episode import run_episode
+from autopath_data.evaluate.methods import available_methods, make_policy, planner_available
+from autopath_data.evaluate.metrics import barn_score, wilson
+from autopath_data.evaluate.report import choose_gifs, merge
+from autopath_data.evaluate.suites import EpisodeSpec, eval_world_seed
+from autopath_data.pipeline.plan import world_seed
+from autopath_data.worlds.world import World
+
+QUICK = ["output.pictures=false", "output.gifs=0"]
+
+
+def _corridor() -> World:
+    walls = [[5.0, 0.05, 10.0, 0.1, 0.0], [5.0, 1.95, 10.0, 0.1, 0.0]]
+    return World((0.0, 0.0, 10.0, 2.0), boxes=walls)
+
+
+def _spec(start, goal) -> EpisodeSpec:
+    return EpisodeSpec(0, ("custom", 0), np.asarray(start, float), np.asarray([goal], float), 1)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    """A tiny Stage I prior (30 steps on synthetic pairs, ~2 s), as in the planner's tests."""
+    if not planner_available():
+        return None
+    import torch
+    from fixtures import synthetic_pairs
+
+    from autopath_data.train.stage1 import make_config, splits_from_tensors, train_stage1
+
+    torch.manual_seed(0)
+    splits = splits_from_tensors(synthetic_pairs(256, seed=3, worlds=8), 0.25, 0)
+    cfg = make_config({
+        "model": {"channels": [4, 8], "features": 16, "hidden": 32}, "batch_size": 32,
+        "max_steps": 30, "warmup_steps": 2, "device": "cpu", "progress": False, "threads": 1,
+        "val_max_batches": 1, "lr": 3e-3,
+    })  # fmt: skip
+    out = tmp_path_factory.mktemp("prior")
+    train_stage1(splits, cfg, out)
+    return str(out / "last.pt")
+
+
+# a short corridor keeps the planner methods' episodes to a few seconds
+CORRIDOR = ([1.0, 1.0, 0.0], [5.0, 1.0])
+
+
+@pytest.mark.parametrize("method", ["dwa", "oracle", "bern-samp", "autopath", "ng-only", "mean"])
+def test_straight_empty_corridor_is_a_success(method, ckpt):
+    if method not in available_methods():
+        pytest.skip("autopath_data.planner is not importable")
+    cfg = load_suite_config("static-dense", method=method, overrides=QUICK)
+    res = run_episode(cfg, 0, make_policy(cfg, ckpt), _corridor(), _spec(*CORRIDOR))
+    assert res.status == "success", res.status
+    pose = res.arrays["pose"]
+    t = res.arrays["t"][-1]
+    assert t <= 3.5 / 0.5 + 8.0
+    if method in ("dwa", "oracle"):
+        assert np.abs(pose[:, 1] - 1.0).max() < 0.1  # straight down the middle
+        assert 3.5 / 0.5 <= t <= 3.5 / 0.5 + 3.0  # ~v_max after the acceleration
+
+
+@pytest.mark.parametrize("method", ["dwa", "oracle"])
+def test_unreachable_goal_is_a_timeout(method):
+    ring = [[8.0, 1.4, 1.0, 0.1, 0.0], [8.0, 2.6, 1.0, 0.1, 0.0],
+            [7.45, 2.0, 0.1, 1.3, 0.0], [8.55, 2.0, 0.1, 1.3, 0.0]]  # fmt: skip
+    world = World((0.0, 0.0, 10.0, 4.0), boxes=ring)
+    cfg = load_suite_config(
+        "static-dense", method=method, overrides=[*QUICK, "episode.time_limit=15"]
+    )
+    res = run_episode(cfg, 0, make_policy(cfg), world, _spec([1.0, 2.0, 0.0], [8.0, 2.0]))
+    assert res.status == "timeout"
+    assert not res.info["reachable"]
+    assert res.arrays["t"][-1] == pytest.approx(15.0)
+
+
+def test_episodes_are_deterministic_for_a_seed():
+    if importlib.util.find_spec("pysocialforce") is None:  # importing it writes ./file.log
+        pytest.skip("pysocialforce is not installed")
+    cfg = load_suite_config(
+        "crowd35", method="dwa", seed=3, overrides=[*QUICK, "episode.time_limit=6"]
+    )
+    a = run_episode(cfg, 1, make_policy(cfg))
+    b = run_episode(cfg, 1, make_policy(cfg))
+    assert a.status == b.status
+    for k in ("pose", "cmd", "ped_xy"):
+        assert np.array_equal(a.arrays[k], b.arrays[k])
+    c = run_episode(
+        load_suite_config(
+            "crowd35", method="dwa", seed=4, overrides=[*QUICK, "episode.time_limit=6"]
+        ),
+        1,
+        make_policy(cfg),
+    )
+    assert not np.array_equal(a.arrays["pose"][0], c.arrays["pose"][0])
+
+
+def test_evaluation_worlds_are_not_training_worlds():
+    ours = {eval_world_seed(0, w) for w in range(200)}
+    train = {world_seed(0, w) for w in range(2000)}
+    assert not ours & train and len(ours) == 200
+
+
+def _strip(m):
+    return {k: v for k, v in m.items() if k not in ("wall_s", "planner_ms")}
+
+
+def test_smoke_suite_cli_and_workers(tmp_path, capsys):
+    """The 2-episode smoke suite through the CLI, with 2 workers and in-process: the same
+    numbers; a summary, pictures, a GIF, a table."""
+    method = "dwa"
+    base = ["run", "--suite", "static-dense", "--method", method, "--episodes", "2",
+            "--seed", "5", "--no-progress", "--set", "episode.time_limit=10"]  # fmt: skip
+    assert main([*base, "--out", str(tmp_path / "w2"), "--workers", "2", "--gifs", "1"]) == 0
+    assert main([*base, "--out", str(tmp_path / "w1"), "--no-pictures", "--json"]) == 0
+    out = capsys.readouterr().out
+    js = json.loads(out.strip().splitlines()[-1])
+    assert js["metrics"]["episodes"] == 2
+    s1 = json.loads((tmp_path / "w1" / "summary.json").read_text())
+    s2 = json.loads((tmp_path / "w2" / "summary.json").read_text())
+    assert [_strip(e) for e in s1["episodes"]] == [_strip(e) for e in s2["episodes"]]
+    assert (tmp_path / "w2" / "pictures" / "00000.png").stat().st_size > 1000
+    assert len(list((tmp_path / "w2" / "gifs").glob("*.gif"))) == 1
+    assert (tmp_path / "w2" / "summary.md").read_text().startswith("# static-dense")
+    table = merge([tmp_path / "w1", tmp_path / "w2"])
+    assert table.count(f"| static-dense | {method} |") == 2
+    # a second run into the same directory needs --resume or --overwrite
+    assert main([*base, "--out", str(tmp_path / "w1")]) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "w1"), "--resume"]) == 0  # nothing left to do
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
+    assert main(["run", "--method", "nope", "--out", str(tmp_path)]) == 2
+    assert main(["run", "--out", str(tmp_path / "x"), "--set", "robot.v_max=-1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("autopath-eval: error: robot.v_max")
+    assert main(["run", "--out", str(tmp_path / "y"), "--set", "crowd.nope=1"]) == 2
+    assert "crowd.nope: unknown key" in capsys.readouterr().err
+    if not planner_available():
+        assert (
+            main(["run", "--method", "autopath", "--out", str(tmp_path / "z"), "--ckpt", "c"]) == 2
+        )
+
+
+def test_barn_score_and_wilson():
+    assert barn_score(True, 10.0, 5.0) == pytest.approx(5.0 / 20.0)  # clipped up to 4 t_opt
+    assert barn_score(True, 30.0, 5.0) == pytest.approx(5.0 / 30.0)
+    assert barn_score(True, 100.0, 5.0) == pytest.approx(5.0 / 40.0)  # clipped down to 8 t_opt
+    assert barn_score(False, 30.0, 5.0) == 0.0
+    lo, hi = wilson(10, 10)
+    assert hi == 1.0 and lo == pytest.approx(0.7225, abs=1e-3)  # the textbook value
+    assert choose_gifs([{"index": i, "success": i != 3} for i in range(6)], 2) == [0, 3]
+
+
+def test_barn_episode_uses_the_challenge_setup():
+    cfg = load_suite_config("barn", method="oracle", overrides=[*QUICK, "episode.time_limit=3"])
+    res = run_episode(cfg, 0, make_policy(cfg))
+    assert np.allclose(res.arrays["start"], [-2.25, 3.0, 1.57])
+    assert np.allclose(res.arrays["waypoints"], [[-2.25, 13.0]])
+    assert cfg.episode.goal_tol == 1.0
+
+
+def test_planner_smoke_suite_with_a_tiny_checkpoint(tmp_path, ckpt):
+    """2 short episodes of the planner (AutoPath with the tiny prior) through the library
+    entry point: it runs, times its cycles and writes its summary."""
+    if ckpt is None:
+        pytest.skip("autopath_data.planner is not importable")
+    from autopath_data.evaluate.runner import run_suite
+
+    cfg = load_suite_config(
+        "static-dense", method="autopath", episodes=2,
+        overrides=[*QUICK, "episode.time_limit=2"],
+    )  # fmt: skip
+    s = run_suite(cfg, tmp_path / "ap", ckpt=ckpt, progress=False)
+    assert s["metrics"]["episodes"] == 2 and s["metrics"]["planner_ms"] > 0
+    assert (tmp_path / "ap" / "episodes" / "00001.npz").exists()

@@ -1,0 +1,107 @@
+"""The evaluation robot: exact unicycle arcs, chord sagitta, limits, pure pursuit."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from autopath_data.evaluate.config import RobotConfig, TrackerConfig
+from autopath_data.evaluate.robot import (
+    PurePursuit,
+    RobotState,
+    Unicycle,
+    arc_points,
+    chord_count,
+    integrate,
+)
+
+finite = dict(allow_nan=False, allow_infinity=False)
+
+
+def _circle(x, y, yaw, v, w, t):
+    """The textbook closed form: centre (x - R sin yaw, y + R cos yaw), R = v / w."""
+    r = v / w
+    return (
+        x + r * (math.sin(yaw + w * t) - math.sin(yaw)),
+        y - r * (math.cos(yaw + w * t) - math.cos(yaw)),
+        yaw + w * t,
+    )
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-10, 10, **finite),
+    y=st.floats(-10, 10, **finite),
+    yaw=st.floats(-math.pi, math.pi, **finite),
+    v=st.floats(0.0, 0.5, **finite),
+    w=st.floats(0.05, 2.0, **finite) | st.floats(-2.0, -0.05, **finite),
+    t=st.floats(0.0, 5.0, **finite),
+)
+def test_constant_command_is_the_closed_form_arc(x, y, yaw, v, w, t):
+    got = integrate(x, y, yaw, v, w, t)
+    want = _circle(x, y, yaw, v, w, t)
+    assert np.allclose(got, want, atol=1e-12, rtol=0)
+
+
+def test_straight_line_and_small_omega_limit():
+    x, y, th = integrate(1.0, 2.0, 0.3, 0.5, 0.0, 4.0)
+    assert np.allclose([x, y, th], [1 + 2 * math.cos(0.3), 2 + 2 * math.sin(0.3), 0.3], atol=1e-15)
+    # omega -> 0 is continuous (no 1/omega blow-up)
+    a = integrate(0.0, 0.0, 0.0, 0.5, 1e-12, 1.0)
+    assert np.allclose(a, (0.5, 0.0, 1e-12), atol=1e-12)
+
+
+def test_periods_compose_exactly():
+    """Ten 0.1 s periods at a constant command land where one 1 s arc lands."""
+    rb = RobotConfig(acc_max=100, alpha_max=100)
+    robot = Unicycle(rb)
+    s = RobotState(0.0, 0.0, 0.0)
+    for _ in range(10):
+        s, *_ = robot.step(s, 0.4, 1.3)
+    x, y, th = _circle(0.0, 0.0, 0.0, 0.4, 1.3, 1.0)
+    assert np.allclose([s.x, s.y, s.yaw], [x, y, th], atol=1e-12)
+
+
+def test_chords_keep_their_sagitta_below_tolerance():
+    s = RobotState(0.0, 0.0, 0.0)
+    for v, w in [(0.5, 2.0), (0.5, 0.1), (0.05, 2.0), (0.5, 0.0)]:
+        pts, ts, sag = arc_points(s, v, w, 0.1, 1e-4)
+        assert sag <= 1e-4 + 1e-15
+        assert len(pts) == chord_count(v, w, 0.1, 1e-4) + 1
+        # every arc point at fine time steps is within the sagitta of the chord polyline
+        fine = np.linspace(0, 0.1, 400)
+        fx, fy, _ = integrate(0.0, 0.0, 0.0, v, w, fine)
+        a, b = pts[:-1], pts[1:]
+        d = b - a
+        q = np.stack([fx, fy], 1)
+        u = np.clip(
+            ((q[:, None] - a[None]) * d[None]).sum(-1) / np.maximum((d * d).sum(1), 1e-30), 0, 1
+        )
+        foot = a[None] + u[..., None] * d[None]
+        dist = np.hypot(*(q[:, None] - foot).transpose(2, 0, 1)).min(1)
+        assert dist.max() <= sag + 1e-12
+
+
+def test_limits_window_and_bounds():
+    rb = RobotConfig()
+    robot = Unicycle(rb)
+    s = RobotState(0, 0, 0, v=0.0, omega=0.0)
+    assert robot.limit(s, 5.0, 5.0) == pytest.approx((0.1, 0.3))  # acc 1 m/s^2, 3 rad/s^2
+    s = RobotState(0, 0, 0, v=0.5, omega=2.0)
+    assert robot.limit(s, 5.0, 5.0) == pytest.approx((0.5, 2.0))  # velocity bounds
+    assert robot.limit(s, float("nan"), 0.0)[0] == pytest.approx(0.4)
+
+
+def test_pure_pursuit_turns_towards_the_path():
+    pp = PurePursuit(TrackerConfig(), RobotConfig())
+    s = RobotState(0.0, 0.0, 0.0)
+    path = np.stack([np.linspace(0, 3, 31), np.full(31, 0.5)], 1)  # a line to the left
+    v, w = pp.follow(s, path, 0.5)
+    assert v > 0 and w > 0
+    behind = np.stack([np.linspace(0, -3, 31), np.zeros(31)], 1)
+    v, w = pp.follow(s, behind, 0.5)
+    assert v == 0.0 and abs(w) > 0  # turn on the spot

@@ -1,0 +1,343 @@
+"""The online planner (autopath_data.planner): goals, canonical states, projection, the whole
+cycle (rotation equivariance, a corridor, determinism, fallbacks), configs and the CLI.
+
+A tiny Stage I prior is trained here in seconds (synthetic pairs, a 4-channel CNN)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from fixtures import synthetic_pairs, synthetic_worlds
+
+from autopath_data.canonical import CanonicalConfig, Lidar, sample_pairs
+from autopath_data.errors import AutoPathError, ConfigError, DatasetError
+from autopath_data.planner import Planner, PlannerConfig, RobotState
+from autopath_data.planner import cli as plan_cli
+from autopath_data.planner.bernstein import BernsteinBasis
+from autopath_data.planner.config import PROFILES, OptimizerConfig, PlatformConfig
+from autopath_data.planner.goals import (
+    canonical_states,
+    provisional_directions,
+    spread_candidates,
+)
+from autopath_data.planner.priest import (
+    ObstacleSet,
+    Projection,
+    Visibility,
+    blind_sector_points,
+    initial_conditions,
+)
+from autopath_data.planner.select import braking
+from autopath_data.train.stage1 import make_config, splits_from_tensors, train_stage1
+from autopath_data.worlds.world import World
+
+BOUNDS = (-6.0, -6.0, 6.0, 6.0)
+LIDAR = Lidar()
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    """A tiny prior's checkpoint (trained for 30 steps on synthetic pairs, ~2 s)."""
+    torch.manual_seed(0)
+    splits = splits_from_tensors(synthetic_pairs(256, seed=3, worlds=8), 0.25, 0)
+    cfg = make_config({
+        "model": {"channels": [4, 8], "features": 16, "hidden": 32}, "batch_size": 32,
+        "max_steps": 30, "warmup_steps": 2, "device": "cpu", "progress": False, "threads": 1,
+        "val_max_batches": 1, "lr": 3e-3,
+    })  # fmt: skip
+    out = tmp_path_factory.mktemp("prior")
+    train_stage1(splits, cfg, out)
+    return out / "last.pt"
+
+
+def _scan(world: World, pose) -> np.ndarray:
+    return LIDAR.scan(world, np.asarray(pose, dtype=np.float64)[None])[0]
+
+
+def _rotate_world(world: World, angle: float) -> World:
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, -s], [s, c]])
+    circles = world.circles.copy()
+    circles[:, :2] = circles[:, :2] @ R.T
+    boxes = world.boxes.copy()
+    boxes[:, :2] = boxes[:, :2] @ R.T
+    boxes[:, 4] += angle
+    return World(world.bounds, circles=circles, boxes=boxes)
+
+
+SCENE = World(
+    BOUNDS,
+    circles=[[1.6, 0.3, 0.3], [0.8, -1.3, 0.25], [-1.5, 1.0, 0.4], [2.5, -0.9, 0.3]],
+    boxes=[[1.2, 1.6, 1.0, 0.3, 0.4], [-0.5, -2.5, 2.0, 0.3, -0.2], [3.4, 0.8, 0.3, 1.5, 0.0]],
+)
+
+
+# ------------------------------------------------------------------------------ goals
+def test_candidates_spread_over_goals_and_the_nominal_direction_comes_first():
+    counts = spread_candidates(110, 20)
+    assert counts.sum() == 110 and sorted(set(counts.tolist())) == [5, 6]
+    # the nominal goal (0) and its 9 nearest neighbours in angle draw 6
+    assert set(np.flatnonzero(counts == 6).tolist()) == {0, 1, 2, 3, 4, 5, 16, 17, 18, 19}
+    assert spread_candidates(110, 1).tolist() == [110]
+    psi = provisional_directions(0.3, 20)
+    assert psi[0] == pytest.approx(0.3)
+    assert np.allclose(np.diff(np.unwrap(psi)), 2 * math.pi / 20)
+
+
+def test_canonical_states_are_the_datasets_own_sdf():
+    """The planner's K canonical SDFs equal the stored pairs' (same rasterisation, EDT and
+    codec), for the pose, goal direction and LiDAR of each pair."""
+    world = synthetic_worlds(1, seed=4)[0]
+    cfg = CanonicalConfig(poses_per_path=6)
+    path = np.stack([np.linspace(0.4, 3.6, 60), np.linspace(0.5, 3.4, 60)], -1)
+    pairs, _ = sample_pairs(world, path, np.random.default_rng(0), cfg)
+    assert len(pairs["sdf"]) >= 3
+    for k in range(len(pairs["sdf"])):
+        pose = pairs["pose"][k].astype(np.float64)
+        pts = LIDAR.points(_scan(world, pose)[None])[0].astype(np.float64)
+        psi = float(pairs["frame_yaw"][k]) - pose[2]
+        mine = canonical_states(pts, np.array([psi, psi + 1.0]), cfg)
+        stored = cfg.codec.decode(pairs["sdf"][k])
+        assert np.abs(mine[0] - stored).max() < 1e-6
+
+
+# ------------------------------------------------------------------------- projection
+def _visible_scene(world: World):
+    ranges = _scan(world, [0.0, 0.0, 0.0])
+    pts = LIDAR.points(ranges[None])[0].astype(np.float64)
+    vis = Visibility(ranges, 270.0, 0.25, 30.0, 10.0, 0.6)
+    return pts[np.isfinite(pts).all(1)], vis
+
+
+@pytest.mark.parametrize(
+    "world",
+    [
+        World(BOUNDS, circles=[[1.2, 0.1, 0.2]]),  # a disc across the seeds
+        World(BOUNDS, boxes=[[1.5, 0.6, 4.0, 0.1, 0.0], [1.5, -0.6, 4.0, 0.1, 0.0]]),  # corridor
+        World(BOUNDS, boxes=[[1.5, -1.0, 0.1, 1.6, 0.0], [1.5, 1.3, 0.1, 1.4, 0.0]]),  # a gap
+    ],
+)
+def test_projection_brings_violations_below_tolerance(world):
+    """Seeds that cross the inflated scan points and exceed v_max (0.6 m/s against 0.5) are
+    projected, in the default 13 steps, to trajectories within every tolerance; the initial
+    state is met exactly."""
+    basis = BernsteinBasis()
+    plat, opt = PlatformConfig(), OptimizerConfig()
+    pts, vis = _visible_scene(world)
+    obs = ObstacleSet(pts, plat.inflation, opt.voxel, opt.obstacle_range)
+    t = basis.times
+    seeds = [np.stack([v * t, a * np.sin(np.pi * t / 4)], -1) for v in (0.4, 0.6) for a in (0, 0.4)]
+    cb = np.stack([basis.fit(s) for s in seeds], 1)
+    before = Projection(basis, plat, opt).run(cb, initial_conditions(0.3, 0.0), obs, 0, vis)
+    assert before.push.max() > opt.obstacle_tol and before.speed_excess.max() > 0.05
+    res = Projection(basis, plat, opt).run(cb, initial_conditions(0.3, 0.0), obs, 13, vis)
+    assert (res.push <= opt.obstacle_tol).all()
+    assert (res.speed_excess <= opt.speed_tol).all()
+    assert (res.accel_excess <= opt.accel_tol).all()
+    assert np.allclose(res.pos[0], 0.0, atol=1e-9)
+    assert np.allclose(res.vel[0], [0.3, 0.0], atol=1e-9)
+    m, _, _ = obs.query(res.pos[1:].reshape(-1, 2))
+    assert m.min() >= 1.0 - opt.obstacle_tol / min(plat.inflation)
+
+
+def test_obstacle_targets_lie_on_the_inflated_ellipse():
+    """A point inside one inflated scan point (semi-axes 0.4 x 0.2) moves onto that ellipse
+    along the ray from the scan point: ((x - ox) / a)^2 + ((y - oy) / b)^2 = 1."""
+    obs = ObstacleSet(np.array([[1.0, 0.5]]), (0.4, 0.2), 0.0, 5.0)
+    q = np.array([[1.1, 0.55], [0.9, 0.45], [2.0, 2.0]])
+    m, tgt, d = obs.query(q, reach=3.0)
+    assert m[0] == pytest.approx(math.hypot(0.1 / 0.4, 0.05 / 0.2))
+    for k in (0, 1):
+        u = (tgt[k] - [1.0, 0.5]) / [0.4, 0.2]
+        assert np.hypot(*u) == pytest.approx(1.0)
+        assert np.cross(tgt[k] - [1.0, 0.5], q[k] - [1.0, 0.5]) == pytest.approx(0.0, abs=1e-12)
+    assert np.allclose(tgt[2], q[2]) and d[2] == pytest.approx(math.hypot(1.0, 1.5))
+
+
+def test_blind_sector_arc_and_braking():
+    arc = blind_sector_points(270.0, 0.6, 0.05)
+    bearing = np.degrees(np.arctan2(arc[:, 1], arc[:, 0]))
+    assert np.allclose(np.hypot(arc[:, 0], arc[:, 1]), 0.6)
+    assert (np.abs(bearing) >= 135.0 - 1e-9).all() and len(arc) > 10
+    assert len(blind_sector_points(360.0, 0.6, 0.05)) == 0
+    t = np.linspace(0, 4, 50)
+    p, v = braking(t, np.array([0.4, 0.0]), 1.0)  # stops after 0.4 s, 0.08 m
+    assert np.allclose(p[-1], [0.08, 0.0]) and np.allclose(v[-1], 0.0)
+    assert (np.diff(p[:, 0]) >= -1e-15).all()
+
+
+# -------------------------------------------------------------------------- the cycle
+def test_rotating_world_robot_and_goal_rotates_the_plan(ckpt):
+    """Same seed, the whole scene rotated by 0.7 rad about the origin: the plan (trajectory,
+    goals, candidates) is the rotated plan."""
+    angle = 0.7
+    R = np.array([[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]])
+    pose, goal = np.array([0.2, -0.1, 0.4]), np.array([3.0, 0.9])
+    rpose = np.array([*(R @ pose[:2]), pose[2] + angle])
+    a = Planner.from_checkpoint(ckpt).plan(_scan(SCENE, pose), RobotState(*pose, v=0.2), goal, 5)
+    rot = _rotate_world(SCENE, angle)
+    b = Planner.from_checkpoint(ckpt).plan(
+        _scan(rot, rpose), RobotState(*rpose, v=0.2), R @ goal, seed=5
+    )
+    assert a.feasible and b.feasible and a.chosen == b.chosen
+    for name in ("positions", "goals", "candidates", "refined"):
+        assert np.abs(getattr(a, name) @ R.T - getattr(b, name)).max() < 1e-6, name
+    assert np.abs(a.velocities @ R.T - b.velocities).max() < 1e-6
+
+
+@pytest.mark.parametrize("method", ["autopath", "bern-samp", "ng-only"])
+def test_a_corridor_gives_a_feasible_trajectory_through_it(ckpt, method):
+    """A 1.2 m wide, 8 m long corridor along x, the goal 3 m ahead: the chosen trajectory is
+    feasible, within the limits, collision-free against the world and moves down the
+    corridor."""
+    world = World(BOUNDS, boxes=[[1.0, 0.6, 8.0, 0.1, 0.0], [1.0, -0.6, 8.0, 0.1, 0.0]])
+    pose = np.array([-2.0, 0.0, 0.0])
+    cfg = PlannerConfig(method=method)
+    pl = Planner(None, cfg) if method == "bern-samp" else Planner.from_checkpoint(ckpt, cfg)
+    res = pl.plan(_scan(world, pose), RobotState(*pose, v=0.3), np.array([1.0, 0.0]))
+    assert res.feasible and res.fallback is None
+    assert world.signed_distance(res.positions).min() > cfg.platform.footprint_radius
+    assert np.hypot(*res.velocities.T).max() <= cfg.platform.v_max + cfg.optimizer.speed_tol
+    assert res.positions[-1, 0] - pose[0] > 0.5
+    assert res.clearance > 0 and np.isfinite(res.cost)
+
+
+def test_mean_method_follows_the_prior_mean_at_the_nominal_speed(ckpt):
+    world = World(BOUNDS, boxes=[[1.0, 0.9, 8.0, 0.1, 0.0], [1.0, -0.9, 8.0, 0.1, 0.0]])
+    pose = np.array([-2.0, 0.0, 0.0])
+    res = Planner.from_checkpoint(ckpt, PlannerConfig(method="mean")).plan(
+        _scan(world, pose), RobotState(*pose), np.array([1.0, 0.0])
+    )
+    assert res.candidates.shape[0] == 1 and res.goals.shape == (1, 2)
+    step = np.hypot(*np.diff(res.positions, axis=0).T)
+    dt = res.times[1] - res.times[0]
+    assert step.max() <= 0.45 * dt + 1e-9  # v_nominal
+    assert res.a_latent is not None and res.a_latent.shape == (12,)
+
+
+def test_results_are_deterministic_for_a_seed(ckpt):
+    pose, goal = np.array([0.0, 0.0, 0.2]), np.array([2.5, 1.0])
+    ranges = _scan(SCENE, pose)
+    runs = []
+    for _ in range(2):
+        pl = Planner.from_checkpoint(ckpt)
+        runs.append([pl.plan(ranges, RobotState(*pose), goal) for _ in range(2)])
+    for a, b in zip(runs[0], runs[1], strict=True):
+        assert np.array_equal(a.positions, b.positions) and np.array_equal(a.refined, b.refined)
+    assert not np.array_equal(runs[0][0].candidates, runs[0][1].candidates)  # cycle 0 != 1
+    pl = Planner.from_checkpoint(ckpt)
+    again = pl.plan(ranges, RobotState(*pose), goal, seed=0)
+    assert np.array_equal(again.positions, runs[0][0].positions)  # cycle 0 = seed 0
+    pl.reset()
+    assert np.array_equal(pl.plan(ranges, RobotState(*pose), goal).positions, again.positions)
+
+
+def test_boxed_in_robot_falls_back_to_braking(ckpt):
+    """A ring of obstacles 0.22 m around the robot (inside its 0.23 m inflation): no feasible
+    trajectory; "stop" brakes
+    along the current velocity, "least_violating" returns a refined candidate."""
+    ang = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    ring = np.stack([0.32 * np.cos(ang), 0.32 * np.sin(ang), np.full(24, 0.1)], -1)
+    world = World(BOUNDS, circles=ring)
+    ranges = _scan(world, [0.0, 0.0, 0.0])
+    st = RobotState(0.0, 0.0, 0.0, v=0.3)
+    res = Planner.from_checkpoint(ckpt).plan(ranges, st, np.array([2.0, 0.0]))
+    assert not res.feasible and res.fallback == "stop" and res.a_latent is None
+    assert np.allclose(res.positions[-1], [0.045, 0.0]) and np.allclose(res.velocities[-1], 0)
+    cfg = PlannerConfig(on_infeasible="least_violating")
+    lv = Planner.from_checkpoint(ckpt, cfg).plan(ranges, st, np.array([2.0, 0.0]))
+    assert not lv.feasible and lv.fallback == "least_violating"
+    assert any(np.allclose(lv.positions, r) for r in lv.refined)
+
+
+# ---------------------------------------------------------------------------- configs
+def test_config_from_toml_profiles_and_one_line_errors(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text('method = "ng-only"\nprofile = "quadruped"\n[platform]\nv_max = 0.9\n'
+                 "[optimizer]\ninner = 7\n")  # fmt: skip
+    cfg = PlannerConfig.from_toml(f)
+    assert cfg.method == "ng-only" and cfg.optimizer.inner == 7 and cfg.effective_goals == 1
+    assert cfg.platform.v_max == 0.9
+    assert cfg.platform.semi_axes == PROFILES["quadruped"].semi_axes  # the profile's, merged
+    assert PlannerConfig(profile="quadruped").platform == PROFILES["quadruped"]
+    bad = [
+        ({"optimizer": {"inner": 0}}, "optimizer.inner"),
+        ({"optimizer": {"elites": 200}}, "optimizer.elites"),
+        ({"method": "rrt"}, "method"),
+        ({"profile": "drone"}, "profile"),
+        ({"platform": {"v_nominal": 2.0}}, "platform.v_nominal"),
+        ({"cost": {"goal": -1}}, "cost.goal"),
+        ({"bogus": 1}, "bogus"),
+        ({"horizon": float("nan")}, "horizon"),
+    ]
+    for table, field in bad:
+        with pytest.raises(ConfigError) as e:
+            PlannerConfig.from_dict(table)
+        assert e.value.field == field and "\n" not in str(e.value)
+    f.write_text("method = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        PlannerConfig.from_toml(f)
+    with pytest.raises(ConfigError, match="cannot read"):
+        PlannerConfig.from_toml(tmp_path / "missing.toml")
+
+
+def test_bad_inputs_and_checkpoints_are_one_line_errors(tmp_path, ckpt):
+    with pytest.raises(ConfigError, match="needs a prior"):
+        Planner(None, PlannerConfig())
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    for path in (junk, tmp_path / "none.pt"):
+        with pytest.raises(DatasetError) as e:
+            Planner.from_checkpoint(path)
+        assert "\n" not in str(e.value)
+    n4 = PlannerConfig.from_dict({"canonical": {"action": {"n": 4}}})
+    with pytest.raises(ConfigError, match="canonical.action.n"):
+        Planner.from_checkpoint(ckpt, n4)
+    pl = Planner(None, PlannerConfig(method="bern-samp"))
+    with pytest.raises(ConfigError, match="ranges"):
+        pl.plan(np.ones(10), RobotState(0, 0, 0), np.array([1.0, 0.0]))
+    with pytest.raises(ConfigError, match="goal"):
+        pl.plan(np.ones(1080), RobotState(0, 0, 0), np.array([np.nan, 0.0]))
+    with pytest.raises(AutoPathError, match="state.v"):
+        RobotState(0, 0, 0, v=float("inf"))
+
+
+# -------------------------------------------------------------------------------- CLI
+def test_cli_show_and_bench(tmp_path, ckpt, capsys):
+    out = tmp_path / "plan.png"
+    args = ["show", "--ckpt", str(ckpt), "--world", "random_dense", "--seed", "1",
+            "--pose", "5,5,0", "--goal", "7,5", "--out", str(out), "--json"]  # fmt: skip
+    assert plan_cli.main(args) == 0
+    import json
+
+    rep = json.loads(capsys.readouterr().out)
+    assert out.stat().st_size > 10_000 and rep["method"] == "autopath"
+    assert set(rep["timings_ms"]) >= {"canonical", "prior", "optimise", "total"}
+    args = ["bench", "--world", "random_dense", "--method", "bern-samp", "--cycles", "2",
+            "--warmup", "0", "--json"]  # fmt: skip
+    assert plan_cli.main(args) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["bern-samp"]["cycles"] == 2 and "feasible_fraction" in rep["bern-samp"]
+
+
+def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    base = ["show", "--world", "random_dense", "--pose", "1,1,0", "--goal", "2,2",
+            "--out", str(tmp_path / "x.png")]  # fmt: skip
+    cases = [
+        base + ["--ckpt", str(tmp_path / "missing.pt")],
+        ["show", "--world", "random_dense", "--pose", "1,1", "--goal", "2,2", "--out", "x.png",
+         "--method", "bern-samp"],
+        base + ["--method", "rrt"],
+        base + ["--method", "bern-samp", "--set", "optimizer.inner=0"],
+        ["show", "--world", "atlantis", "--pose", "1,1,0", "--goal", "2,2", "--out", "x.png",
+         "--method", "bern-samp"],
+        ["bench", "--method", "bern-samp", "--cycles", "1"],
+    ]  # fmt: skip
+    for argv in cases:
+        assert plan_cli.main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("autopath-plan"), err
+        assert "error:" in err[0]
