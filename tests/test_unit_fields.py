@@ -7,46 +7,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import zarr
+from fixtures import TINY_RECIPE
 
 from autopath_data.fields import PATH_FIELDS, SAMPLE_FIELDS, fields, optional_keys
 from autopath_data.pipeline.runner import RunOptions, run
 
-TINY = """
-description = "tiny test recipe"
-
-[world]
-family = "random_dense"
-resolution = 0.05
-
-[world.params]
-size = 4.0
-density = 0.12
-
-[run]
-seed = 3
-paths_per_shard = 12
-paths_per_world = 12
-starts_per_goal = 6
-
-[footprint]
-kind = "disc"
-radius = 0.15
-
-[queries]
-min_distance = 0.8
-max_distance = 5.0
-
-[solver]
-chain = ["fmm"]
-
-[canonical]
-poses_per_path = 2
-
-[canonical.lidar]
-resolution_deg = 1.0
-
-[storage]
-"""
+# The shared tiny recipe with one 12-path world per shard.
+TINY = TINY_RECIPE.replace("paths_per_world = 24", "paths_per_world = 12")
+assert "paths_per_world = 12" in TINY
 EXACT_FMM = ("solver.fmm.refine=4", "solver.fmm.exact_sdf=true", "solver.fmm.margin=0.0",
              "solver.fmm.strict_bounds=true", "solver.fmm.max_step=4.0")  # fmt: skip
 

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import EllipseCollection, LineCollection, PolyCollection
+from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
 
-from autopath_data.worlds.primitives import box_corners
+from autopath_data.worlds.render import draw_obstacles
 from autopath_data.worlds.world import World
 
 MAX_FRAMES = 150
@@ -42,25 +42,7 @@ def _figure(world: World, size_in: float, dpi: int):
     ax.set_ylim(y0, y1)
     ax.set_aspect("equal")
     ax.tick_params(labelsize=7)
-    face = dict(facecolors="0.45", edgecolors="0.2", linewidths=0.3)
-    polys = list(box_corners(world.boxes)) if len(world.boxes) else []
-    polys += list(world.polygons)
-    if polys:
-        ax.add_collection(PolyCollection(polys, **face))
-    c = world.circles
-    if len(c):
-        d = 2 * c[:, 2]
-        ax.add_collection(
-            EllipseCollection(
-                d,
-                d,
-                np.zeros(len(c)),
-                units="xy",
-                offsets=c[:, :2],
-                offset_transform=ax.transData,
-                **face,
-            )  # fmt: skip
-        )
+    draw_obstacles(ax, world, facecolors="0.45", edgecolors="0.2", linewidths=0.3)
     return fig, ax
 
 

@@ -14,34 +14,16 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import EllipseCollection, LineCollection, PolyCollection
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
-from autopath_data.worlds.primitives import box_corners
+from autopath_data.worlds.render import draw_obstacles
 from autopath_data.worlds.world import World
 
 
 def _world(ax, world: World) -> None:
-    face = dict(facecolors="0.55", edgecolors="0.25", linewidths=0.3, zorder=1)
-    polys = list(box_corners(world.boxes)) if len(world.boxes) else []
-    polys += list(world.polygons)
-    if polys:
-        ax.add_collection(PolyCollection(polys, **face))
-    c = world.circles
-    if len(c):
-        d = 2 * c[:, 2]
-        ax.add_collection(
-            EllipseCollection(
-                d,
-                d,
-                np.zeros(len(c)),
-                units="xy",
-                offsets=c[:, :2],
-                offset_transform=ax.transData,
-                **face,
-            )  # fmt: skip
-        )
+    draw_obstacles(ax, world, facecolors="0.55", edgecolors="0.25", linewidths=0.3, zorder=1)
 
 
 def plot_plan(
