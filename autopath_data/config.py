@@ -351,8 +351,13 @@ def check_settings(obj: Any) -> None:
     """Check every field of dataclass ``obj`` declared with :func:`setting` against its
     declaration, in field order: ``ConfigError("<name>", "must be in [lo, hi] unit, got X")``
     (or ``"must be one of [...]"``) for the first value not allowed. Call it first in
-    ``__post_init__``. A field annotated ``int`` (or ``tuple[int, ...]``) must hold integers."""
+    ``__post_init__``. A field annotated ``int`` (or ``tuple[int, ...]``) must hold integers,
+    and every field annotated ``bool`` (declared with ``setting`` or not) true or false."""
     for f in dataclasses.fields(obj):
+        if f.type is bool or str(f.type) == "bool":
+            value = getattr(obj, f.name)
+            ok = isinstance(value, (bool, np.bool_))
+            check(ok, f.name, f"must be true or false, got {value!r}")
         spec = f.metadata.get("setting")
         if spec is not None:
             integer = str(f.type) in ("int", "tuple[int, ...]") or f.type is int

@@ -23,6 +23,12 @@ CELL_TOP = 1.000001
 _TINY_SQ = 1e-18
 
 
+def norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean length [...] of vectors [..., 2] (last axis): ``np.linalg.norm(v, axis=-1)``'s
+    operations, without its per-call overhead (the solvers call it per step and per path)."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1))
+
+
 # ----------------------------------------------------------------------- grids
 def grid_cell(
     points: np.ndarray, origin: tuple[float, float], resolution: float, shape: tuple[int, int]
@@ -35,8 +41,9 @@ def grid_cell(
     """
     p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     ny, nx = shape
-    fx = np.clip((p[:, 0] - origin[0]) / resolution, 0.0, nx - CELL_TOP)
-    fy = np.clip((p[:, 1] - origin[1]) / resolution, 0.0, ny - CELL_TOP)
+    # minimum/maximum: np.clip's result, without its per-call overhead (this runs per step)
+    fx = np.minimum(np.maximum((p[:, 0] - origin[0]) / resolution, 0.0), nx - CELL_TOP)
+    fy = np.minimum(np.maximum((p[:, 1] - origin[1]) / resolution, 0.0), ny - CELL_TOP)
     i = fx.astype(np.int64)  # fx >= 0: truncation is floor
     j = fy.astype(np.int64)
     return i, j, fx - i, fy - j
@@ -132,13 +139,13 @@ def to_frame(v: np.ndarray, yaw: np.ndarray) -> np.ndarray:
 def path_length(path: np.ndarray) -> float:
     """Length (m) of a polyline [M, 2]."""
     p = np.asarray(path, dtype=np.float64)
-    return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) if len(p) > 1 else 0.0
+    return float(norm(np.diff(p, axis=0)).sum()) if len(p) > 1 else 0.0
 
 
 def arclength(path: np.ndarray) -> np.ndarray:
     """Cumulative arc length [M] (m) along a polyline [M, 2], starting at 0."""
     p = np.asarray(path, dtype=np.float64)
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    return np.concatenate([[0.0], np.cumsum(norm(np.diff(p, axis=0)))])
 
 
 def resample_by_count(path: np.ndarray, count: int) -> np.ndarray:
@@ -241,7 +248,7 @@ def split_polylines(polylines, spacing: float) -> PolylinePieces | None:
     b = np.concatenate([polylines[k][1:] for k in keep]).astype(np.float64)
     owner = np.concatenate([np.full(len(polylines[k]) - 1, q) for q, k in enumerate(keep)])
     seg = b - a
-    ds = np.linalg.norm(seg, axis=1)
+    ds = norm(seg)
     m = np.maximum(np.ceil(ds / spacing).astype(np.int64), 1)
     rep = np.repeat(np.arange(len(a)), m)
     first = np.cumsum(m) - m
@@ -257,7 +264,7 @@ def segment_offset(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """
     ab = b - a
     q = p - a
-    u = np.clip((q * ab).sum(-1) / np.maximum((ab * ab).sum(-1), _TINY_SQ), 0.0, 1.0)
+    u = np.minimum(np.maximum((q * ab).sum(-1) / np.maximum((ab * ab).sum(-1), _TINY_SQ), 0.0), 1.0)
     return q - u[..., None] * ab
 
 
@@ -269,9 +276,9 @@ def point_polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     p = np.asarray(points, dtype=np.float64)
     line = np.asarray(line, dtype=np.float64)
     if line.shape[-2] == 1:
-        return np.linalg.norm(p - line, axis=-1)
+        return norm(p - line)
     a, b = line[..., None, :-1, :], line[..., None, 1:, :]
-    return np.linalg.norm(segment_offset(p[..., :, None, :], a, b), axis=-1).min(-1)
+    return norm(segment_offset(p[..., :, None, :], a, b)).min(-1)
 
 
 def chord_deviation(path: np.ndarray, points: np.ndarray) -> float:
@@ -288,5 +295,5 @@ def chord_deviation(path: np.ndarray, points: np.ndarray) -> float:
     points = np.asarray(points, dtype=np.float64)
     s = arclength(path)
     t = np.linspace(0.0, s[-1], len(points))
-    k = np.clip(np.searchsorted(t, s, side="right") - 1, 0, len(points) - 2)
-    return float(np.linalg.norm(segment_offset(path, points[k], points[k + 1]), axis=1).max())
+    k = np.minimum(np.maximum(np.searchsorted(t, s, side="right") - 1, 0), len(points) - 2)
+    return float(norm(segment_offset(path, points[k], points[k + 1])).max())

@@ -24,7 +24,8 @@ import os
 import sys
 from pathlib import Path
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):  # one core: BLAS too
+    os.environ.setdefault(_var, "1")
 
 import torch  # noqa: E402
 

@@ -62,6 +62,28 @@ def test_fallthrough_keeps_only_validated_paths(world: World) -> None:
     assert "start not free" in b.reason[3] and len(b.paths[3]) == 0
 
 
+def test_invalid_paths_are_not_handed_on_without_fallback_invalid(world: World) -> None:
+    """``fallback_invalid=False``: a path that fails the fcl check leaves its query INVALID
+    (the next solver never sees it); a query the first solver cannot plan still goes on."""
+    starts = np.array([[0.6, 0.6], [0.6, 3.6], [1.0, 1.0]])
+    goals = np.array([[3.4, 0.6], [1.4, 3.6], [3.0, 1.0]])
+
+    class _Partial(_ThroughObstacles):  # plans the first two, gives up on the third
+        def plan(self, world, starts, goals, footprint) -> PlanBatch:
+            b = super().plan(world, starts, goals, footprint)
+            b.status[2], b.paths[2] = "not_converged", np.zeros((0, 2))
+            return b
+
+    chain = SolverChain([_Partial(), FmmSolver()], PathValidator, fallback_invalid=False)
+    b = chain.plan(world, starts, goals, DISC)
+    assert list(b.status) == ["invalid", OK, OK]
+    assert list(b.extra["solver_index"]) == [-1, 0, 1]
+    assert b.extra["per_solver"][1]["attempted"] == 1  # only the unplanned query went on
+    assert "straight: invalid: collision" in b.reason[0] and len(b.paths[0]) == 0
+    default = SolverChain([_Partial(), FmmSolver()], PathValidator).plan(world, starts, goals, DISC)
+    assert list(default.extra["solver_index"]) == [1, 0, 1]  # as before: handed on
+
+
 def test_all_invalid_reported_with_reasons(world: World) -> None:
     starts = np.array([[0.6, 0.6]])
     goals = np.array([[3.4, 0.6]])

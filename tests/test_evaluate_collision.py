@@ -7,6 +7,7 @@ import math
 import numpy as np
 
 from autopath_data.canonical.config import LidarConfig
+from autopath_data.canonical.lidar import Lidar
 from autopath_data.evaluate.collision import CollisionChecker, min_moving_distance
 from autopath_data.evaluate.robot import RobotState, arc_points
 from autopath_data.evaluate.sensor import CrowdLidar
@@ -87,3 +88,18 @@ def test_lidar_sees_pedestrians_exactly():
     r2 = lidar.scan(world, np.array([0.0, 0.0, 0.5]), discs=np.array([[c[0], c[1], 0.3]]))
     k2 = int(np.argmin(np.abs(lidar.angles - (ang - 0.5))))
     assert abs(r2[k2] - 2.7) < 0.01
+
+
+def test_dataset_lidar_sees_discs_from_a_batch_of_poses():
+    """``Lidar.scan(..., discs=)`` (what CrowdLidar calls): the discs are seen from every pose
+    of the batch, 1 m ahead of the second pose as of the first."""
+    world = World((-10, -10, 10, 10))
+    lidar = Lidar(LidarConfig())
+    k = int(np.argmin(np.abs(lidar.angles)))
+    ang = float(lidar.angles[k])
+    poses = np.array([[0.0, 0.0, 0.0], [1.0 * math.cos(ang), 1.0 * math.sin(ang), 0.0]])
+    c = 3.0 * np.array([math.cos(ang), math.sin(ang)])
+    r = lidar.scan(world, poses, discs=np.array([[c[0], c[1], 0.3]]))
+    assert r.shape == (2, lidar.beams) and r.dtype == np.float32
+    assert abs(r[0, k] - 2.7) < 1e-5 and abs(r[1, k] - 1.7) < 1e-5
+    assert np.isinf(lidar.scan(world, poses)).all()  # an empty world without the disc

@@ -9,13 +9,15 @@ import json
 import numpy as np
 import pytest
 
+from autopath_data.config import build
+from autopath_data.errors import ConfigError
 from autopath_data.evaluate.cli import main
 from autopath_data.evaluate.config import load_suite_config
 from autopath_data.evaluate.episode import run_episode
 from autopath_data.evaluate.methods import available_methods, make_policy, planner_available
 from autopath_data.evaluate.metrics import barn_score, wilson
 from autopath_data.evaluate.report import choose_gifs, merge
-from autopath_data.evaluate.suites import EpisodeSpec, eval_world_seed
+from autopath_data.evaluate.suites import EpisodeSpec, HallConfig, eval_world_seed
 from autopath_data.pipeline.plan import world_seed
 from autopath_data.worlds.world import World
 
@@ -153,6 +155,22 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
         assert (
             main(["run", "--method", "autopath", "--out", str(tmp_path / "z"), "--ckpt", "c"]) == 2
         )
+
+
+def test_settings_errors_name_the_field_and_the_allowed_range():
+    def error(*overrides: str) -> str:
+        with pytest.raises(ConfigError) as e:
+            load_suite_config("static-dense", overrides=overrides)
+        return str(e.value)
+
+    assert error("robot.v_max=-1") == "robot.v_max: must be in (0, 10] m/s, got -1"
+    assert error("episode.waypoints=1.5") == "episode.waypoints: expected an integer, got 1.5"
+    assert error("dwa.w_goal=2000") == "dwa.w_goal: must be in [0, 1000], got 2000"
+    assert error("crowd.speed_max=0.2") == "crowd.speed_max: must be in [0.3, 10] m/s, got 0.2"
+    assert error("seed=-1") == "seed: must be in [0, 9_223_372_036_854_775_808), got -1"
+    assert error("method=nope").startswith("method: must be one of ['autopath', 'mean'")
+    with pytest.raises(ConfigError, match=r"world.params.pillar_max: must be in \[0.3, 5\] m"):
+        build(HallConfig, {"pillar_max": 0.2}, "world.params")  # below pillar_min
 
 
 def test_barn_score_and_wilson():

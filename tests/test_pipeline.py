@@ -225,6 +225,8 @@ def test_refuses_existing_output_and_overwrites(tiny, reference, tmp_path, capsy
         (["--set", 'solver.chain=["fmm", "astar"]'], "unknown solver 'astar'"),
         (["--set", "canonical.lidar.fov_deg=-3"], "canonical.lidar.fov_deg"),
         (["--paths", "-5"], "--paths: must be > 0"),
+        (["--ray-retries", "-1"], "--ray-retries: must be in [0, 100], got -1"),
+        (["--executor", "ray", "--ray-retries", "101"], "--ray-retries"),
     ],
 )
 def test_bad_recipes_exit_2_with_one_line(tiny, tmp_path, capsys, extra, needle):

@@ -104,6 +104,37 @@ def test_canonical_states_are_the_datasets_own_sdf():
         assert np.abs(mine[0] - stored).max() < 1e-6
 
 
+def test_canonical_sdf_is_the_exact_clipped_edt():
+    """The canonical SDF (whose EDTs stop at the clip range) equals scipy's exact EDT of the
+    same occupancy, clipped: free cells the distance to the nearest occupied centre, occupied
+    ones minus the distance to the nearest free centre (blobs with inner cells, sparse points
+    far apart so that rows read hi), for two codec ranges."""
+    from dataclasses import replace
+
+    from scipy.ndimage import distance_transform_edt
+
+    from autopath_data.canonical import SdfCodec, canonical_sdf
+
+    rng = np.random.default_rng(7)
+    for codec in (SdfCodec(), SdfCodec(lo=-2.0, hi=0.5, quantum=0.01)):
+        cfg = replace(CanonicalConfig(), codec=codec)
+        ny, nx = cfg.grid
+        xs, ys = cfg.cell_centres()
+        for k in range(6):
+            occ = np.zeros((ny, nx), bool)
+            if k % 2:  # blobs: occupied cells with no free neighbour
+                for _ in range(3):
+                    j, i = rng.integers(0, ny - 12), rng.integers(0, nx - 12)
+                    occ[j : j + rng.integers(3, 12), i : i + rng.integers(3, 12)] = True
+            occ.flat[rng.choice(occ.size, 4 + 30 * (k % 3), replace=False)] = True
+            jj, ii = np.nonzero(occ)
+            pts = np.stack([xs[ii], ys[jj]], -1)[None]  # cell centres in F_s (psi = 0)
+            d = canonical_sdf(pts, np.zeros(1), cfg)[0]
+            exact = np.where(occ, -distance_transform_edt(occ), distance_transform_edt(~occ))
+            exact = np.clip(cfg.cell * exact, codec.lo, codec.hi).astype(np.float32)
+            assert np.array_equal(d, exact)
+
+
 # ------------------------------------------------------------------------- projection
 def _visible_scene(world: World):
     ranges = _scan(world, [0.0, 0.0, 0.0])
@@ -155,6 +186,78 @@ def test_obstacle_targets_lie_on_the_inflated_ellipse():
         assert np.hypot(*u) == pytest.approx(1.0)
         assert np.cross(tgt[k] - [1.0, 0.5], q[k] - [1.0, 0.5]) == pytest.approx(0.0, abs=1e-12)
     assert np.allclose(tgt[2], q[2]) and d[2] == pytest.approx(math.hypot(1.0, 1.5))
+
+
+def _brute_metric(q: np.ndarray, pts: np.ndarray, a: float, b: float):
+    """(metric [M], index [M]) of the nearest scan point in the ellipse metric, first on ties."""
+    m2 = ((q[:, None, 0] - pts[None, :, 0]) / a) ** 2 + ((q[:, None, 1] - pts[None, :, 1]) / b) ** 2
+    return np.sqrt(m2.min(1)), m2.argmin(1)
+
+
+def test_ellipse_lists_give_the_exact_metric_below_their_limit():
+    """ObstacleSet.metric_below (the fine-cell ellipse lists) equals a brute-force nearest
+    point in the ellipse metric wherever that is below the limit, and reads the fill value
+    elsewhere; random clustered points, semi-axes 0.4 x 0.2, queries on points, near them,
+    far away and NaN."""
+    rng = np.random.default_rng(3)
+    pts = np.concatenate([rng.uniform(-3, 3, (150, 2)), 1.0 + 0.05 * rng.standard_normal((50, 2))])
+    obs = ObstacleSet(pts, (0.4, 0.2), 0.0, 5.0)
+    q = np.concatenate([rng.uniform(-4, 4, (3000, 2)), pts[:20], pts[:40] + 0.01,
+                        [[np.nan, 0.0], [9.0, 9.0]]])  # fmt: skip
+    ref, _ = _brute_metric(q, obs.points, 0.4, 0.2)
+    for limit, fill in ((1.0, 1.0), (2.3, np.inf)):
+        got = obs.metric_below(q, limit, fill)
+        below = ref < limit  # False for NaN
+        assert below.sum() > 300
+        assert np.allclose(got[below], ref[below], rtol=0, atol=1e-12)
+        assert np.all(got[~below] == fill)
+
+
+def test_projection_targets_are_pull_then_the_nearest_ellipse_then_clipping():
+    """The fused target kernel equals its parts done one after the other with the plain
+    numpy / bucket-search code: unseen points pulled back along their bearing (numpy
+    arctan2 beams), then moved onto the ellipse of the nearest scan point (ObstacleSet.query),
+    the first point kept, velocities and accelerations clipped to their norm bounds."""
+    basis, plat, opt = BernsteinBasis(), PlatformConfig(), OptimizerConfig()
+    pts, vis = _visible_scene(SCENE)
+    obs = ObstacleSet(pts, plat.inflation, opt.voxel, opt.obstacle_range)
+    proj = Projection(basis, plat, opt)
+    rng = np.random.default_rng(1)
+    N, C = basis.points, 40
+    pva = rng.uniform(-3, 3, (3 * N, 2, C))
+    pva[N:] *= 0.5  # speeds and accelerations around the bounds
+    z = proj.targets(pva, obs, vis)
+    pos = np.transpose(pva[1:N], (0, 2, 1)).reshape(-1, 2)
+    b = np.arctan2(pos[:, 1], pos[:, 0])
+    k = np.floor((b - vis.ang0) / vis.res).astype(np.int64)
+    inside = (k >= 0) & (k < len(vis.r_vis))
+    lim = np.where(inside, vis.r_vis[np.clip(k, 0, len(vis.r_vis) - 1)], vis.blind_range)
+    r = np.hypot(pos[:, 0], pos[:, 1])
+    f = np.where(r > lim, np.maximum(lim - proj.pull_margin, 0.0) / r, 1.0)
+    _, want, _ = obs.query(pos * f[:, None], distance=False)
+    got = np.transpose(z[1:N], (0, 2, 1)).reshape(-1, 2)
+    assert (r > lim).sum() > 100 and not np.allclose(want, pos)
+    assert np.allclose(got, want, rtol=0, atol=1e-12)
+    assert np.array_equal(z[0], pva[0])
+    for blk, bound in ((1, plat.v_max), (2, plat.a_max)):
+        v = pva[blk * N : (blk + 1) * N]
+        n = np.hypot(v[:, 0], v[:, 1])[:, None]
+        assert np.allclose(z[blk * N : (blk + 1) * N], v * np.minimum(1.0, bound / n), atol=1e-15)
+
+
+def test_unseen_beams_match_arctan2_at_the_beam_edges():
+    """Visibility.unseen (a polynomial atan2 with an exact fallback near beam edges) picks the
+    beam floor((arctan2(y, x) - ang0) / res) for points exactly on, and 1e-9 rad around, the
+    edges, and for random points, with the ranges alternating across beams."""
+    ranges = np.where(np.arange(1080) % 2 == 0, 1.0, 3.0)
+    vis = Visibility(ranges, 270.0, 0.25, 30.0, 0.0, 0.6)
+    edges = vis.ang0 + vis.res * np.arange(1081)
+    ang = np.concatenate([edges, edges + 1e-9, edges - 1e-9,
+                          np.random.default_rng(0).uniform(-np.pi, np.pi, 5000)])  # fmt: skip
+    q = 2.0 * np.stack([np.cos(ang), np.sin(ang)], -1)
+    k = np.floor((np.arctan2(q[:, 1], q[:, 0]) - vis.ang0) / vis.res).astype(np.int64)
+    lim = np.where((k >= 0) & (k < 1080), vis.r_vis[np.clip(k, 0, 1079)], 0.6)
+    assert np.array_equal(vis.unseen(q), 2.0 > lim)
 
 
 def test_blind_sector_arc_and_braking():

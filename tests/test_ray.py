@@ -24,15 +24,27 @@ def tiny(tmp_path_factory):
     return p
 
 
-def test_ray_matches_local(tiny, tmp_path):
+def test_ray_matches_local(tiny, tmp_path, monkeypatch):
+    """... with progress on for Ray (its ProgressBoard actor), off for the local run."""
+    from autopath_data.pipeline import runner
+
+    shown: list[int] = []
+
+    class Recording(runner.Progress):
+        def _draw(self):
+            super()._draw()
+            shown.append(self.shown)
+
+    monkeypatch.setattr(runner, "Progress", Recording)
     local, remote = tmp_path / "local", tmp_path / "ray"
     run(RunOptions(recipe=str(tiny), n_paths=N, out=str(local), workers=1, progress=False))
-    res = run(
-        RunOptions(
-            recipe=str(tiny), n_paths=N, out=str(remote), workers=2, executor="ray", progress=False
-        )
+    shown.clear()
+    opts = RunOptions(
+        recipe=str(tiny), n_paths=N, out=str(remote), workers=2, executor="ray", ray_retries=1
     )
+    res = run(opts)
     assert res["units_run"] == 3 and res["shards_done"] == 3
+    assert shown == sorted(shown) and shown[-1] == N  # the bar never went back, ends at N
     # Tasks ran in Ray worker processes, not in the driver.
     import os
 

@@ -107,6 +107,32 @@ def test_reference_time_and_goal_direction_are_stored_read_and_trained(recipe_fi
     assert res.model.mlp[0].in_features == res.model.config.features + 1 + 2 + 12
 
 
+def test_paths_over_the_optimality_bound_are_redrawn(recipe_file, tmp_path):
+    """``max_optimality_ratio``: the legacy 1x FMM's costlier paths are dropped (counted as
+    ``suboptimal``) and replaced, so the run still stores exactly N paths, all within it."""
+    from autopath_data.errors import ConfigError
+    from autopath_data.pipeline.recipe import load_recipe
+
+    ov = ("solver.validation.reference_time=true", "solver.validation.cost_resolution=0.01")
+    base = make(recipe_file, tmp_path / "all", ov)
+    r_all = zarr.open_group(str(tmp_path / "all"), mode="r")["paths/optimality_ratio"][:]
+    bound = float(np.quantile(r_all, 0.5))  # half of the unfiltered paths lie above it
+    res = make(
+        recipe_file, tmp_path / "cut", (*ov, f"solver.validation.max_optimality_ratio={bound}")
+    )
+    ratio = zarr.open_group(str(tmp_path / "cut"), mode="r")["paths/optimality_ratio"][:]
+    assert len(ratio) == 24 and np.all(ratio <= bound)
+    assert res["rejected"].get("suboptimal", 0) > 0 and "suboptimal" not in base["rejected"]
+    with pytest.raises(ConfigError, match="max_optimality_ratio"):
+        load_recipe(
+            recipe_file, n_paths=12, overrides=("solver.validation.max_optimality_ratio=1.1",)
+        )
+    with pytest.raises(ConfigError, match="max_optimality_ratio"):
+        load_recipe(
+            recipe_file, n_paths=12, overrides=(*ov, "solver.validation.max_optimality_ratio=0.5")
+        )
+
+
 def test_exact_fmm_reference_time_matches_the_independent_reference(recipe_file, tmp_path):
     """With the FMM's optimality settings the unit stores the chain's own time field value;
     it must agree with ``solvers.reference`` (separate code) at the stored queries."""
@@ -183,7 +209,8 @@ def test_packaged_recipes_switch_the_settings_on(name):
     f, o, v = r.solver.config("fmm"), r.solver.config("ompl"), r.solver.validation
     assert (f.refine, f.exact_sdf, f.strict_bounds, f.margin, f.max_step) == (4, True, True, 0, 4)
     assert (o.optimise, o.restarts, o.exact_validity) == (100, 4, True)
-    assert (v.cost_resolution, v.reference_time) == (0.01, True)
+    assert (v.cost_resolution, v.reference_time, v.max_optimality_ratio) == (0.01, True, 1.15)
+    assert v.fallback_invalid is (name != "paper")  # paper: grazing FMM paths are redrawn
     assert r.canonical.reject_featureless and chain_reference_is_exact(r)
     assert optional_fields(r) == ("paths/reference_time", "paths/optimality_ratio")
 

@@ -57,7 +57,7 @@ class SdfCodec:
 
     def encode(self, d: np.ndarray) -> np.ndarray:
         """Signed distances (m, any shape; NaN not allowed) to uint8 codes."""
-        q = np.clip(np.asarray(d, dtype=np.float32), self.lo, self.hi).astype(np.float32)
+        q = np.clip(np.asarray(d, dtype=np.float32), self.lo, self.hi)  # a float32 copy
         q -= np.float32(self.lo)
         q *= np.float32(1.0 / self.quantum)
         np.rint(q, out=q)

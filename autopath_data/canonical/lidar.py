@@ -26,6 +26,7 @@ import numba as nb
 import numpy as np
 
 from autopath_data.canonical.config import LidarConfig
+from autopath_data.errors import ConfigError
 from autopath_data.worlds.primitives import box_corners
 from autopath_data.worlds.world import World
 
@@ -151,16 +152,21 @@ class Lidar:
         rng: np.random.Generator | None = None,
         window: tuple[float, float, float, float] | None = None,
         window_yaw: np.ndarray | None = None,
+        discs: np.ndarray | None = None,
     ) -> np.ndarray:
         """Ranges [N, B] float32 (m, ``inf`` = no return) from world poses [N, 3] (x, y, yaw).
 
         ``window`` (xmin, ymin, xmax, ymax in the frame at ``window_yaw[N]``, world rad, origin
         at the pose): trace only beams and elements that can reach it, up to its far corner.
-        Noise and dropout (if configured) need ``rng``.
+        ``discs`` [P, 3] (x, y, radius; m, world frame): more circles to see besides the
+        world's (moving ones, e.g. pedestrians). Noise and dropout (if configured) need ``rng``.
         """
         cfg = self.config
         p = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
         circ, seg = world_elements(world)
+        if discs is not None and len(discs):
+            extra = np.asarray(discs, dtype=np.float64).reshape(-1, 3)
+            circ = np.ascontiguousarray(np.concatenate([circ, extra], 0))
         out = np.empty((len(p), cfg.beams), dtype=np.float64)
         tmax = cfg.range_max
         use_window = window is not None
@@ -177,8 +183,6 @@ class Lidar:
                   cfg.beams, cfg.range_min, tmax, wy, use_window, win, out)  # fmt: skip
         if cfg.noise_std > 0 or cfg.dropout > 0:
             if rng is None:
-                from autopath_data.errors import ConfigError
-
                 raise ConfigError("lidar", "noise_std / dropout need an rng")
             hit = np.isfinite(out)
             if cfg.noise_std > 0:

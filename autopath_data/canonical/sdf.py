@@ -37,21 +37,34 @@ _BIG = 1e20
 
 
 @nb.njit(cache=True)
-def _edt_1d(f, n, v, z, out):
-    # Felzenszwalb & Huttenlocher: squared distance transform of sampled function f[0:n].
-    k = 0
-    v[0] = 0
-    z[0] = -_BIG
-    z[1] = _BIG
-    for q in range(1, n):
-        s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
+def _edt_1d(f, n, v, z, out, cap):
+    # Felzenszwalb & Huttenlocher: squared distance transform of sampled function f[0:n],
+    # exact wherever it is <= cap; only the parabolas with f[q] <= cap enter the lower
+    # envelope (the others cannot give a value <= cap), so elsewhere it may read more (_BIG
+    # when no parabola enters). The values are integers, exact in float64.
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq > cap:
+            continue
+        if k < 0:
+            k = 0
+            v[0] = q
+            z[0] = -_BIG
+            z[1] = _BIG
+            continue
+        s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
         while s <= z[k]:
             k -= 1
-            s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
+            s = ((fq + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
         k += 1
         v[k] = q
         z[k] = s
         z[k + 1] = _BIG
+    if k < 0:
+        for q in range(n):
+            out[q] = _BIG
+        return
     k = 0
     for q in range(n):
         while z[k + 1] < q:
@@ -60,10 +73,11 @@ def _edt_1d(f, n, v, z, out):
 
 
 @nb.njit(cache=True)
-def _sq_edt(mask, tmp, f, v, z, col, out):
-    # out[j, i] = squared distance (cells) from (j, i) to the nearest True of mask[ny, nx];
-    # huge (>= 1e19) when mask has no True. Pass 1 runs down the columns with per-column
-    # state and pass 2 along the rows, so every access is contiguous.
+def _sq_edt(mask, tmp, f, v, z, col, out, cap):
+    # out[j, i] = squared distance (cells) from (j, i) to the nearest True of mask[ny, nx],
+    # exact where it is <= cap (callers clip larger values away), else > cap (huge, >= 1e19,
+    # when mask has no True). Pass 1 runs down the columns with per-column state and pass 2
+    # along the rows, so every access is contiguous.
     ny, nx = mask.shape
     last = v[:nx]  # scratch: last True row per column
     for i in range(nx):
@@ -85,7 +99,7 @@ def _sq_edt(mask, tmp, f, v, z, col, out):
         for i in range(nx):
             t = tmp[j, i]
             f[i] = t * t if t < _BIG else _BIG
-        _edt_1d(f, nx, v, z, col)
+        _edt_1d(f, nx, v, z, col, cap)
         for i in range(nx):
             out[j, i] = col[i]
 
@@ -103,6 +117,10 @@ def _raster_sdf(pts, cpsi, spsi, x0, y0, h, ny, nx, lo, hi, out):
     col = np.empty(m)
     d_out = np.empty((ny, nx))
     d_in = np.empty((ny, nx))
+    # squared distances (cells) beyond which h * sqrt(d) is clipped to hi (outside) or lo
+    # (inside) for certain: the EDTs need be exact only up to them
+    cap_out = (math.ceil(max(hi, 0.0) / h) + 1.0) ** 2
+    cap_in = (math.ceil(max(-lo, 0.0) / h) + 1.0) ** 2
     for n in range(n_pose):
         occ[:, :] = False
         c, s = cpsi[n], spsi[n]
@@ -121,7 +139,7 @@ def _raster_sdf(pts, cpsi, spsi, x0, y0, h, ny, nx, lo, hi, out):
         if count == 0:
             out[n, :, :] = hi
             continue
-        _sq_edt(occ, tmp, f, v, z, col, d_out)
+        _sq_edt(occ, tmp, f, v, z, col, d_out, cap_out)
         inner = False  # an occupied cell with no free 4-neighbour needs the inside EDT
         for j in range(ny):
             for i in range(nx):
@@ -133,7 +151,7 @@ def _raster_sdf(pts, cpsi, spsi, x0, y0, h, ny, nx, lo, hi, out):
                         continue
                     inner = True
         if inner:
-            _sq_edt(free, tmp, f, v, z, col, d_in)
+            _sq_edt(free, tmp, f, v, z, col, d_in, cap_in)
         for j in range(ny):
             for i in range(nx):
                 if occ[j, i]:

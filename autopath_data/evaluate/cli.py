@@ -104,7 +104,7 @@ def _irsim(args: argparse.Namespace) -> int:
         path = export_from_run(args.run, args.episode, args.out)
     else:
         path = export_episode(_config(args), args.episode, args.out)
-    print(f"wrote {path}")
+    print(json.dumps({"out": str(path), "episode": args.episode}) if args.json else f"wrote {path}")
     return 0
 
 
@@ -178,6 +178,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--run", default=None, metavar="DIR", help="Export from this finished run.")
     p.add_argument("--episode", type=int, default=0, help="Episode index.")
     p.add_argument("--out", required=True, help="YAML file to write.")
+    p.add_argument("--json", action="store_true", help="Print the file written as JSON.")
     p.set_defaults(func=_irsim)
 
     p = add_command(sub, "methods", help="List the methods and whether they can run here.",
@@ -188,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``autopath-eval`` on ``argv`` (default: the command line); the exit status."""
     return run_main(PROG, build_parser(), argv)
 
 

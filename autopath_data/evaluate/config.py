@@ -24,7 +24,15 @@ from pathlib import Path
 from typing import Any, Literal
 
 from autopath_data.canonical.config import LidarConfig
-from autopath_data.config import apply_overrides, build, check, check_range, check_ranges, to_dict
+from autopath_data.config import (
+    apply_overrides,
+    build,
+    check,
+    check_range,
+    check_settings,
+    setting,
+    to_dict,
+)
 from autopath_data.errors import ConfigError
 
 SUITES = ("static-dense", "crowd35", "crowd55", "barn")
@@ -57,22 +65,18 @@ class RobotConfig:
     it along the chords (conservative by at most ``arc_tol``).
     """
 
-    radius: float = 0.2
-    v_max: float = 0.5
-    v_min: float = 0.0
-    omega_max: float = 2.0
-    acc_max: float = 1.0
-    alpha_max: float = 3.0
-    dt: float = 0.1
-    arc_tol: float = 1e-4
+    radius: float = setting(0.2, gt=0, le=5, unit="m")
+    v_max: float = setting(0.5, gt=0, le=10, unit="m/s")
+    v_min: float = 0.0  # in [-10, v_max] m/s
+    omega_max: float = setting(2.0, gt=0, le=20, unit="rad/s")
+    acc_max: float = setting(1.0, gt=0, le=100, unit="m/s^2")
+    alpha_max: float = setting(3.0, gt=0, le=100, unit="rad/s^2")
+    dt: float = setting(0.1, ge=0.01, le=1.0, unit="s")
+    arc_tol: float = setting(1e-4, ge=1e-7, le=0.01, unit="m")
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"radius": (0, 5, "(]"), "v_max": (0, 10, "(]")}, unit="m")
+        check_settings(self)
         check_range(self.v_min, "v_min", -10, self.v_max, unit="m/s")
-        check_ranges(self, {"omega_max": (0, 20, "(]"), "alpha_max": (0, 100, "(]")})
-        check_range(self.acc_max, "acc_max", 0, 100, lo_open=True, unit="m/s^2")
-        check_range(self.dt, "dt", 0.01, 1.0, unit="s")
-        check_range(self.arc_tol, "arc_tol", 1e-7, 0.01, unit="m")
 
 
 @dataclass(frozen=True)
@@ -104,46 +108,24 @@ class CrowdConfig:
     (e.g. ``{social_force = {factor = 5.1}}``); the time step is always the robot's ``dt``.
     """
 
-    pedestrians: int = 0
-    radius: float = 0.3
-    speed_mean: float = 1.2
-    speed_std: float = 0.26
-    speed_min: float = 0.3
-    speed_max: float = 2.0
+    pedestrians: int = setting(0, ge=0, le=1000)
+    radius: float = setting(0.3, gt=0, le=2, unit="m")
+    speed_mean: float = setting(1.2, gt=0, le=10, unit="m/s")
+    speed_std: float = setting(0.26, ge=0, le=10, unit="m/s")
+    speed_min: float = setting(0.3, gt=0, le=10, unit="m/s")
+    speed_max: float = 2.0  # in [speed_min, 10] m/s
     react_to_robot: bool = True
-    robot_obstacle_weight: float = 0.05
-    goal_min_distance: float = 4.0
-    regoal_distance: float = 1.0
-    stuck_speed: float = 0.1
-    stuck_time: float = 2.0
-    keep_out: float = 1.5
+    robot_obstacle_weight: float = setting(0.05, ge=0, le=100)
+    goal_min_distance: float = setting(4.0, ge=0, le=100, unit="m")
+    regoal_distance: float = setting(1.0, ge=0.6, le=10, unit="m")
+    stuck_speed: float = setting(0.1, ge=0, le=10, unit="m/s")
+    stuck_time: float = setting(2.0, gt=0, le=1000, unit="s")
+    keep_out: float = setting(1.5, ge=0, le=100, unit="m")
     sfm: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        check_range(self.pedestrians, "pedestrians", 0, 1000)
-        check_ranges(
-            self,
-            {
-                "radius": (0, 2, "(]"),
-                "goal_min_distance": (0, 100),
-                "regoal_distance": (0.6, 10),
-                "keep_out": (0, 100),
-            },
-            unit="m",
-        )
-        check_ranges(
-            self,
-            {
-                "speed_mean": (0, 10, "(]"),
-                "speed_std": (0, 10),
-                "speed_min": (0, 10, "(]"),
-                "stuck_speed": (0, 10),
-            },
-            unit="m/s",
-        )
+        check_settings(self)
         check_range(self.speed_max, "speed_max", self.speed_min, 10, unit="m/s")
-        check_range(self.stuck_time, "stuck_time", 0, 1000, lo_open=True, unit="s")
-        check_range(self.robot_obstacle_weight, "robot_obstacle_weight", 0, 100)
         check(isinstance(self.sfm, dict), "sfm", "must be a table")
         for k, v in self.sfm.items():
             check(isinstance(v, dict), f"sfm.{k}", "must be a table of pysocialforce settings")
@@ -161,11 +143,11 @@ class RouteConfig:
     the robot's projection on the route (the waypoint itself when it is nearer).
     """
 
-    rho: float = 3.0
-    margin: float = 0.05
+    rho: float = setting(3.0, ge=0.1, le=50, unit="m")
+    margin: float = setting(0.05, ge=0, le=1, unit="m")
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"rho": (0.1, 50), "margin": (0, 1)}, unit="m")
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -180,24 +162,19 @@ class EpisodeConfig:
     episodes share a world (the BARN suite cycles through its worlds instead).
     """
 
-    waypoints: int = 1
-    min_distance: float = 6.0
-    max_distance: float = 10.0
-    clearance: float = 0.1
-    goal_tol: float = 0.5
-    time_limit: float = 0.0
-    time_factor: float = 3.0
-    time_slack: float = 20.0
-    episodes_per_world: int = 1
+    waypoints: int = setting(1, ge=1, le=100)
+    min_distance: float = setting(6.0, ge=0, le=1000, unit="m")
+    max_distance: float = 10.0  # in [min_distance, 1000] m
+    clearance: float = setting(0.1, ge=0, le=10, unit="m")
+    goal_tol: float = setting(0.5, ge=0.01, le=10, unit="m")
+    time_limit: float = setting(0.0, ge=0, le=10_000, unit="s")
+    time_factor: float = setting(3.0, ge=1, le=100)
+    time_slack: float = setting(20.0, ge=0, le=10_000, unit="s")
+    episodes_per_world: int = setting(1, ge=1, le=MAX_EPISODES)
 
     def __post_init__(self) -> None:
-        check_range(self.waypoints, "waypoints", 1, 100)
-        check_ranges(self, {"min_distance": (0, 1000), "clearance": (0, 10)}, unit="m")
+        check_settings(self)
         check_range(self.max_distance, "max_distance", self.min_distance, 1000, unit="m")
-        check_range(self.goal_tol, "goal_tol", 0.01, 10, unit="m")
-        check_ranges(self, {"time_limit": (0, 10_000), "time_slack": (0, 10_000)}, unit="s")
-        check_range(self.time_factor, "time_factor", 1, 100)
-        check_range(self.episodes_per_world, "episodes_per_world", 1, MAX_EPISODES)
 
 
 @dataclass(frozen=True)
@@ -211,12 +188,11 @@ class WorldConfig:
 
     family: str = "random_dense"
     params: dict[str, Any] = field(default_factory=dict)
-    resolution: float = 0.04
-    barn_worlds: Literal["test", "all"] = "test"
+    resolution: float = setting(0.04, ge=0.005, le=0.5, unit="m")
+    barn_worlds: Literal["test", "all"] = setting("test", choices=("test", "all"))
 
     def __post_init__(self) -> None:
-        check_range(self.resolution, "resolution", 0.005, 0.5, unit="m")
-        check(self.barn_worlds in ("test", "all"), "barn_worlds", "must be 'test' or 'all'")
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -229,18 +205,41 @@ class TrackerConfig:
     (``omega = k_turn * alpha``). The speed is the planned trajectory's speed one control
     period ahead (planner) or the oracle's."""
 
-    lookahead_time: float = 0.8
-    lookahead_min: float = 0.25
-    lookahead_max: float = 0.8
-    turn_in_place: float = 1.0
-    k_turn: float = 2.5
+    lookahead_time: float = setting(0.8, gt=0, le=10, unit="s")
+    lookahead_min: float = setting(0.25, ge=0.01, le=10, unit="m")
+    lookahead_max: float = 0.8  # in [lookahead_min, 10] m
+    turn_in_place: float = setting(1.0, ge=0.05, le=3.2, unit="rad")
+    k_turn: float = setting(2.5, gt=0, le=100)
 
     def __post_init__(self) -> None:
-        check_range(self.lookahead_time, "lookahead_time", 0, 10, lo_open=True, unit="s")
-        check_range(self.lookahead_min, "lookahead_min", 0.01, 10, unit="m")
+        check_settings(self)
         check_range(self.lookahead_max, "lookahead_max", self.lookahead_min, 10, unit="m")
-        check_range(self.turn_in_place, "turn_in_place", 0.05, 3.2, unit="rad")
-        check_range(self.k_turn, "k_turn", 0, 100, lo_open=True)
+
+
+@dataclass(frozen=True)
+class OracleConfig:
+    """The oracle: pure pursuit on the global FMM route with full map knowledge (an upper
+    bound on what the static map allows, not a competitor). Its carrot is ``lookahead`` m
+    ahead (the tracker's other settings apply); it slows down in turns (``v <= 0.8 omega_max /
+    curvature``, the curvature of the route's next metre over 0.2 m chords) and near
+    obstacles (closer than ``slow_clearance`` m: speed down to 30 %, carrot down to 40 %,
+    linearly in the clearance, which it reads off the map), and, knowing every
+    pedestrian, brakes linearly to a stop when one is within ``brake_distance`` m (beyond
+    both discs) inside ``brake_cone`` rad of its heading. It stays put when the route is
+    unreachable."""
+
+    lookahead: float = setting(0.3, ge=0.05, le=10, unit="m")
+    slow_clearance: float = setting(0.15, ge=0.001, le=10, unit="m")
+    brake_distance: float = setting(0.8, ge=0, le=10, unit="m")
+    brake_cone: float = setting(1.0, ge=0, le=3.2, unit="rad")
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+
+
+def _weight(default: float):
+    """A weight of the DWA score: ``setting(default, ge=0, le=1000)``."""
+    return setting(default, ge=0, le=1000)
 
 
 @dataclass(frozen=True)
@@ -259,54 +258,21 @@ class DwaConfig:
     are ignored.
     """
 
-    horizon: float = 1.5
-    lookahead: float = 1.0
-    v_samples: int = 7
-    omega_samples: int = 21
-    w_goal: float = 1.0
-    w_path: float = 0.6
-    w_heading: float = 0.2
-    w_clearance: float = 0.6
-    w_speed: float = 0.4
-    safety: float = 0.03
-    clearance_ref: float = 0.5
-    max_range: float = 5.0
+    horizon: float = setting(1.5, ge=0.1, le=20, unit="s")
+    lookahead: float = setting(1.0, ge=0.1, le=50, unit="m")
+    v_samples: int = setting(7, ge=2, le=101)
+    omega_samples: int = setting(21, ge=2, le=201)
+    safety: float = setting(0.03, ge=0, le=1, unit="m")
+    max_range: float = setting(5.0, ge=0.5, le=100, unit="m")
+    clearance_ref: float = setting(0.5, gt=0, le=10, unit="m")
+    w_goal: float = _weight(1.0)
+    w_path: float = _weight(0.6)
+    w_heading: float = _weight(0.2)
+    w_clearance: float = _weight(0.6)
+    w_speed: float = _weight(0.4)
 
     def __post_init__(self) -> None:
-        check_range(self.horizon, "horizon", 0.1, 20, unit="s")
-        check_range(self.lookahead, "lookahead", 0.1, 50, unit="m")
-        check_ranges(self, {"v_samples": (2, 101), "omega_samples": (2, 201)})
-        for name in ("w_goal", "w_path", "w_heading", "w_clearance", "w_speed"):
-            check_range(getattr(self, name), name, 0, 1000)
-        check_ranges(
-            self,
-            {"safety": (0, 1), "clearance_ref": (0, 10, "(]"), "max_range": (0.5, 100)},
-            unit="m",
-        )
-
-
-@dataclass(frozen=True)
-class OracleConfig:
-    """The oracle: pure pursuit on the global FMM route with full map knowledge (an upper
-    bound on what the static map allows, not a competitor). Its carrot is ``lookahead`` m
-    ahead (the tracker's other settings apply); it slows down in turns (``v <= 0.8 omega_max /
-    curvature``, the curvature of the route's next metre over 0.2 m chords) and near
-    obstacles (closer than ``slow_clearance`` m: speed down to 30 %, carrot down to 40 %,
-    linearly in the clearance, which it reads off the map), and, knowing every
-    pedestrian, brakes linearly to a stop when one is within ``brake_distance`` m (beyond
-    both discs) inside ``brake_cone`` rad of its heading. It stays put when the route is
-    unreachable."""
-
-    lookahead: float = 0.3
-    slow_clearance: float = 0.15
-    brake_distance: float = 0.8
-    brake_cone: float = 1.0
-
-    def __post_init__(self) -> None:
-        check_range(self.lookahead, "lookahead", 0.05, 10, unit="m")
-        check_range(self.slow_clearance, "slow_clearance", 0.001, 10, unit="m")
-        check_range(self.brake_distance, "brake_distance", 0, 10, unit="m")
-        check_range(self.brake_cone, "brake_cone", 0, 3.2, unit="rad")
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -316,12 +282,11 @@ class OutputConfig:
     first) drawing every ``gif_stride``-th control step."""
 
     pictures: bool = True
-    gifs: int = 2
-    gif_stride: int = 2
+    gifs: int = setting(2, ge=0, le=1000)
+    gif_stride: int = setting(2, ge=1, le=100)
 
     def __post_init__(self) -> None:
-        check_range(self.gifs, "gifs", 0, 1000)
-        check_range(self.gif_stride, "gif_stride", 1, 100)
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -333,10 +298,10 @@ class EvalSuiteConfig:
     length / barn_speed (the challenge's 2 m/s).
     """
 
-    suite: str = "static-dense"
-    method: str = "dwa"
-    seed: int = 0
-    episodes: int = 100
+    suite: str = setting("static-dense", choices=SUITES)
+    method: str = setting("dwa", choices=METHODS)
+    seed: int = setting(0, ge=0, lt=MAX_SEED)
+    episodes: int = setting(100, ge=1, le=MAX_EPISODES)
     world: WorldConfig = field(default_factory=WorldConfig)
     robot: RobotConfig = field(default_factory=RobotConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
@@ -348,18 +313,12 @@ class EvalSuiteConfig:
     oracle: OracleConfig = field(default_factory=OracleConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     planner: dict[str, Any] = field(default_factory=dict)
-    barn_speed: float = 2.0
+    barn_speed: float = setting(2.0, gt=0, le=100, unit="m/s")
 
     def __post_init__(self) -> None:
-        check(self.suite in SUITES, "suite", f"must be one of {list(SUITES)}, got {self.suite!r}")
-        check(
-            self.method in METHODS, "method", f"must be one of {list(METHODS)}, got {self.method!r}"
-        )
-        check_range(self.seed, "seed", 0, MAX_SEED, hi_open=True)
-        check_range(self.episodes, "episodes", 1, MAX_EPISODES)
+        check_settings(self)
         check(isinstance(self.planner, dict), "planner", "must be a table")
         check("method" not in self.planner, "planner.method", "is set by the method flag")
-        check_range(self.barn_speed, "barn_speed", 0, 100, lo_open=True, unit="m/s")
 
     @property
     def planner_method(self) -> str | None:

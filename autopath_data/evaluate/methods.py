@@ -29,9 +29,10 @@ from scipy.spatial import cKDTree
 from autopath_data.config import build
 from autopath_data.errors import AutoPathError
 from autopath_data.evaluate.config import EvalSuiteConfig
-from autopath_data.evaluate.robot import PurePursuit, RobotState, integrate, point_along, wrap
+from autopath_data.evaluate.robot import PurePursuit, RobotState, integrate, point_along
 from autopath_data.evaluate.route import Route
 from autopath_data.evaluate.sensor import CrowdLidar
+from autopath_data.geometry import wrap_angle
 from autopath_data.worlds.world import World
 
 CURVATURE_CHORD = 0.2  # m: the oracle measures the route's curvature over chords this long
@@ -132,7 +133,7 @@ class DwaPolicy:
         g = obs.route.point_at(obs.route.progress + c.lookahead)
         end = np.stack([X[:, -1], Y[:, -1]], 1)
         goal_cost = np.hypot(end[:, 0] - g[0], end[:, 1] - g[1])
-        head_err = np.abs(wrap(np.arctan2(g[1] - end[:, 1], g[0] - end[:, 0]) - TH[:, -1]))
+        head_err = np.abs(wrap_angle(np.arctan2(g[1] - end[:, 1], g[0] - end[:, 0]) - TH[:, -1]))
         rp = obs.route.remaining()
         if len(rp) >= 2:
             rtree = cKDTree(rp)
@@ -203,7 +204,7 @@ class OraclePolicy:
         if len(obs.pedestrians):
             rel = obs.pedestrians - st.xy
             dist = np.hypot(rel[:, 0], rel[:, 1]) - rb.radius - obs.ped_radius
-            bearing = np.abs(wrap(np.arctan2(rel[:, 1], rel[:, 0]) - st.yaw))
+            bearing = np.abs(wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - st.yaw))
             front = bearing <= self.cfg.brake_cone
             if front.any() and self.cfg.brake_distance > 0:
                 gap = float(dist[front].min())

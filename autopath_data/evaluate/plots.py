@@ -11,10 +11,12 @@ heading, pedestrians, the LiDAR's hits when recorded, the policy's plan and the 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import EllipseCollection, LineCollection
 from matplotlib.figure import Figure
@@ -54,25 +56,46 @@ def _discs(ax, xy: np.ndarray, r: float, **kw) -> EllipseCollection:
     return col
 
 
-def episode_picture(
-    world: World,
-    arrays: Mapping[str, Any],
+@dataclass(frozen=True)
+class EpisodeScene:
+    """One episode as its pictures show it: the static ``world``, the episode's ``arrays``
+    (:class:`~autopath_data.evaluate.episode.EpisodeResult`'s, or as saved), how it ended
+    (``status``), a ``title`` (default: the status) and the disc radii (m) of the robot and of
+    the pedestrians."""
+
+    world: World
+    arrays: Mapping[str, Any]
+    status: str
+    title: str = ""
+    robot_radius: float = 0.2
+    ped_radius: float = 0.3
+
+
+def _start(
+    scene: EpisodeScene,
     path: str | Path,
-    status: str,
-    title: str = "",
-    robot_radius: float = 0.2,
-    ped_radius: float = 0.3,
-    size_in: float = 6.0,
-    dpi: int = 110,
-) -> Path:
-    """Draw one episode (the arrays of :class:`~autopath_data.evaluate.episode.EpisodeResult`)
-    to the PNG ``path``."""
+    size_in: float,
+    dpi: int,
+    route_width: float,
+    route_alpha: float,
+) -> tuple[Path, Figure, Axes]:
+    """``path`` (its folder made) and a figure of the scene's world with the global route(s)
+    dashed, ``route_width`` pt wide with opacity ``route_alpha``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = _figure(world, size_in, dpi)
-    for r in arrays.get("routes", []):
+    fig, ax = _figure(scene.world, size_in, dpi)
+    for r in scene.arrays.get("routes", []):
         r = np.asarray(r)
-        ax.plot(r[:, 0], r[:, 1], "--", color="tab:blue", linewidth=0.8, alpha=0.7)
+        ax.plot(r[:, 0], r[:, 1], "--", color="tab:blue", linewidth=route_width, alpha=route_alpha)
+    return path, fig, ax
+
+
+def episode_picture(
+    scene: EpisodeScene, path: str | Path, size_in: float = 6.0, dpi: int = 110
+) -> Path:
+    """Draw one episode to the PNG ``path``."""
+    path, fig, ax = _start(scene, path, size_in, dpi, route_width=0.8, route_alpha=0.7)
+    arrays, status, ped_radius = scene.arrays, scene.status, scene.ped_radius
     peds = np.asarray(arrays.get("ped_xy", np.zeros((0, 0, 2))))
     if peds.ndim == 3 and peds.shape[1]:
         segs = np.transpose(peds, (1, 0, 2))
@@ -98,39 +121,31 @@ def episode_picture(
             markeredgewidth=0.5)  # fmt: skip
     colour, marker = STATUS_STYLE.get(status, ("k", "o"))
     end = pose[-1]
-    _discs(ax, end[None, :2], robot_radius, facecolors="none", edgecolors=colour, linewidths=1.2)
+    _discs(ax, end[None, :2], scene.robot_radius, facecolors="none", edgecolors=colour,
+           linewidths=1.2)  # fmt: skip
     if status != "success":
         ax.plot(end[0], end[1], marker, color=colour, markersize=9, markeredgecolor="k",
                 markeredgewidth=0.5)  # fmt: skip
-    ax.set_title(title or status, fontsize=8)
+    ax.set_title(scene.title or status, fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     return path
 
 
 def episode_gif(
-    world: World,
-    arrays: Mapping[str, Any],
+    scene: EpisodeScene,
     path: str | Path,
-    status: str,
-    title: str = "",
-    robot_radius: float = 0.2,
-    ped_radius: float = 0.3,
     stride: int = 2,
     dt: float = 0.1,
     size_in: float = 6.5,
     dpi: int = 80,
 ) -> Path:
-    """An animated GIF of one episode (every ``stride``-th control step, more when the episode
-    would need over MAX_FRAMES frames; real time)."""
+    """An animated GIF of one episode (every ``stride``-th control step of ``dt`` s, more when
+    the episode would need over MAX_FRAMES frames; real time)."""
     from PIL import Image
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig, ax = _figure(world, size_in, dpi)
-    for r in arrays.get("routes", []):
-        r = np.asarray(r)
-        ax.plot(r[:, 0], r[:, 1], "--", color="tab:blue", linewidth=0.7, alpha=0.6)
+    path, fig, ax = _start(scene, path, size_in, dpi, route_width=0.7, route_alpha=0.6)
+    arrays, robot_radius, ped_radius = scene.arrays, scene.robot_radius, scene.ped_radius
     wps = np.asarray(arrays["waypoints"]).reshape(-1, 2)
     ax.plot(wps[:, 0], wps[:, 1], "*", color="tab:green", markersize=10, markeredgecolor="k",
             markeredgewidth=0.5)  # fmt: skip
@@ -172,7 +187,7 @@ def episode_gif(
             g = goals[min(k, len(goals) - 1)]
             goal_pt.set_data([g[0]], [g[1]])
         last = k == len(pose) - 1
-        text.set_text(f"{title}  t = {k * dt:.1f} s" + (f"  {status}" if last else ""))
+        text.set_text(f"{scene.title}  t = {k * dt:.1f} s" + (f"  {scene.status}" if last else ""))
         fig.canvas.draw()
         buf = np.asarray(fig.canvas.buffer_rgba())[..., :3]
         frames.append(

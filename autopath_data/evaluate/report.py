@@ -156,7 +156,7 @@ def choose_gifs(rows: Sequence[dict[str, Any]], n: int) -> list[int]:
 
 def make_gifs(out: Path, cfg: EvalSuiteConfig, rows: Sequence[dict[str, Any]]) -> list[Path]:
     """GIFs of the chosen episodes (``output.gifs``) under ``out/gifs``."""
-    from autopath_data.evaluate.plots import episode_gif
+    from autopath_data.evaluate.plots import EpisodeScene, episode_gif
     from autopath_data.evaluate.records import episode_name, load_arrays
     from autopath_data.evaluate.suites import build_world
 
@@ -165,9 +165,8 @@ def make_gifs(out: Path, cfg: EvalSuiteConfig, rows: Sequence[dict[str, Any]]) -
     for i in choose_gifs(rows, cfg.output.gifs):
         a = load_arrays(out, i)
         path = Path(out) / "gifs" / f"{episode_name(i)}.gif"
-        episode_gif(
-            build_world(cfg, i), a, path, by_index[i]["status"], f"{cfg.method} ep {i}",
-            cfg.robot.radius, cfg.crowd.radius, cfg.output.gif_stride, cfg.robot.dt,
-        )  # fmt: skip
+        scene = EpisodeScene(build_world(cfg, i), a, by_index[i]["status"], f"{cfg.method} ep {i}",
+                             cfg.robot.radius, cfg.crowd.radius)  # fmt: skip
+        episode_gif(scene, path, cfg.output.gif_stride, cfg.robot.dt)
         made.append(path)
     return made

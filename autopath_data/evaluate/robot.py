@@ -15,18 +15,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopath_data.evaluate.config import RobotConfig, TrackerConfig
+from autopath_data.geometry import wrap_angle
 
 MAX_CHORDS = 256
 
 
-def wrap(a: float | np.ndarray) -> float | np.ndarray:
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 @dataclass(frozen=True)
 class RobotState:
-    """Pose (x, y m; yaw rad) and the velocity (v m/s, omega rad/s) held over the last period."""
+    """The robot's pose (x, y m; yaw rad, world frame) and the velocity (v m/s, omega rad/s)
+    it held over the last control period (zero at the start of an episode)."""
 
     x: float
     y: float
@@ -106,7 +103,7 @@ class Unicycle:
         c = self.config
         pts, ts, sag = arc_points(state, v, omega, c.dt, c.arc_tol)
         x, y, yaw = integrate(state.x, state.y, state.yaw, v, omega, c.dt)
-        new = RobotState(float(x), float(y), float(wrap(float(yaw))), float(v), float(omega))
+        new = RobotState(float(x), float(y), float(wrap_angle(float(yaw))), float(v), float(omega))
         return new, pts, ts, sag
 
 
@@ -158,7 +155,7 @@ class PurePursuit:
         dist = math.hypot(dx, dy)
         if dist < 1e-3:
             return 0.0, 0.0
-        alpha = float(wrap(math.atan2(dy, dx) - state.yaw))
+        alpha = float(wrap_angle(math.atan2(dy, dx) - state.yaw))
         if abs(alpha) > c.turn_in_place:
             return 0.0, c.k_turn * alpha
         v = max(speed, 0.0) * max(math.cos(alpha), 0.0)

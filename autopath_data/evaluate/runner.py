@@ -32,6 +32,7 @@ from autopath_data.evaluate.config import EvalSuiteConfig, config_from_dict
 from autopath_data.evaluate.episode import run_episode
 from autopath_data.evaluate.metrics import episode_metrics
 from autopath_data.evaluate.records import MARKER, episode_name, load_arrays, save_episode
+from autopath_data.pipeline.executors import stop_pool, stop_with_parent
 
 _CTX: dict[str, Any] = {}
 
@@ -68,19 +69,16 @@ def run_one(cfg: EvalSuiteConfig, index: int, ckpt: str | None, out: str | None)
         o = Path(out)
         save_episode(o, res, m)
         if cfg.output.pictures:
-            from autopath_data.evaluate.plots import episode_picture
+            from autopath_data.evaluate.plots import EpisodeScene, episode_picture
 
-            episode_picture(
-                world, res.arrays, o / "pictures" / f"{episode_name(index)}.png", res.status,
-                _title(cfg, m), cfg.robot.radius, cfg.crowd.radius,
-            )  # fmt: skip
+            scene = EpisodeScene(world, res.arrays, res.status, _title(cfg, m), cfg.robot.radius,
+                                 cfg.crowd.radius)  # fmt: skip
+            episode_picture(scene, o / "pictures" / f"{episode_name(index)}.png")
     return {**m, "_planner_ms": res.arrays["planner_ms"].tolist()}
 
 
 def _worker_init(parent: int, cfg_dict: dict, ckpt: str | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from autopath_data.pipeline.executors import stop_with_parent
-
     stop_with_parent(parent)
     cfg = config_from_dict(cfg_dict)
     if cfg.planner_method is not None:  # one torch thread per worker process
@@ -224,12 +222,6 @@ def _run_pool(cfg, todo, ckpt, out, workers, take) -> None:
                     ) from exc
                 take(f.result())
     except BaseException:
-        procs = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=5)
+        stop_pool(pool)
         raise
     pool.shutdown(wait=True)

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from autopath_data.config import build, check_ranges, to_dict
+from autopath_data.config import build, check_range, check_settings, setting, to_dict
 from autopath_data.errors import AutoPathError
 from autopath_data.evaluate.config import (  # noqa: F401 (the presets: re-exported)
     HALL,
@@ -65,40 +65,26 @@ class HallConfig:
     long sides (each leaving at least ``opening`` m free across the hall), ``pillars`` square
     pillars and ``tables`` round tables, none closer than ``gap`` m to another or to a wall."""
 
-    length: float = 20.0
-    width: float = 10.0
-    wall_thickness: float = 0.15
-    partitions: int = 2
-    partition_min: float = 2.0
-    partition_max: float = 4.0
-    opening: float = 4.0
-    pillars: int = 6
-    pillar_min: float = 0.3
-    pillar_max: float = 0.7
-    tables: int = 4
-    table_min: float = 0.25
-    table_max: float = 0.5
-    gap: float = 1.2
+    length: float = setting(20.0, ge=2, le=200, unit="m")
+    width: float = setting(10.0, ge=2, le=200, unit="m")
+    wall_thickness: float = setting(0.15, ge=0.01, le=1, unit="m")
+    partitions: int = setting(2, ge=0, le=20)
+    partition_min: float = setting(2.0, ge=0, le=100, unit="m")
+    partition_max: float = 4.0  # in [partition_min, 100] m
+    opening: float = setting(4.0, ge=0.5, le=100, unit="m")
+    pillars: int = setting(6, ge=0, le=200)
+    pillar_min: float = setting(0.3, ge=0.05, le=5, unit="m")
+    pillar_max: float = 0.7  # in [pillar_min, 5] m
+    tables: int = setting(4, ge=0, le=200)
+    table_min: float = setting(0.25, ge=0.05, le=5, unit="m")
+    table_max: float = 0.5  # in [table_min, 5] m
+    gap: float = setting(1.2, ge=0.5, le=10, unit="m")
 
     def __post_init__(self) -> None:
-        check_ranges(
-            self,
-            {
-                "length": (2, 200),
-                "width": (2, 200),
-                "wall_thickness": (0.01, 1),
-                "partition_min": (0, 100),
-                "partition_max": (0, 100),
-                "opening": (0.5, 100),
-                "pillar_min": (0.05, 5),
-                "pillar_max": (0.05, 5),
-                "table_min": (0.05, 5),
-                "table_max": (0.05, 5),
-                "gap": (0.5, 10),
-            },
-            unit="m",
-        )
-        check_ranges(self, {"partitions": (0, 20), "pillars": (0, 200), "tables": (0, 200)})
+        check_settings(self)
+        check_range(self.partition_max, "partition_max", self.partition_min, 100, unit="m")
+        check_range(self.pillar_max, "pillar_max", self.pillar_min, 5, unit="m")
+        check_range(self.table_max, "table_max", self.table_min, 5, unit="m")
 
 
 def build_hall(cfg: HallConfig, seed: int, resolution: float) -> World:

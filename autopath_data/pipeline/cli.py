@@ -1,9 +1,14 @@
 """``autopath-gen``: make expert-path datasets from recipes.
 
-    autopath-gen list
+    autopath-gen list [--json]
     autopath-gen run RECIPE --paths N --out DS [--workers W] [--executor local|ray]
-                 [--ray-address ADDR] [--seed S] [--resume] [--overwrite] [--break-lease]
-                 [--set k=v ...] [--no-progress]
+                 [--ray-address ADDR] [--ray-retries N] [--no-ray-logs] [--seed S]
+                 [--resume] [--overwrite] [--break-lease] [--set k=v ...] [--no-progress]
+                 [--json]
+
+The progress bar (stderr) counts paths within running shards too (paths solved and
+fcl-validated so far; a shard's count is exact once it is written), then shows finalize's
+pass over the shards; ``--json`` prints only the summary on stdout.
 
 Parsing, errors and exit statuses come from :mod:`autopath_data.cli`. Bad input (a bad
 recipe, an existing output without --resume/--overwrite) exits with status 2 and one line on
@@ -89,6 +94,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="ADDR",
         help="Ray cluster address, e.g. 'auto'; by default a local Ray is started.",
+    )
+    p_run.add_argument(
+        "--ray-retries",
+        type=int,
+        default=3,
+        metavar="N",
+        help="With --executor ray: how often Ray reruns a unit whose worker died (node lost, "
+        "OOM kill); safe, a rerun unit rewrites its whole shard. A unit's own error is never "
+        "retried. In [0, 100] (default: 3).",
+    )
+    p_run.add_argument(
+        "--ray-logs",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="With --executor ray: show the Ray workers' output (warnings, errors) in this "
+        "terminal; --no-ray-logs hides it (when this run starts Ray). Default: shown.",
     )
     p_run.add_argument(
         "--seed",

@@ -140,6 +140,12 @@ class ValidationSection:
     resolution (``SolverChain.cost_resolution``; 0, the default: on the world's bilinear grid).
     ``reference_time``: store ``paths/reference_time``, the chain's per-query reference optimum
     (see docs/solvers.md, "Optimality"; off by default: no such array).
+    ``max_optimality_ratio``: with ``reference_time``, a path whose stored cost exceeds this
+    multiple of its reference optimum is rejected (``suboptimal`` in the run's rejects) and
+    replaced by a new query; 0 (default) keeps every path.
+    ``fallback_invalid``: a query whose path fails the check goes to the next solver of the
+    chain (true, default); false: only queries a solver could not plan go on, and one whose
+    planned path fails the check is dropped (``invalid``) and replaced by a new query.
     """
 
     start_tol: float = setting(1e-6, ge=0, le=1, unit="m")
@@ -149,18 +155,25 @@ class ValidationSection:
     resample: float = setting(0.05, ge=1e-3, le=10, unit="m")
     cost_resolution: float = setting(0.0, ge=0, le=1, unit="m")
     reference_time: bool = False
+    max_optimality_ratio: float = setting(0.0, ge=0, le=100)
+    fallback_invalid: bool = True
 
     def __post_init__(self) -> None:
         check_settings(self)
         check(
+            self.max_optimality_ratio == 0 or self.max_optimality_ratio >= 1,
+            "max_optimality_ratio",
+            f"must be 0 (off) or >= 1, got {self.max_optimality_ratio}",
+        )
+        check(
+            self.max_optimality_ratio == 0 or self.reference_time,
+            "max_optimality_ratio",
+            "needs solver.validation.reference_time = true (the ratio is against it)",
+        )
+        check(
             self.cost_resolution == 0 or self.cost_resolution >= 0.002,
             "cost_resolution",
             f"must be 0 (the world's grid) or >= 0.002 m, got {self.cost_resolution}",
-        )
-        check(
-            isinstance(self.reference_time, bool),
-            "reference_time",
-            f"must be true or false, got {self.reference_time!r}",
         )
 
 

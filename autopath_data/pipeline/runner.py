@@ -11,16 +11,18 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
-from autopath_data.config import to_dict
+from autopath_data.config import check_range, to_dict
 from autopath_data.dataset import store as st
 from autopath_data.dataset.reader import Location
 from autopath_data.dataset.writer import DatasetLayout, DatasetWriter
 from autopath_data.errors import AutoPathError, ConfigError, DatasetError
+from autopath_data.pipeline import executors as ex
 from autopath_data.pipeline import recipe as rc
 from autopath_data.pipeline.executors import Interrupted, run_local, run_ray, signals_interrupt
 from autopath_data.pipeline.plan import RunPlan, check_paths
@@ -45,6 +47,14 @@ class RunOptions:
     overrides: tuple[str, ...] = ()
     progress: bool = True
     break_lease: bool = False
+    ray_retries: int = 3  # reruns of a Ray task whose worker died
+    ray_logs: bool = True  # the Ray workers' output shows in the driver's terminal
+
+    def check(self) -> None:
+        """ConfigError naming the flag for an option out of range (before any file is read)."""
+        if self.executor not in ("local", "ray"):
+            raise ConfigError("--executor", f"must be 'local' or 'ray', got {self.executor!r}")
+        check_range(self.ray_retries, "--ray-retries", 0, 100)
 
 
 def resolve(opts: RunOptions) -> rc.Recipe:
@@ -162,32 +172,124 @@ def _create(opts: RunOptions, recipe: rc.Recipe, lease):
     return DatasetWriter.create(opts.out, _layout(recipe), metadata, overwrite=True, lease=lease)
 
 
-class Progress:
-    """tqdm bar over paths with paths/s, solver mix and failures in the postfix."""
+def _redraw_seconds(stream: Any) -> float:
+    """tqdm's ``mininterval``: 0.2 s on a terminal, 30 s elsewhere (a CI log gets a line every
+    30 s, not five a second)."""
+    try:
+        return 0.2 if stream.isatty() else 30.0
+    except (AttributeError, ValueError):
+        return 30.0
 
-    def __init__(self, total: int, initial: int, enabled: bool):
+
+class Progress:
+    """tqdm bar over paths: the paths of complete shards plus those done in running ones
+    (:meth:`running`, from the executor's progress channel), with paths/s, the solver mix,
+    failures and what the running units do in the postfix. The count never goes back and ends
+    at the run's total (a running unit reports fewer paths than its shard holds; its summary
+    gives the exact count). Without ``enabled`` it shows nothing."""
+
+    def __init__(self, total: int, initial: int, enabled: bool, file: Any = None):
+        self.total = int(total)
+        self.done = int(initial)  # paths of complete shards
+        self.shown = int(initial)
+        self.units: dict[int, tuple[int, int]] = {}  # running unit -> (paths, stage code)
         self.mix: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.bar = None
         if enabled:
-            from tqdm import tqdm
-
-            self.bar = tqdm(
-                total=total, initial=initial, unit="path", dynamic_ncols=True, desc="autopath-gen"
+            stream = file if file is not None else sys.stderr
+            self.bar = _bar(
+                total=total,
+                initial=initial,
+                unit="path",
+                dynamic_ncols=True,
+                desc="autopath-gen",
+                file=stream,
+                mininterval=_redraw_seconds(stream),
+                miniters=0,  # redraw on any update (the clock and the stages move too)
             )
 
     def update(self, s: dict[str, Any]) -> None:
+        """Unit ``s["unit"]`` finished with summary ``s``."""
+        self.units.pop(s.get("unit"), None)
+        self.done += int(s["paths"])
         self.mix.update(s.get("solver_mix", {}))
         self.rejected.update(s.get("rejected", {}))
+        self._draw()
+
+    def running(self, units: dict[int, tuple[int, int]]) -> None:
+        """The units running now: ``{unit: (paths done, stage code)}``."""
+        self.units = dict(units)
+        self._draw()
+
+    def _draw(self) -> None:
+        n = min(self.total, self.done + sum(p for p, _ in self.units.values()))
+        delta = max(n - self.shown, 0)
+        self.shown += delta
         if self.bar is not None:
-            tot = max(sum(self.mix.values()), 1)
-            mix = " ".join(f"{k}:{100 * v / tot:.0f}%" for k, v in sorted(self.mix.items()))
-            self.bar.set_postfix_str(f"{mix} fail:{sum(self.rejected.values())}", refresh=False)
-            self.bar.update(s["paths"])
+            try:
+                self.bar.set_postfix_str(self._postfix(), refresh=False)
+                self.bar.update(delta)
+            except Exception:  # e.g. stderr closed: the run goes on without a bar
+                self.bar = None
+
+    def _postfix(self) -> str:
+        tot = max(sum(self.mix.values()), 1)
+        mix = " ".join(f"{k}:{100 * v / tot:.0f}%" for k, v in sorted(self.mix.items()))
+        text = f"{mix} fail:{sum(self.rejected.values())}".strip()
+        stages = Counter(STAGES[c - 1] for _, c in self.units.values() if 0 < c <= len(STAGES))
+        if stages:
+            text += " | " + " ".join(f"{k}:{v}" for k, v in sorted(stages.items()))
+        return text
 
     def close(self) -> None:
         if self.bar is not None:
-            self.bar.close()
+            try:
+                self.bar.close()
+            except Exception:
+                pass
+            self.bar = None
+
+
+def _bar(**kwargs: Any) -> Any:
+    """A tqdm bar, or None when it cannot even start (e.g. stderr closed)."""
+    try:
+        from tqdm import tqdm
+
+        return tqdm(**kwargs)
+    except Exception:
+        return None
+
+
+def _finalize(writer: DatasetWriter, shards: int, enabled: bool) -> None:
+    """``writer.finalize`` with a bar over the shards it reads for the stats."""
+    bar = None
+    if enabled:
+        bar = _bar(
+            total=shards,
+            desc="finalize",
+            unit="shard",
+            leave=False,
+            file=sys.stderr,
+            mininterval=_redraw_seconds(sys.stderr),
+        )
+    if bar is None:
+        writer.finalize()
+        return
+
+    def step(k: int) -> None:
+        try:
+            bar.update(k)
+        except Exception:  # a bar that cannot draw never stops the finalize
+            bar.disable = True
+
+    try:
+        writer.finalize(progress=step)
+    finally:
+        try:
+            bar.close()
+        except Exception:
+            pass
 
 
 def _aggregate(loc, done: list[int]) -> dict[str, Any]:
@@ -252,8 +354,7 @@ def _check_index_seeds(recipe: rc.Recipe) -> None:
 def run(opts: RunOptions) -> dict[str, Any]:
     """Run (or resume) a recipe into ``opts.out``; returns the summary dict."""
     t0 = time.perf_counter()
-    if opts.executor not in ("local", "ray"):
-        raise ConfigError("--executor", f"must be 'local' or 'ray', got {opts.executor!r}")
+    opts.check()
     recipe = resolve(opts)
     _check_index_seeds(recipe)
     with signals_interrupt() as caught:
@@ -279,12 +380,31 @@ def _execute(opts: RunOptions, recipe: rc.Recipe, writer, token, t0) -> dict[str
         ran.append(s)
         progress.update(s)
 
+    # progress within running units only when there is a bar to show it
+    on_progress = progress.running if progress.bar is not None else None
     interrupted = False
     try:
         if opts.executor == "ray":
-            run_ray(spec, pending, opts.workers, on_result, address=opts.ray_address)
+            run_ray(
+                spec,
+                pending,
+                opts.workers,
+                on_result,
+                address=opts.ray_address,
+                max_retries=opts.ray_retries,
+                log_to_driver=opts.ray_logs,
+                on_progress=on_progress,
+                progress_every=ex.PROGRESS_EVERY,
+            )
         else:
-            run_local(spec, pending, opts.workers, on_result)
+            run_local(
+                spec,
+                pending,
+                opts.workers,
+                on_result,
+                on_progress=on_progress,
+                progress_every=ex.PROGRESS_EVERY,
+            )
     except Interrupted:
         interrupted = True
     finally:
@@ -309,7 +429,7 @@ def _execute(opts: RunOptions, recipe: rc.Recipe, writer, token, t0) -> dict[str
     meta = writer.metadata
     if not interrupted and len(done) == plan.n_shards:
         writer.metadata = {**meta, META_KEY: meta_extra}
-        writer.finalize()
+        _finalize(writer, len(done), opts.progress)
     size = writer.location.size_bytes()
     paths_run = sum(s["paths"] for s in ran)
     return {

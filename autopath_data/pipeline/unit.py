@@ -9,6 +9,9 @@ generator, so the counts are exact and the result does not depend on who runs th
 The first unit of each world also writes that world. Per-stage wall times (s) go into the
 returned summary and into ``manifest/unit-<u>.json`` of the store. ``solve_unit`` computes a
 unit's rows without writing them (:class:`UnitRows`).
+
+A unit may report how far it is to the driver while it runs (:class:`UnitProgress`, a side
+channel: what it reports never changes what the unit computes or stores).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import os
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from contextlib import contextmanager
 from dataclasses import dataclass
 from enum import StrEnum
@@ -76,6 +80,8 @@ class Rejected(StrEnum):
     NO_REFERENCE = "no_reference"
     # canonical.dedupe_radius: a pose (nearly) repeats one already kept in the unit
     DUPLICATE_POSE = "duplicate_pose"
+    # solver.validation.max_optimality_ratio: the path costs too much over the reference
+    SUBOPTIMAL = "suboptimal"
 
 
 @dataclass(frozen=True)
@@ -119,19 +125,83 @@ class Timer:
             self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t0
 
 
+# A unit's progress as the driver sees it: ``sink(unit, paths, stage)`` (stage: 1 + the index in
+# STAGES of what the unit does now, 0 when it is not running).
+ProgressSink = Callable[[int, int, int], None]
+
+
+class UnitProgress:
+    """How far a running unit is, sent through ``sink(unit, paths, stage)`` at most every
+    ``every`` seconds and at each change of stage (a side channel: it never changes what the
+    unit computes or stores).
+
+    ``paths`` counts the unit's paths so far: a path counts half once the chain has solved and
+    fcl-validated it (a round's share capped at what the round still needs), whole once its
+    poses are canonicalised and kept. It never decreases and stays below ``need``: the exact
+    count is the unit's summary, which the driver gets when the shard is written. A sink that
+    raises is switched off for the rest of the unit: progress never fails a run. Without a sink
+    every method returns at once."""
+
+    def __init__(self, sink: ProgressSink | None, unit: int, need: int, every: float = 0.2):
+        self.sink, self.unit, self.every = sink, int(unit), float(every)
+        self.cap = max(int(need) - 1, 0)
+        self.paths = 0
+        self.stage = 0
+        self._last = -math.inf
+        self._base = self._room = self._valid = 0
+
+    def set_stage(self, stage: str) -> None:
+        """The unit starts ``stage`` (one of STAGES): sent now, not throttled."""
+        code = STAGES.index(stage) + 1
+        if code != self.stage:
+            self.stage = code
+            self._send(force=True)
+
+    def start_round(self, kept: int, short: int) -> None:
+        """A round starts with ``kept`` paths kept and ``short`` still needed."""
+        self._base, self._room, self._valid = kept, short, 0
+
+    def valid(self) -> None:
+        """The chain found one more valid path in this round (half a path done)."""
+        self._valid += 1
+        self.advance(self._base + min(self._valid, self._room) // 2)
+
+    def advance(self, paths: int) -> None:
+        """At least ``paths`` paths of the unit are done."""
+        if paths > self.paths:
+            self.paths = min(int(paths), self.cap)
+        self._send()
+
+    def _send(self, force: bool = False) -> None:
+        if self.sink is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._last < self.every:
+            return
+        self._last = now
+        try:
+            self.sink(self.unit, self.paths, self.stage)
+        except Exception:  # a broken channel only loses the progress display
+            self.sink = None
+
+
 class _TimedValidator:
     """Wraps the fcl validator to measure the validation stage apart from solving."""
 
     def __init__(self, inner: Any):
         self.inner = inner
         self.seconds = 0.0
+        self.on_valid: Any = None  # called after each valid path while the chain plans
 
     def validate(self, path, start, goal):
         t0 = time.perf_counter()
         try:
-            return self.inner.validate(path, start, goal)
+            out = self.inner.validate(path, start, goal)
         finally:
             self.seconds += time.perf_counter() - t0
+        if self.on_valid is not None and out[0]:
+            self.on_valid()
+        return out
 
 
 class UnitContext:
@@ -157,6 +227,7 @@ class UnitContext:
             f.name for f in fields("samples", self.optional) if f.index is None
         )
         self.store_reference = bool(r.solver.validation.reference_time)
+        self.max_ratio = float(r.solver.validation.max_optimality_ratio)
         self.chain_reference_exact = chain_reference_is_exact(r)
         self._worlds: dict[int, Any] = {}
         self._reference: tuple[int, Any] | None = None
@@ -191,6 +262,7 @@ class UnitContext:
             spacing=v.resample,
             speed=self.speed,
             cost_resolution=v.cost_resolution,
+            fallback_invalid=v.fallback_invalid,
         )
 
     def reference(self, w: int, world):
@@ -273,16 +345,20 @@ def _reason_key(status: Any) -> str:
     return str(getattr(status, "value", status)) if status else "unknown"
 
 
-def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows:
-    """Compute unit ``u``'s rows (no writing)."""
+def solve_unit(
+    ctx: UnitContext, u: int, timer: Timer | None = None, progress: UnitProgress | None = None
+) -> UnitRows:
+    """Compute unit ``u``'s rows (no writing); ``progress`` hears how far it is."""
     from autopath_data.canonical.pairs import sample_pairs_batch
     from autopath_data.queries import sample_goals_and_starts
 
     timer = timer or Timer()
     plan, r = ctx.plan, ctx.recipe
     need = plan.paths_in_unit(u)
+    progress = progress or UnitProgress(None, u, need)
     k = ctx.poses_per_path
     w = plan.world_of_unit(u)
+    progress.set_stage("worlds")
     with timer("worlds"):
         world, chain, labels = ctx.world(w)
     rng = plan.unit_rng(u)
@@ -302,6 +378,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
         n_q = max(math.ceil(short / max(yield_rate, 0.05)), 1)
         n_goals = max(math.ceil(n_q / r.run.starts_per_goal), 1)
         spg = math.ceil(n_q / n_goals)  # <= starts_per_goal, spread evenly over the goals
+        progress.set_stage("queries")
         with timer("queries"):
             starts, goals = sample_goals_and_starts(
                 world, ctx.footprint, n_goals, spg, rng, ctx.queries, labels
@@ -312,7 +389,13 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
             continue
         t0 = time.perf_counter()
         v0 = chain.validator.seconds
-        batch = chain.plan(world, starts, goals, ctx.footprint, labels=labels)
+        progress.start_round(len(kept_paths), short)
+        progress.set_stage("solve")
+        chain.validator.on_valid = progress.valid if progress.sink is not None else None
+        try:
+            batch = chain.plan(world, starts, goals, ctx.footprint, labels=labels)
+        finally:
+            chain.validator.on_valid = None
         solve_s = time.perf_counter() - t0
         val_s = chain.validator.seconds - v0
         timer.seconds["solve"] += max(solve_s - val_s, 0.0)
@@ -325,6 +408,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
             continue
         # canonical.check_actions: every kept action is also swept by the chain's fcl validator
         check_actions = ctx.canonical.check_actions
+        progress.set_stage("canonicalise")
         with timer("canonicalise"):
             pairs, cstats = sample_pairs_batch(
                 world, [batch.paths[q] for q in ok], rng, ctx.canonical, None, w, ctx.lidar,
@@ -340,6 +424,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
         counts = np.bincount(rows_of, minlength=len(ok))
         ref_t = None
         if ctx.store_reference:
+            progress.set_stage("solve")
             with timer("solve"):
                 ref_t = _reference_times(ctx, w, world, batch, starts, goals, ok, counts, k)
         first_row = np.concatenate([[0], np.cumsum(counts)[:-1]])
@@ -362,6 +447,9 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
                     continue
                 row["reference_time"] = ref_t[q]
                 row["optimality_ratio"] = row["cost"] / ref_t[q]
+                if 0 < ctx.max_ratio < row["optimality_ratio"]:
+                    rejected[Rejected.SUBOPTIMAL.value] += 1
+                    continue
             with timer("validate"):
                 stored_ok = _stored_points_valid(chain.validator, row)
             if not stored_ok:  # the fixed-count resampling cut a corner into an obstacle
@@ -372,6 +460,7 @@ def solve_unit(ctx: UnitContext, u: int, timer: Timer | None = None) -> UnitRows
             seen.add(pairs["pose"][rows], pairs["frame_yaw"][rows])
             mix[r.solver.chain[int(solver_index[q])]] += 1
             round_kept += 1
+        progress.advance(len(kept_paths))
         # Adapt the next round's over-sampling to the yield seen so far (deterministic).
         yield_rate = max(min(round_kept / max(len(starts), 1), 1.0), 0.05)
     if len(kept_paths) < need:
@@ -486,12 +575,17 @@ def _assemble(
     return samples, out_paths
 
 
-def run_unit(spec: UnitSpec, u: int) -> dict[str, Any]:
-    """Run unit ``u`` and write its shard (and its world if it is the world's first unit)."""
+def run_unit(
+    spec: UnitSpec, u: int, progress: ProgressSink | None = None, every: float = 0.2
+) -> dict[str, Any]:
+    """Run unit ``u`` and write its shard (and its world if it is the world's first unit).
+    ``progress``: a sink that hears how far the unit is, at most every ``every`` s
+    (:class:`UnitProgress`)."""
     t_start = time.perf_counter()
     ctx = context(spec)
     timer = Timer()
-    res = solve_unit(ctx, u, timer)
+    report = UnitProgress(progress, u, ctx.plan.paths_in_unit(u), every)
+    res = solve_unit(ctx, u, timer, report)
     w = res.world_index
     worlds = {w: res.world} if ctx.plan.units_of_world(w)[:1] == [u] else None
     summary = {
@@ -506,6 +600,7 @@ def run_unit(spec: UnitSpec, u: int) -> dict[str, Any]:
         "stage_seconds": timer.seconds,
         "pid": os.getpid(),
     }
+    report.set_stage("write")
     with timer("write"):
         ctx.writer.write_shard(u, res.samples, res.paths, worlds=worlds)
     summary["stage_seconds"] = dict(timer.seconds)

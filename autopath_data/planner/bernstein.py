@@ -86,13 +86,13 @@ class BernsteinBasis:
         """Least-squares coefficients [..., order + 1, d] of samples [..., points, d] taken at
         :attr:`times`."""
         s = np.asarray(samples, dtype=np.float64)
-        return np.einsum("kn,...nd->...kd", self.fit_matrix, s)
+        return np.matmul(self.fit_matrix, s)  # broadcast over [...]; einsum is ~20x slower
 
     def evaluate(self, coeffs: np.ndarray, derivative: int = 0) -> np.ndarray:
         """Trajectory [..., points, d] (or its 1st / 2nd time derivative) of coeffs
         [..., order + 1, d]."""
         m = self.matrices[derivative]
-        return np.einsum("nk,...kd->...nd", m, np.asarray(coeffs, dtype=np.float64))
+        return np.matmul(m, np.asarray(coeffs, dtype=np.float64))
 
 
 def resample_by_arclength(paths: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:

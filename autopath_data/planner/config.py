@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from autopath_data.canonical.config import CanonicalConfig
-from autopath_data.config import build, check, check_range, check_ranges, to_dict
+from autopath_data.config import build, check, check_settings, fraction, setting, to_dict
 from autopath_data.errors import ConfigError
 
 METHODS = ("autopath", "bern-samp", "ng-only", "mean")
@@ -50,29 +50,21 @@ class PlatformConfig:
     """
 
     name: str = "turtlebot"
-    drive: Literal["diff", "omni"] = "diff"
-    v_max: float = 0.5
-    a_max: float = 1.0
-    v_nominal: float = 0.45
-    semi_axes: tuple[float, float] = (0.2, 0.2)
-    margin: float = 0.03
-    footprint_radius: float = 0.2
+    drive: Literal["diff", "omni"] = setting("diff", choices=("diff", "omni"))
+    v_max: float = setting(0.5, gt=0, le=20, unit="m/s")
+    a_max: float = setting(1.0, gt=0, le=100, unit="m/s^2")
+    v_nominal: float = setting(0.45, gt=0, le=20, unit="m/s")
+    semi_axes: tuple[float, float] = setting((0.2, 0.2), gt=0, le=5, unit="m")
+    margin: float = setting(0.03, ge=0, le=5, unit="m")
+    footprint_radius: float = setting(0.2, ge=0, le=5, unit="m")
 
     def __post_init__(self) -> None:
-        check(
-            self.drive in ("diff", "omni"), "drive", f"must be 'diff' or 'omni', got {self.drive!r}"
-        )
-        check_ranges(self, {"v_max": (0, 20, "(]"), "v_nominal": (0, 20, "(]")}, unit="m/s")
-        check_range(self.a_max, "a_max", 0, 100, lo_open=True, unit="m/s^2")
+        check_settings(self)
         check(
             self.v_nominal <= self.v_max,
             "v_nominal",
             f"must be <= v_max ({self.v_max}), got {self.v_nominal}",
         )
-        for i, v in enumerate(self.semi_axes):
-            check_range(v, f"semi_axes[{i}]", 0, 5, lo_open=True, unit="m")
-        check_range(self.margin, "margin", 0, 5, unit="m")
-        check_range(self.footprint_radius, "footprint_radius", 0, 5, unit="m")
 
     @property
     def inflation(self) -> tuple[float, float]:
@@ -125,50 +117,26 @@ class OptimizerConfig:
     obstacle's seen surface; the projection pulls such points back in front of it.
     """
 
-    outer: int = 2
-    inner: int = 13
-    elites: int = 80
-    temperature: float = 0.9
-    smoothing: float = 0.7
-    upsample: int = 10
-    rho_proj: float = 1.0
-    rho_obs: float = 1.0
-    rho_ineq: float = 1.0
-    obstacle_tol: float = 0.02
-    speed_tol: float = 0.02
-    accel_tol: float = 0.1
-    voxel: float = 0.05
-    obstacle_range: float = 5.0
-    blind_range: float = 0.1
+    outer: int = setting(2, ge=0, le=100)
+    inner: int = setting(13, ge=1, le=1000)
+    elites: int = setting(80, ge=1, le=MAX_CANDIDATES)
+    temperature: float = setting(0.9, gt=0, le=1e6)
+    smoothing: float = fraction(0.7)
+    upsample: int = setting(10, ge=1, le=1000)
+    rho_proj: float = setting(1.0, gt=0, le=1e6)
+    rho_obs: float = setting(1.0, ge=0, le=1e6)
+    rho_ineq: float = setting(1.0, ge=0, le=1e6)
+    obstacle_tol: float = setting(0.02, ge=0, le=1, unit="m")
+    speed_tol: float = setting(0.02, ge=0, le=10, unit="m/s")
+    accel_tol: float = setting(0.1, ge=0, le=100, unit="m/s^2")
+    voxel: float = setting(0.05, ge=0, le=1, unit="m")
+    obstacle_range: float = setting(5.0, gt=0, le=100, unit="m")
+    blind_range: float = setting(0.1, ge=0, le=100, unit="m")
     visibility: bool = True
-    visibility_window_deg: float = 10.0
+    visibility_window_deg: float = setting(10.0, ge=0, le=360, unit="deg")
 
     def __post_init__(self) -> None:
-        check_ranges(
-            self, {"outer": (0, 100), "inner": (1, 1000), "elites": (1, MAX_CANDIDATES),
-                   "upsample": (1, 1000)},
-        )  # fmt: skip
-        check_range(self.temperature, "temperature", 0, 1e6, lo_open=True)
-        check_range(self.smoothing, "smoothing", 0, 1)
-        check_ranges(self, {"rho_proj": (0, 1e6, "(]"), "rho_obs": (0, 1e6), "rho_ineq": (0, 1e6)})
-        check_ranges(
-            self,
-            {
-                "obstacle_tol": (0, 1),
-                "voxel": (0, 1),
-                "obstacle_range": (0, 100, "(]"),
-                "blind_range": (0, 100),
-            },
-            unit="m",
-        )
-        check_range(self.speed_tol, "speed_tol", 0, 10, unit="m/s")
-        check(
-            isinstance(self.visibility, bool),
-            "visibility",
-            f"must be true or false, got {self.visibility!r}",
-        )
-        check_range(self.visibility_window_deg, "visibility_window_deg", 0, 360, unit="deg")
-        check_range(self.accel_tol, "accel_tol", 0, 100, unit="m/s^2")
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -182,21 +150,16 @@ class CostConfig:
     residual (m; the distance still to go to the constraint set), N the points.
     """
 
-    goal: float = 1.0
-    smooth: float = 0.05
-    clearance: float = 0.5
-    safe_distance: float = 0.3
-    speed: float = 0.1
-    residual: float = 1.0
-    unseen: float = 2.0
+    goal: float = setting(1.0, ge=0, le=1e6)
+    smooth: float = setting(0.05, ge=0, le=1e6)
+    clearance: float = setting(0.5, ge=0, le=1e6)
+    safe_distance: float = setting(0.3, gt=0, le=10, unit="m")
+    speed: float = setting(0.1, ge=0, le=1e6)
+    residual: float = setting(1.0, ge=0, le=1e6)
+    unseen: float = setting(2.0, ge=0, le=1e6)
 
     def __post_init__(self) -> None:
-        check_ranges(
-            self,
-            {"goal": (0, 1e6), "smooth": (0, 1e6), "clearance": (0, 1e6), "speed": (0, 1e6),
-             "residual": (0, 1e6), "unseen": (0, 1e6)},
-        )  # fmt: skip
-        check_range(self.safe_distance, "safe_distance", 0, 10, lo_open=True, unit="m")
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -206,13 +169,12 @@ class BernSampConfig:
     correlated across control-point indices (RBF kernel of ``length_scale`` indices), with
     standard deviations ``tangent`` and ``normal`` times the goal range (larger normal)."""
 
-    tangent: float = 0.08
-    normal: float = 0.35
-    length_scale: float = 2.0
+    tangent: float = setting(0.08, ge=0, le=10)
+    normal: float = setting(0.35, ge=0, le=10)
+    length_scale: float = setting(2.0, gt=0, le=100)
 
     def __post_init__(self) -> None:
-        check_ranges(self, {"tangent": (0, 10), "normal": (0, 10)})
-        check_range(self.length_scale, "length_scale", 0, 100, lo_open=True)
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -239,16 +201,20 @@ class PlannerConfig:
     ``default_rng([seed, c])`` unless ``plan(seed=...)``).
     """
 
-    method: Literal["autopath", "bern-samp", "ng-only", "mean"] = "autopath"
+    method: Literal["autopath", "bern-samp", "ng-only", "mean"] = setting(
+        "autopath", choices=METHODS
+    )
     profile: str = "turtlebot"
-    goals: int = 20
-    candidates: int = 110
-    horizon: float = 4.0
-    points: int = 50
-    order: int = 10
-    path_points: int = 64
-    on_infeasible: Literal["stop", "least_violating", "keep_last"] = "stop"
-    seed: int = 0
+    goals: int = setting(20, ge=1, le=360)
+    candidates: int = setting(110, ge=1, le=MAX_CANDIDATES)
+    horizon: float = setting(4.0, gt=0, le=60, unit="s")
+    points: int = setting(50, ge=4, le=MAX_POINTS)
+    order: int = setting(10, ge=2, le=20)
+    path_points: int = setting(64, ge=4, le=MAX_POINTS)
+    on_infeasible: Literal["stop", "least_violating", "keep_last"] = setting(
+        "stop", choices=("stop", "least_violating", "keep_last")
+    )
+    seed: int = setting(0, ge=0, le=2**63 - 1)
     # None until __post_init__ fills in the profile's (typed as the dataclass so that a bad
     # [platform] value's error names its own field, platform.v_max, ...)
     platform: PlatformConfig = None  # type: ignore[assignment]
@@ -258,11 +224,7 @@ class PlannerConfig:
     canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
 
     def __post_init__(self) -> None:
-        check(
-            self.method in METHODS,
-            "method",
-            f"must be one of {', '.join(METHODS)}, got {self.method!r}",
-        )
+        check_settings(self)
         check(
             self.profile in PROFILES,
             "profile",
@@ -270,22 +232,11 @@ class PlannerConfig:
         )
         if self.platform is None:  # the profile's constraint set
             object.__setattr__(self, "platform", PROFILES[self.profile])
-        check_ranges(
-            self,
-            {"goals": (1, 360), "candidates": (1, MAX_CANDIDATES), "points": (4, MAX_POINTS),
-             "order": (2, 20), "path_points": (4, MAX_POINTS), "seed": (0, 2**63 - 1)},
-        )  # fmt: skip
-        check_range(self.horizon, "horizon", 0, 60, lo_open=True, unit="s")
         check(
             self.points > self.order,
             "points",
             f"must exceed the Bernstein order ({self.order}) for a least-squares fit, "
             f"got {self.points}",
-        )
-        check(
-            self.on_infeasible in ("stop", "least_violating", "keep_last"),
-            "on_infeasible",
-            f"must be 'stop', 'least_violating' or 'keep_last', got {self.on_infeasible!r}",
         )
         if self.method in ("autopath", "ng-only", "bern-samp") and self.optimizer.outer > 0:
             check(

@@ -29,7 +29,9 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
+import torch
 
 from autopath_data.canonical.lidar import Lidar
 from autopath_data.cli import error_line
@@ -153,8 +155,22 @@ class PlanResult:
         }
 
 
+@nb.njit(cache=True)
+def _rigid(p, c, s, tx, ty, out):
+    # out = R(yaw) p + t for points [M, 2] (c, s: cos, sin of yaw), as rotate(p, yaw) + t
+    for k in range(p.shape[0]):
+        x, y = p[k, 0], p[k, 1]
+        out[k, 0] = (c * x - s * y) + tx
+        out[k, 1] = (s * x + c * y) + ty
+
+
 def _to_world(p: np.ndarray, state: RobotState) -> np.ndarray:
-    return rotate(p, state.yaw) + np.array([state.x, state.y])
+    """Robot-frame points [..., 2] in the world frame."""
+    q = np.ascontiguousarray(p, dtype=np.float64)
+    out = np.empty_like(q)
+    c, s = np.cos(np.float64(state.yaw)), np.sin(np.float64(state.yaw))
+    _rigid(q.reshape(-1, 2), c, s, float(state.x), float(state.y), out.reshape(-1, 2))
+    return out
 
 
 class Planner:
@@ -181,7 +197,9 @@ class Planner:
                     f"the prior has n = {n} control points, the config's action space "
                     f"{self.space.n}",
                 )
-            prior = prior.to(device).eval()
+            # channels-last conv weights: oneDNN's faster layout on CPU for the K SDFs (same
+            # math; the conv sums are reordered, ~1e-7 relative)
+            prior = prior.to(device).eval().to(memory_format=torch.channels_last)
         self.prior = prior
         self.device = device
         self.use_prev_action = bool(use_prev_action)

@@ -83,8 +83,9 @@ def decode_paths(
     space: PolarActionSpace, a_norm: np.ndarray, psi: np.ndarray, count: int
 ) -> np.ndarray:
     """Robot-frame paths [C, count, 2] (m) of actions [C, 2n] in the frames of goal directions
-    ``psi`` [C] (rad)."""
-    return rotate(space.path(a_norm, count), psi)
+    ``psi`` [C] (rad). ``space.path`` as one broadcast matrix product (its einsum is ~20x
+    slower on 110 paths)."""
+    return rotate(np.matmul(space.weights(count), space.decode(a_norm)), psi)
 
 
 def bern_samp_paths(
@@ -105,10 +106,10 @@ def bern_samp_paths(
     cov = np.exp(-0.5 * (d / config.length_scale) ** 2)
     chol = np.linalg.cholesky(cov + 1e-9 * np.eye(len(inner)))
     z = rng.standard_normal((samples, 2, len(inner)))
-    dev = np.einsum("ij,sdj->sdi", chol, z)  # [S, 2, n - 1] correlated across indices
+    dev = z @ chol.T  # [S, 2, n - 1] correlated across indices
     coeff = np.zeros((samples, n + 1, 2))
     coeff[..., 0] = j * rho / n
     coeff[:, 1:-1, 0] += config.tangent * rho * dev[:, 0]
     coeff[:, 1:-1, 1] += config.normal * rho * dev[:, 1]
     basis = bernstein(n, np.linspace(0.0, 1.0, count))
-    return rotate(np.einsum("mk,skd->smd", basis, coeff), psi)
+    return rotate(np.matmul(basis, coeff), psi)

@@ -56,7 +56,13 @@ def trajectory_costs(
     pos, vel, acc = proj.pos, proj.vel, proj.acc
     n = pos.shape[0]
     inner = min(platform.inflation)
-    m, _ = point_clearance(pos, obstacles, max(platform.inflation) + cost.safe_distance, False)
+    # Only a metric m < 1 + safe / inner gives a clearance c_t = (m - 1) inner < safe, i.e. a
+    # cost; farther points read inf (c_t = safe, no cost).
+    if obstacles is None or not len(obstacles):
+        m = np.full(pos.shape[:2], np.inf)
+    else:
+        lim = 1.0 + cost.safe_distance / inner
+        m = obstacles.metric_below(pos.reshape(-1, 2), lim).reshape(pos.shape[:2])
     clr = np.where(np.isfinite(m), (m - 1.0) * inner, cost.safe_distance)
     j_goal = np.hypot(*(pos[-1] - np.asarray(goal)[None]).T) / max(rho, 1e-6)
     j_smooth = (acc[..., 0] ** 2 + acc[..., 1] ** 2).mean(0) / platform.a_max**2

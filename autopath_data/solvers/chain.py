@@ -60,6 +60,10 @@ class SolverChain:
     (``extra["fmm_time"]``, the FMM's T at the start, inf where none); with the FMM's
     ``refine = 4``, ``exact_sdf``, ``margin = 0`` that is the 4x exact-SDF optimum of
     ``solvers.reference`` for every query the FMM reached, whichever solver stored the path.
+
+    ``fallback_invalid``: True (default) hands a query whose path failed the fcl check on to
+    the next solver; False hands on only the queries a solver could not plan, and a planned
+    path that fails the check leaves its query ``INVALID`` (the pipeline draws a new one).
     """
 
     name = "chain"
@@ -71,11 +75,13 @@ class SolverChain:
         spacing: float = 0.05,
         speed: SpeedModel | None = None,
         cost_resolution: float = 0.0,
+        fallback_invalid: bool = True,
     ):
         check(len(solvers) > 0, "solver.chain", "needs at least one solver")
         check(spacing > 0, "spacing", f"must be > 0 m, got {spacing}")
         check(cost_resolution >= 0, "cost_resolution", f"must be >= 0 m, got {cost_resolution}")
         self.cost_resolution = float(cost_resolution)
+        self.fallback_invalid = bool(fallback_invalid)
         self._cost_grid: tuple[Any, World] | None = None
         self.solvers = list(solvers)
         self.validator = validator if validator is not None else _default_factory
@@ -234,9 +240,12 @@ class SolverChain:
             stats["valid"] += len(good_q)
             out.seconds[remaining] += (time.perf_counter() - t2) / len(remaining)
             stats["seconds"] += time.perf_counter() - t1
-            remaining = remaining[solver_index[remaining] < 0]
-        for q in remaining:
-            out.reason[q] = "; ".join(reasons[q]) or "no solver ran"
+            passed_on = solver_index[remaining] < 0
+            if not self.fallback_invalid:
+                passed_on &= out.status[remaining] != Status.INVALID
+            remaining = remaining[passed_on]
+        for q in np.nonzero(solver_index < 0)[0]:
+            out.reason[q] = "; ".join(reasons[q]) or out.reason[q] or "no solver ran"
             if out.status[q] == Status.NOT_RUN:
                 out.status[q] = Status.UNSOLVED
         return out

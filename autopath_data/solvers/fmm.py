@@ -12,15 +12,23 @@ seconds, world frame.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 import skfmm
 from scipy import ndimage
 
 from autopath_data.config import check, check_settings, setting
-from autopath_data.geometry import cell_corners, finite_bilinear, grid_cell, nodes_in_bounds
+from autopath_data.geometry import (
+    CELL_TOP,
+    cell_corners,
+    finite_bilinear,
+    grid_cell,
+    nodes_in_bounds,
+)
 from autopath_data.solvers.base import (  # path_metrics: also importable from here
     PlanBatch,
     SpeedModel,
@@ -186,6 +194,132 @@ def bilinear(world: World | SolveGrid, table: np.ndarray, points: np.ndarray) ->
     """Bilinear interpolation [N, C] of a node table [ny*nx, C] at world points [N, 2]
     (``world``: any grid with ``nx``, ``origin``, ``resolution``, ``shape``)."""
     return gather(table, cells(world, points))
+
+
+# ------------------------------------------------------------------ descent kernel
+# The gradient descent on T, compiled: one query at a time (queries do not interact), with the
+# floating-point operations of the batched numpy steps it replaced, so that the stored paths
+# are the same bit for bit (benchmarks/same_arrays.py) at a fraction of the Python overhead.
+@nb.njit(cache=True, inline="always")
+def _cell(x, y, ox, oy, res, nx, ny):
+    # geometry.grid_cell for one point: flat lower-left node, fractions in the cell
+    fx = min(max((x - ox) / res, 0.0), nx - CELL_TOP)
+    fy = min(max((y - oy) / res, 0.0), ny - CELL_TOP)
+    i = np.int64(fx)
+    j = np.int64(fy)
+    return j * nx + i, fx - i, fy - j
+
+
+@nb.njit(cache=True, inline="always")
+def _lerp(table, c, b, tx, ty, nx):
+    # gather() for column c of one point
+    v0 = table[b, c] * (1 - tx) + table[b + 1, c] * tx
+    v1 = table[b + nx, c] * (1 - tx) + table[b + nx + 1, c] * tx
+    return v0 * (1 - ty) + v1 * ty
+
+
+@nb.njit(cache=True)
+def _push(buf, n, x, y):
+    if n >= buf.shape[0]:
+        grown = np.empty((2 * buf.shape[0], 2))
+        grown[:n] = buf[:n]
+        buf = grown
+    buf[n, 0] = x
+    buf[n, 1] = y
+    return buf, n + 1
+
+
+@nb.njit(cache=True)
+def _descend_kernel(starts, goal, table, sdf_table, grid, xs, ys, max_steps, par, box, fr):
+    """Descent of each start [K, 2] on the T table; ``grid`` = (origin x, origin y, cell m),
+    ``par`` = (tol, h_min, h_max, snap, need, clearance_gain, radius) in m, ``box`` = the
+    step's lower / upper clip and the fallback's node origin (x, y each), ``fr`` the snap
+    segment's test fractions. Returns the recorded points [P, 2], each query's first row and
+    count in them, its steps and whether it converged."""
+    ox, oy, res = grid[0], grid[1], grid[2]
+    nx, ny = xs.shape[0], ys.shape[0]
+    tol, h_min, h_max, snap, need, gain, radius = par[:7]
+    gxg, gyg = goal[0], goal[1]
+    k = starts.shape[0]
+    steps = np.zeros(k, np.int64)
+    done = np.zeros(k, np.bool_)
+    first = np.zeros(k, np.int64)
+    counts = np.zeros(k, np.int64)
+    buf = np.empty((64 * k + 64, 2))
+    n = 0
+    for q in range(k):
+        px, py = starts[q, 0], starts[q, 1]
+        first[q] = n
+        buf, n = _push(buf, n, px, py)
+        dx, dy = px - gxg, py - gyg
+        if not math.sqrt(dx * dx + dy * dy) > tol:
+            done[q] = True
+            counts[q] = n - first[q]
+            continue
+        for _ in range(max_steps):
+            dx, dy = px - gxg, py - gyg
+            dg = math.sqrt(dx * dx + dy * dy)
+            if dg <= snap:  # finish straight when the segment to the goal is clear
+                clear = True
+                for f in range(fr.shape[0]):
+                    b, tx, ty = _cell(px + (gxg - px) * fr[f], py + (gyg - py) * fr[f],
+                                      ox, oy, res, nx, ny)  # fmt: skip
+                    for c in range(3):  # as before: the SDF's gradient columns too
+                        if not _lerp(sdf_table, c, b, tx, ty, nx) >= need:
+                            clear = False
+                if clear:
+                    done[q] = True
+                    break
+            b, tx, ty = _cell(px, py, ox, oy, res, nx, ny)
+            t0 = _lerp(table, 0, b, tx, ty, nx)
+            gx = _lerp(table, 1, b, tx, ty, nx)
+            gy = _lerp(table, 2, b, tx, ty, nx)
+            sdf = _lerp(sdf_table, 0, b, tx, ty, nx)
+            gn = math.sqrt(gx * gx + gy * gy)
+            h = min(max(gain * (sdf - radius), h_min), h_max)
+            h = min(h, max(dg - 0.5 * tol, h_min))
+            good = gn > 1e-12
+            ux, uy = (-gx / gn, -gy / gn) if good else (0.0, 0.0)
+            x, y = px + h * ux, py + h * uy
+            # a step that leaves the free space is projected back onto it (along grad SDF)
+            b, tx, ty = _cell(x, y, ox, oy, res, nx, ny)
+            deficit = need - _lerp(sdf_table, 0, b, tx, ty, nx)
+            if deficit > 0:
+                sx = _lerp(sdf_table, 1, b, tx, ty, nx)
+                sy = _lerp(sdf_table, 2, b, tx, ty, nx)
+                m = max(math.sqrt(sx * sx + sy * sy), 1e-12)
+                x += deficit * (sx / m)
+                y += deficit * (sy / m)
+            x = min(max(x, box[0]), box[2])
+            y = min(max(y, box[1]), box[3])
+            b, tx, ty = _cell(x, y, ox, oy, res, nx, ny)
+            tn = _lerp(table, 0, b, tx, ty, nx)
+            steps[q] += 1
+            if not good or not tn < t0:
+                # degenerate gradient or no descent: the lowest of the 8 neighbour nodes
+                ci = min(max(np.int64(np.rint((px - box[4]) / res)), 0), nx - 1)
+                cj = min(max(np.int64(np.rint((py - box[5]) / res)), 0), ny - 1)
+                best, bi, bj = np.inf, -1, -1
+                for oj in range(-1, 2):
+                    for oi in range(-1, 2):
+                        if oi == 0 and oj == 0:
+                            continue
+                        ni = min(max(ci + oi, 0), nx - 1)
+                        nj = min(max(cj + oj, 0), ny - 1)
+                        tv = table[nj * nx + ni, 0]
+                        if bi < 0 or tv < best:
+                            best, bi, bj = tv, ni, nj
+                if not best < t0:
+                    break  # stuck: not converged
+                x, y = xs[bi], ys[bj]
+            buf, n = _push(buf, n, x, y)
+            px, py = x, y
+            dx, dy = px - gxg, py - gyg
+            if math.sqrt(dx * dx + dy * dy) <= tol:
+                done[q] = True
+                break
+        counts[q] = n - first[q]
+    return buf[:n], first, counts, steps, done
 
 
 class FmmSolver:
@@ -377,92 +511,27 @@ class FmmSolver:
         # Index origin of the no-descent fallback's nearest node: the grid's node 0 (without
         # strict_bounds, ``lo``, which is off by the radius: kept for the datasets made so).
         node0 = np.array([grd.xs[0], grd.ys[0]]) if cfg.strict_bounds else lo
-        k = len(starts)
-        P = starts.astype(np.float64).copy()
-        ids = np.arange(k)
-        steps = np.zeros(k, dtype=np.int64)
-        done = np.zeros(k, dtype=bool)
-        rec_ids = [ids]
-        rec_pts = [P.copy()]
-        dgoal = np.linalg.norm(P - goal, axis=1)
-        act = dgoal > tol
-        done[~act] = True
-        P, ids = P[act], ids[act]
-        Tfull = tf.table[:, :1]
-        nb = np.array([[-1, -1], [0, -1], [1, -1], [-1, 0], [1, 0], [-1, 1], [0, 1], [1, 1]])
-        snap = cfg.snap * res
-        need = radius + cfg.margin
-        fr = np.linspace(0.0, 1.0, 6)[1:-1]
-        for _ in range(max_steps):
-            if len(ids) == 0:
-                break
-            dg = np.linalg.norm(P - goal, axis=1)
-            near = np.nonzero(dg <= snap)[0]
-            if len(near):
-                seg = P[near, None, :] + (goal - P[near, None, :]) * fr[None, :, None]
-                clear = bilinear(grd, tf.sdf_table, seg.reshape(-1, 2)).reshape(len(near), -1)
-                fin = near[(clear >= need).all(1)]
-                if len(fin):
-                    done[ids[fin]] = True
-                    keep = np.ones(len(ids), dtype=bool)
-                    keep[fin] = False
-                    P, ids, dg = P[keep], ids[keep], dg[keep]
-                    if len(ids) == 0:
-                        break
-            cell = cells(grd, P)
-            v = gather(tf.table, cell)
-            t0, g, sdf = v[:, 0], v[:, 1:3], gather(tf.sdf_table[:, :1], cell)[:, 0]
-            gn = np.linalg.norm(g, axis=1)
-            h = np.clip(cfg.clearance_gain * (sdf - radius), h_min, h_max)
-            h = np.minimum(h, np.maximum(dg - 0.5 * tol, h_min))
-            good = gn > 1e-12
-            d = np.where(good[:, None], -g / np.where(good, gn, 1.0)[:, None], 0.0)
-            Pn = P + h[:, None] * d
-            # Project steps that leave the free space back onto its boundary (along grad SDF).
-            sv = bilinear(grd, tf.sdf_table, Pn)
-            deficit = need - sv[:, 0]
-            inside = deficit > 0
-            if inside.any():
-                gs = sv[inside, 1:]
-                gs /= np.maximum(np.linalg.norm(gs, axis=1), 1e-12)[:, None]
-                Pn[inside] += deficit[inside, None] * gs
-            Pn = np.clip(Pn, lo, hi)
-            tn = bilinear(grd, Tfull, Pn)[:, 0]
-            bad = ~good | ~(tn < t0)
-            if bad.any():
-                # Degenerate gradient or no descent: move to the lowest of the 8 neighbour nodes.
-                pb = P[bad]
-                ci = np.clip(np.rint((pb[:, 0] - node0[0]) / res).astype(np.int64), 0, nx - 1)
-                cj = np.clip(np.rint((pb[:, 1] - node0[1]) / res).astype(np.int64), 0, ny - 1)
-                ni = np.clip(ci[:, None] + nb[None, :, 0], 0, nx - 1)
-                nj = np.clip(cj[:, None] + nb[None, :, 1], 0, ny - 1)
-                tv = Tfull[nj * nx + ni, 0]
-                best = np.argmin(tv, axis=1)
-                r = np.arange(len(pb))
-                cand = np.stack([grd.xs[ni[r, best]], grd.ys[nj[r, best]]], 1)
-                moved = tv[r, best] < t0[bad]
-                newp = np.where(moved[:, None], cand, pb)
-                Pn[bad] = newp
-                stuck = np.zeros(len(P), dtype=bool)
-                stuck[np.nonzero(bad)[0][~moved]] = True
-            else:
-                stuck = np.zeros(len(P), dtype=bool)
-            steps[ids] += 1
-            live = ~stuck
-            rec_ids.append(ids[live])
-            rec_pts.append(Pn[live])
-            arrived = live & (np.linalg.norm(Pn - goal, axis=1) <= tol)
-            done[ids[arrived]] = True
-            keep = live & ~arrived
-            P, ids = Pn[keep], ids[keep]
-        all_ids = np.concatenate(rec_ids)
-        all_pts = np.concatenate(rec_pts)
-        order = np.argsort(all_ids, kind="stable")
-        counts = np.bincount(all_ids, minlength=k)
-        chunks = np.split(all_pts[order], np.cumsum(counts)[:-1])
+        ox, oy = grd.origin
+        buf, first, counts, steps, done = _descend_kernel(
+            np.ascontiguousarray(starts, dtype=np.float64),
+            np.asarray(goal, dtype=np.float64),
+            tf.table,
+            tf.sdf_table,
+            (float(ox), float(oy), float(res)),
+            np.asarray(grd.xs, dtype=np.float64),
+            np.asarray(grd.ys, dtype=np.float64),
+            int(max_steps),
+            np.array(
+                [tol, h_min, h_max, cfg.snap * res, radius + cfg.margin, cfg.clearance_gain, radius]
+            ),
+            np.concatenate([lo, hi, node0]).astype(np.float64),
+            np.linspace(0.0, 1.0, 6)[1:-1],
+        )
         paths = [
-            np.concatenate([c, goal[None]]) if done[q] else np.zeros((0, 2))
-            for q, c in enumerate(chunks)
+            np.concatenate([buf[first[q] : first[q] + counts[q]], goal[None]])
+            if done[q]
+            else np.zeros((0, 2))
+            for q in range(len(starts))
         ]
         return paths, steps, done
 

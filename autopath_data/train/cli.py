@@ -98,6 +98,10 @@ def _stage1(args: argparse.Namespace) -> int:
     splits = load_pairs(args.dataset, cfg.val_fraction, cfg.seed)
     res = train_stage1(splits, cfg, args.out, resume=args.resume)
     last = res.history[-1] if res.history else {}
+    if args.json:
+        keys = ("step", "epoch", "seconds", "samples", "samples_per_second", "checkpoint")
+        _print_json({**{k: getattr(res, k) for k in keys}, "history": res.history})
+        return 0
     print(
         f"stage1: {res.step} steps, {res.samples_per_second:.0f} samples/s, "
         f"val NLL {last.get('val_nll', float('nan')):.3f} -> {res.checkpoint}"
@@ -161,6 +165,15 @@ def _eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_json(report: dict) -> None:
+    """``report`` as JSON on stdout (numpy scalars as numbers, paths as text)."""
+
+    def plain(o):
+        return o.item() if hasattr(o, "item") else str(o)
+
+    print(json.dumps(report, indent=2, default=plain))
+
+
 def _stage2(args: argparse.Namespace) -> int:
     from autopath_data.pipeline.recipe import load_recipe
     from autopath_data.train.stage1 import load_checkpoint
@@ -183,6 +196,10 @@ def _stage2(args: argparse.Namespace) -> int:
     _check_out_dir(args.out)
     recipe = load_recipe(args.recipe, recipe_set)
     res = train_stage2(args.init, recipe, cfg, args.out, resume=args.resume)
+    if args.json:
+        keys = ("trials", "batches", "seconds", "checkpoint")
+        _print_json({**{k: getattr(res, k) for k in keys}, "history": res.history})
+        return 0
     print(format_history(res.history))
     first = res.history[0].get("eval", {}).get("mean", {})
     end = res.history[-1].get("eval", {}).get("mean", {})
@@ -250,6 +267,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_overrides(s, "Override a Stage1Config value (a TOML value), e.g. lr=3e-4; repeatable.")
     add_no_progress(s, "--quiet")
+    s.add_argument(
+        "--json", action="store_true", help="Print the result (steps, speed, history) as JSON."
+    )
     s.set_defaults(func=_stage1)
     e = add_command(
         sub,
@@ -346,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
         "keys starting with 'recipe.' override the recipe; repeatable.",
     )
     add_no_progress(t)
+    t.add_argument(
+        "--json", action="store_true", help="Print the result (trials, history) as JSON."
+    )
     t.set_defaults(func=_stage2)
     return parser
 

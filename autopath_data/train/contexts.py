@@ -45,7 +45,7 @@ from typing import Literal
 
 import numpy as np
 
-from autopath_data.config import check, check_range
+from autopath_data.config import check, check_range, check_settings, setting
 from autopath_data.errors import WorldError
 from autopath_data.geometry import arclength, resample_by_spacing, to_frame, wrap_angle
 
@@ -61,53 +61,31 @@ def _rng(seed: int, *key: int) -> np.random.Generator:
 class ContextConfig:
     """Where Stage II's contexts come from (see the module docstring). Lengths in m."""
 
-    worlds: int = 32
-    world_offset: int = 0
-    eval_worlds: int = 4
-    routes_per_world: int = 8
-    eval_routes_per_world: int = 4
-    starts_per_goal: int = 4
-    min_route_length: float = 4.0
-    max_route_length: float = 12.0
-    route_spacing: float = 0.05
-    advance: float = 0.25
-    lookahead_min: float | None = None
-    lookahead_max: float | None = None
-    heading: Literal["recipe", "tangent"] = "recipe"
-    seed: int = 0
+    worlds: int = setting(32, ge=1, le=10**5)
+    world_offset: int = setting(0, ge=0, le=10**9)
+    eval_worlds: int = setting(4, ge=0, le=10**4)
+    routes_per_world: int = setting(8, ge=1, le=10**4)
+    eval_routes_per_world: int = setting(4, ge=1, le=10**4)
+    starts_per_goal: int = setting(4, ge=1, le=10**4)
+    min_route_length: float = setting(4.0, gt=0, le=10**4, unit="m")
+    max_route_length: float = 12.0  # in (min_route_length, 10_000] m
+    route_spacing: float = setting(0.05, ge=1e-3, le=10, unit="m")
+    advance: float = setting(0.25, ge=1e-3, le=100, unit="m")
+    lookahead_min: float | None = setting(None, gt=0, le=100, unit="m")
+    lookahead_max: float | None = setting(None, gt=0, le=100, unit="m")
+    heading: Literal["recipe", "tangent"] = setting("recipe", choices=("recipe", "tangent"))
+    seed: int = setting(0, ge=0, lt=2**63)
 
     def __post_init__(self) -> None:
-        check_range(self.worlds, "worlds", 1, 10**5)
-        check_range(self.world_offset, "world_offset", 0, 10**9)
-        check_range(self.eval_worlds, "eval_worlds", 0, 10**4)
-        check_range(self.routes_per_world, "routes_per_world", 1, 10**4)
-        check_range(self.eval_routes_per_world, "eval_routes_per_world", 1, 10**4)
-        check_range(self.starts_per_goal, "starts_per_goal", 1, 10**4)
-        check_range(self.min_route_length, "min_route_length", 0, 10**4, lo_open=True, unit="m")
-        check(
-            self.max_route_length > self.min_route_length,
-            "max_route_length",
-            f"must be > min_route_length ({self.min_route_length}), got {self.max_route_length}",
-        )
-        check_range(self.max_route_length, "max_route_length", 0, 10**4, unit="m")
-        check_range(self.route_spacing, "route_spacing", 1e-3, 10, unit="m")
-        check_range(self.advance, "advance", 1e-3, 100, unit="m")
-        for name in ("lookahead_min", "lookahead_max"):
-            v = getattr(self, name)
-            if v is not None:
-                check_range(v, name, 0, 100, lo_open=True, unit="m")
+        check_settings(self)
+        lo = self.min_route_length
+        check_range(self.max_route_length, "max_route_length", lo, 10**4, lo_open=True, unit="m")
         if self.lookahead_min is not None and self.lookahead_max is not None:
             check(
                 self.lookahead_max >= self.lookahead_min,
                 "lookahead_max",
                 f"must be >= lookahead_min ({self.lookahead_min}), got {self.lookahead_max}",
             )
-        check(
-            self.heading in ("recipe", "tangent"),
-            "heading",
-            f"must be 'recipe' or 'tangent', got {self.heading!r}",
-        )
-        check_range(self.seed, "seed", 0, 2**63, hi_open=True)
 
 
 @dataclass
@@ -422,7 +400,6 @@ class ContextSource:
             else:
                 d = map_sdf(w, poses[sel], psi[sel], can)
             sdf[sel] = can.codec.decode(can.codec.encode(d))  # the stored and loaded values
-        goal_s = to_frame(rel[:, None, :], frame_yaw)[:, 0]
         return Contexts(
             sdf=sdf,
             rho=rho,
@@ -434,7 +411,7 @@ class ContextSource:
             pose=poses,
             frame_yaw=frame_yaw,
             goal=goal,
-            goal_s=goal_s,
+            goal_s=to_frame(rel[:, None, :], frame_yaw)[:, 0],
             world=world,
             route=routes,
             step=steps,
@@ -477,7 +454,6 @@ class ContextSource:
                 dist[sel] = d.reshape(len(sel), -1)
         if ucfg.safe_sdf == "state":
             dist = _sample_grid(ctx.sdf, q, can)
-        dist = dist - inflation
         reached = goal_error <= ucfg.goal_tol
         success = free & reached
         terms = score(
@@ -486,7 +462,7 @@ class ContextSource:
             shape_points=shape,
             length=length,
             rho=ctx.rho,
-            distance=dist,
+            distance=dist - inflation,
             distance_mask=mask,
             action=a,
             prev_action=ctx.last_action,

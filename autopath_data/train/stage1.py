@@ -344,6 +344,22 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+def save_run_checkpoints(out: Path, payload: dict, is_best: bool = False) -> None:
+    """A training run's checkpoints in its folder ``out``: ``payload`` to ``last.pt``, and to
+    ``best.pt`` too when ``is_best`` (each written atomically)."""
+    save_checkpoint(out / "last.pt", payload)
+    if is_best:
+        save_checkpoint(out / "best.pt", payload)
+
+
+def resume_checkpoint(out: Path | None, map_location="cpu") -> dict:
+    """The checkpoint ``out/last.pt`` that a resumed run continues from; DatasetError when there
+    is none (or no ``out``)."""
+    if out is None or not (out / "last.pt").is_file():
+        raise DatasetError(f"{out}/last.pt: nothing to resume")
+    return load_checkpoint(out / "last.pt", map_location=map_location)
+
+
 def load_checkpoint(path: str | os.PathLike, map_location="cpu") -> dict:
     """Load a checkpoint safely (``weights_only=True``); DatasetError names a bad file."""
     p = Path(path)
@@ -476,9 +492,7 @@ def train_stage1(
     history: list[dict] = []
     best = math.inf
     if resume:
-        if out is None or not (out / "last.pt").is_file():
-            raise DatasetError(f"{out}/last.pt: nothing to resume")
-        ck = load_checkpoint(out / "last.pt", map_location=device)
+        ck = resume_checkpoint(out, device)
         if ck["fingerprint"] != splits.fingerprint:
             raise DatasetError(
                 f"{out}/last.pt: trained on dataset {ck['fingerprint']}, not {splits.fingerprint}"
@@ -515,12 +529,8 @@ def train_stage1(
         }
 
     def checkpoint(is_best: bool = False) -> None:
-        if out is None:
-            return
-        p = payload()
-        save_checkpoint(out / "last.pt", p)
-        if is_best:
-            save_checkpoint(out / "best.pt", p)
+        if out is not None:
+            save_run_checkpoints(out, payload(), is_best)
 
     def evaluate_now() -> bool:
         nonlocal best
@@ -617,6 +627,8 @@ __all__ = [
     "make_config",
     "marginal_gaussian_nll",
     "model_from_checkpoint",
+    "resume_checkpoint",
+    "save_run_checkpoints",
     "splits_from_tensors",
     "train_stage1",
     "validation_nll",

@@ -59,7 +59,8 @@ from autopath_data.train.stage1 import (
     load_checkpoint,
     model_from_checkpoint,
     resolve_device,
-    save_checkpoint,
+    resume_checkpoint,
+    save_run_checkpoints,
 )
 from autopath_data.train.utility import TERMS, UtilityConfig
 
@@ -390,9 +391,7 @@ def train_stage2(
     recipe_table = recipe.to_table()
     best = -math.inf
     if resume:
-        if out is None or not (out / "last.pt").is_file():
-            raise DatasetError(f"{out}/last.pt: nothing to resume")
-        ck = load_checkpoint(out / "last.pt", map_location=device)
+        ck = resume_checkpoint(out, device)
         s2 = ck.get("stage2")
         if ck.get("stage") != STAGE or not isinstance(s2, dict):
             raise DatasetError(f"{out}/last.pt: not a Stage II checkpoint")
@@ -433,12 +432,8 @@ def train_stage2(
         }
 
     def checkpoint(is_best: bool = False) -> None:
-        if out is None:
-            return
-        p = payload()
-        save_checkpoint(out / "last.pt", p)
-        if is_best:
-            save_checkpoint(out / "best.pt", p)
+        if out is not None:
+            save_run_checkpoints(out, payload(), is_best)
 
     def evaluate_now(train_rec: dict | None) -> bool:
         nonlocal best

@@ -32,6 +32,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import fcl
+import numba as nb
 import numpy as np
 
 from autopath_data.config import check
@@ -272,14 +273,19 @@ def _as_path(path: np.ndarray) -> np.ndarray:
     return p
 
 
+@nb.njit(cache=True)
 def _seg_point_dist(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distance [S, K] from segments a[S,2]-b[S,2] to points c[K,2]."""
-    d = b - a
-    dd = np.maximum((d * d).sum(1), 1e-300)[:, None]
-    w0 = c[None, :, 0] - a[:, None, 0]
-    w1 = c[None, :, 1] - a[:, None, 1]
-    t = np.clip((w0 * d[:, None, 0] + w1 * d[:, None, 1]) / dd, 0.0, 1.0)
-    return np.hypot(w0 - t * d[:, None, 0], w1 - t * d[:, None, 1])
+    """Distance [S, K] from segments a[S,2]-b[S,2] to points c[K,2] (compiled; the operations
+    of the numpy broadcast it replaced, so the same bits)."""
+    out = np.empty((a.shape[0], c.shape[0]))
+    for s in range(a.shape[0]):
+        dx, dy = b[s, 0] - a[s, 0], b[s, 1] - a[s, 1]
+        dd = max(dx * dx + dy * dy, 1e-300)
+        for k in range(c.shape[0]):
+            w0, w1 = c[k, 0] - a[s, 0], c[k, 1] - a[s, 1]
+            t = min(max((w0 * dx + w1 * dy) / dd, 0.0), 1.0)
+            out[s, k] = math.hypot(w0 - t * dx, w1 - t * dy)
+    return out
 
 
 def _box_poses(path: np.ndarray, footprint: Footprint, spacing: float):
