@@ -231,6 +231,25 @@ def test_validator_reasons():
     assert not ok and "path" in reason
 
 
+def test_accepted_paths_never_report_negative_clearance():
+    """At a contact fcl's collide and distance may disagree by ~1e-7 m: the validator keeps a
+    path only when both say free. Paths tangent to a circle (exact distance d, hand-computed)
+    for d from -1e-6 to +1e-6 m: every accepted one has clearance >= 0, and those with
+    d >= 1e-7 m are accepted."""
+    world = World((0, 0, 10, 10), circles=[[5.0, 5.0, 0.5]])
+    v = PathValidator(world, DISC, start_tol=0.01, goal_tol=0.01)
+    for d in np.linspace(-1e-6, 1e-6, 41):
+        y = 5.0 - 0.5 - DISC.radius - d  # the segment passes below the circle at distance d
+        path = np.array([[2.0, y], [5.0, y], [8.0, y]])
+        ok, reason, res = v.validate(path, path[0], path[-1])
+        if ok:
+            assert res.min_clearance >= 0
+        else:
+            assert "collision" in reason
+        if d >= 1e-7:
+            assert ok and res.min_clearance == pytest.approx(d, abs=1e-7)
+
+
 def test_check_free_grows_the_footprint_and_keeps_the_bounds():
     """``check_free``: no query ends, the footprint grown by ``inflate`` for fcl and bounds."""
     world = World((0, 0, 10, 10), circles=[[5.0, 5.0, 0.5]])

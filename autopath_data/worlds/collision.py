@@ -650,6 +650,10 @@ class PathValidator:
         res = check_path(self.scene, p, self.footprint, self.spacing, clearance=self.clearance)
         if res.collision:
             return False, f"collision at segment {res.first_index}", res
+        if self.clearance and res.min_clearance < 0:
+            # fcl.collide and fcl.distance can disagree by ~1e-7 m at a contact: a path is kept
+            # only when both say free, so that no stored clearance is negative
+            return False, f"collision: fcl distance {res.min_clearance:.3g} m at contact", res
         return True, "ok", res
 
     def check_free(
