@@ -205,3 +205,21 @@ def test_planner_smoke_suite_with_a_tiny_checkpoint(tmp_path, ckpt):
     s = run_suite(cfg, tmp_path / "ap", ckpt=ckpt, progress=False)
     assert s["metrics"]["episodes"] == 2 and s["metrics"]["planner_ms"] > 0
     assert (tmp_path / "ap" / "episodes" / "00001.npz").exists()
+
+
+def test_a_world_without_the_episode_shape_is_replaced():
+    """static-dense, seed 0: world 30 has no waypoints 6-10 m apart in its main free component
+    (the suite failed on it). The suite takes its first replacement seed, lays the episode out
+    there, and leaves every other world as it was (world 0 keeps its attempt-0 seed)."""
+    from autopath_data.evaluate.suites import build_world, episode_spec, world_key
+
+    cfg = load_suite_config("static-dense", method="dwa", episodes=31, seed=0)
+    assert world_key(cfg, 0)[1] == eval_world_seed(0, 0)
+    fam, seed = world_key(cfg, 30)
+    assert seed != eval_world_seed(0, 30)
+    assert seed in {eval_world_seed(0, 30, a) for a in range(1, 8)}
+    world = build_world(cfg, 30)
+    spec = episode_spec(cfg, 30, world)
+    assert spec.world == (fam, seed) == (world.family, world.seed)
+    d = np.hypot(*np.diff(np.vstack([spec.start[:2], spec.waypoints]), axis=0).T)
+    assert np.all((d >= 6.0 - 1e-9) & (d <= 10.0 + 1e-9))

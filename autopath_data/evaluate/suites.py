@@ -42,12 +42,17 @@ EPISODE_STREAM = 8  # starts, waypoints, crowds
 # margin the dataset recipes connect their queries with (queries.component_margin).
 CONNECT_MARGIN = 0.02
 PAIR_TRIES = 50
+# Replacement worlds tried (seeds from the same stream) when a world holds no episode of the
+# suite's shape (e.g. no waypoints 6-10 m apart in its main free component).
+WORLD_TRIES = 8
 
 
 # ------------------------------------------------------------------------- seeds
-def eval_world_seed(seed: int, world_index: int) -> int:
-    """The seed (< 2**63) of evaluation world ``world_index`` of a suite with ``seed``."""
-    ss = np.random.SeedSequence(int(seed), spawn_key=(EVAL_STREAM, int(world_index)))
+def eval_world_seed(seed: int, world_index: int, attempt: int = 0) -> int:
+    """The seed (< 2**63) of evaluation world ``world_index`` of a suite with ``seed``
+    (``attempt`` > 0: its replacements, see :data:`WORLD_TRIES`)."""
+    key = (EVAL_STREAM, int(world_index)) + ((int(attempt),) if attempt else ())
+    ss = np.random.SeedSequence(int(seed), spawn_key=key)
     return int(ss.generate_state(1, np.uint64)[0] >> np.uint64(1))
 
 
@@ -153,12 +158,14 @@ def barn_world_indices(cfg: EvalSuiteConfig) -> tuple[int, ...]:
 
 
 def world_key(cfg: EvalSuiteConfig, index: int) -> tuple[str, int]:
-    """(family, seed) of episode ``index``'s world."""
+    """(family, seed) of episode ``index``'s world: the suite's world ``index //
+    episodes_per_world``, or its first replacement that holds all of its episodes."""
     fam = cfg.world.family
     if fam == "barn":
         ids = barn_world_indices(cfg)
         return fam, int(ids[index % len(ids)])
-    return fam, eval_world_seed(cfg.seed, index // cfg.episode.episodes_per_world)
+    w = index // cfg.episode.episodes_per_world
+    return fam, eval_world_seed(cfg.seed, w, _world_plan(cfg, w)[0])
 
 
 @lru_cache(maxsize=8)
@@ -175,13 +182,44 @@ def _cached_world(family: str, params_json: str, seed: int, resolution: float) -
     return make_world(family, params, seed, resolution)
 
 
-def build_world(cfg: EvalSuiteConfig, index: int) -> World:
-    """Episode ``index``'s world (the last few are cached per process)."""
+def _world(cfg: EvalSuiteConfig, family: str, seed: int) -> World:
     import json
 
-    fam, seed = world_key(cfg, index)
     params = json.dumps(to_dict(cfg.world.params), sort_keys=True)
-    return _cached_world(fam, params, seed, cfg.world.resolution)
+    return _cached_world(family, params, seed, cfg.world.resolution)
+
+
+def build_world(cfg: EvalSuiteConfig, index: int) -> World:
+    """Episode ``index``'s world (the last few are cached per process)."""
+    return _world(cfg, *world_key(cfg, index))
+
+
+_PLANS: dict[tuple[str, int], tuple[int, dict[int, Any]]] = {}
+
+
+def _world_plan(cfg: EvalSuiteConfig, w: int) -> tuple[int, dict[int, EpisodeSpec]]:
+    """(attempt, episode specs) of the suite's world ``w``: the first of its seeds (attempt 0,
+    then the replacements) in which every one of its episodes can be laid out; cached."""
+    import json
+
+    ck = (json.dumps(to_dict(cfg), sort_keys=True, default=str), int(w))
+    plan = _PLANS.get(ck)
+    if plan is not None:
+        return plan
+    epw = cfg.episode.episodes_per_world
+    err: AutoPathError | None = None
+    for attempt in range(WORLD_TRIES):
+        world = _world(cfg, cfg.world.family, eval_world_seed(cfg.seed, w, attempt))
+        try:
+            specs = {i: _lay_out(cfg, i, world) for i in range(w * epw, (w + 1) * epw)}
+        except AutoPathError as e:  # no such episode in this world: try a replacement
+            err = e
+            continue
+        if len(_PLANS) > 256:
+            _PLANS.clear()
+        plan = _PLANS[ck] = (attempt, specs)
+        return plan
+    raise AutoPathError(f"{err} (and in its {WORLD_TRIES - 1} replacement worlds)")
 
 
 # ---------------------------------------------------------------------- episodes
@@ -219,15 +257,28 @@ def episode_spec(cfg: EvalSuiteConfig, index: int, world: World) -> EpisodeSpec:
     obstacles, consecutive ones ``min_distance``..``max_distance`` m apart and joined by an
     FMM route that keeps the route's margin (so no leg needs a gap only just wider than the
     robot); the start heading is the bearing to the first waypoint +- U(45 deg). BARN: its
-    start and goal."""
+    start and goal. For the suite's own world (:func:`build_world`) the spec is the one laid
+    out when that world was chosen."""
+    if cfg.world.family != "barn":
+        attempt, specs = _world_plan(cfg, index // cfg.episode.episodes_per_world)
+        spec = specs.get(index)
+        if spec is not None and spec.world[1] == getattr(world, "seed", None):
+            return spec
+    return _lay_out(cfg, index, world)
+
+
+def _lay_out(cfg: EvalSuiteConfig, index: int, world: World) -> EpisodeSpec:
     from autopath_data.solvers.fmm import FmmConfig, FmmSolver
 
     rng = episode_rng(cfg.seed, index)
     crowd_seed = int(rng.integers(0, 2**63 - 1))
-    key = world_key(cfg, index)
     if cfg.world.family == "barn":
+        key = world_key(cfg, index)
         start = np.asarray(barn.BARN_START, dtype=np.float64)
         return EpisodeSpec(index, key, start, np.asarray([barn.BARN_GOAL], float), crowd_seed)
+    seed = getattr(world, "seed", None)
+    w = index // cfg.episode.episodes_per_world
+    key = (cfg.world.family, int(seed) if seed is not None else eval_world_seed(cfg.seed, w))
     ep = cfg.episode
     need = cfg.robot.radius + ep.clearance
     fp = Footprint("disc", radius=cfg.robot.radius)
@@ -292,7 +343,7 @@ def check_held_out(cfg: EvalSuiteConfig, dataset: str) -> int:
     if cfg.world.family == "barn" or recipe_world.get("family") != cfg.world.family:
         return 0
     n_worlds = math.ceil(cfg.episodes / cfg.episode.episodes_per_world)
-    ours = {eval_world_seed(cfg.seed, w) for w in range(n_worlds)}
+    ours = {eval_world_seed(cfg.seed, w, a) for w in range(n_worlds) for a in range(WORLD_TRIES)}
     both = sorted(ours & {int(s) for s in seeds})
     if both:
         raise AutoPathError(f"evaluation world seeds {both[:3]} are training worlds of {dataset}")
