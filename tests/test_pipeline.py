@@ -568,6 +568,22 @@ def test_workers_end_when_the_driver_is_killed(tiny, tmp_path):
     assert _markers(out) == before
 
 
+def test_neural_chain_is_reproducible_for_any_worker_count(tiny, tmp_path):
+    """The neural time field (trained per world, no cache: each run trains afresh in its own
+    worker processes) then OMPL: step budgets and per-world seeds, so 1 and 2 workers store
+    the same arrays."""
+    chain = ('solver.chain=["neural","ompl"]', "solver.neural.steps=150",
+             "solver.neural.cache=false", "solver.ompl.iterations=5000")  # fmt: skip
+    outs = []
+    for workers in (1, 2):
+        out = tmp_path / f"neural{workers}"
+        res = run(RunOptions(recipe=str(tiny), n_paths=24, out=str(out), workers=workers,
+                             overrides=chain, progress=False))  # fmt: skip
+        assert sum(res["solver_mix"].values()) == 24 and res["solver_mix"].get("neural", 0) > 0
+        outs.append(out)
+    assert_same_arrays(*outs)
+
+
 def test_ompl_chain_is_reproducible_for_any_worker_count(tiny, tmp_path):
     """The fallback forced: every path from OMPL, seeded per query, iteration budgets."""
     chain = ('solver.chain=["ompl"]', "solver.ompl.iterations=5000")
