@@ -205,6 +205,24 @@ def synthetic_pairs(count: int, seed: int = 0, n: int = 6, worlds: int = 20, gri
 
 # A tiny recipe (two 24-path worlds of 4 x 4 m, shards of 12 paths, FMM only) for end-to-end
 # runs of autopath-gen (tests/test_pipeline.py, test_ray.py, test_recipe.py).
+def train_tiny_prior(out: Path) -> Path:
+    """A tiny Stage I prior trained for 30 steps on synthetic pairs into ``out`` (~2 s, torch
+    seeded): the checkpoint the planner and evaluation tests plan with. Returns last.pt."""
+    import torch
+
+    from autopath_data.train.stage1 import make_config, splits_from_tensors, train_stage1
+
+    torch.manual_seed(0)
+    splits = splits_from_tensors(synthetic_pairs(256, seed=3, worlds=8), 0.25, 0)
+    cfg = make_config({
+        "model": {"channels": [4, 8], "features": 16, "hidden": 32}, "batch_size": 32,
+        "max_steps": 30, "warmup_steps": 2, "device": "cpu", "progress": False, "threads": 1,
+        "val_max_batches": 1, "lr": 3e-3,
+    })  # fmt: skip
+    train_stage1(splits, cfg, out)
+    return Path(out) / "last.pt"
+
+
 TINY_RECIPE = """
 description = "tiny test recipe"
 

@@ -38,21 +38,9 @@ def ckpt(tmp_path_factory):
     """A tiny Stage I prior (30 steps on synthetic pairs, ~2 s), as in the planner's tests."""
     if not planner_available():
         return None
-    import torch
-    from fixtures import synthetic_pairs
+    from fixtures import train_tiny_prior
 
-    from autopath_data.train.stage1 import make_config, splits_from_tensors, train_stage1
-
-    torch.manual_seed(0)
-    splits = splits_from_tensors(synthetic_pairs(256, seed=3, worlds=8), 0.25, 0)
-    cfg = make_config({
-        "model": {"channels": [4, 8], "features": 16, "hidden": 32}, "batch_size": 32,
-        "max_steps": 30, "warmup_steps": 2, "device": "cpu", "progress": False, "threads": 1,
-        "val_max_batches": 1, "lr": 3e-3,
-    })  # fmt: skip
-    out = tmp_path_factory.mktemp("prior")
-    train_stage1(splits, cfg, out)
-    return str(out / "last.pt")
+    return str(train_tiny_prior(tmp_path_factory.mktemp("prior")))
 
 
 # a short corridor keeps the planner methods' episodes to a few seconds

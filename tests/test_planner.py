@@ -9,8 +9,7 @@ import math
 
 import numpy as np
 import pytest
-import torch
-from fixtures import synthetic_pairs, synthetic_worlds
+from fixtures import synthetic_worlds, train_tiny_prior
 
 from autopath_data.canonical import CanonicalConfig, Lidar, sample_pairs
 from autopath_data.errors import AutoPathError, ConfigError, DatasetError
@@ -31,7 +30,6 @@ from autopath_data.planner.priest import (
     initial_conditions,
 )
 from autopath_data.planner.select import braking
-from autopath_data.train.stage1 import make_config, splits_from_tensors, train_stage1
 from autopath_data.worlds.world import World
 
 BOUNDS = (-6.0, -6.0, 6.0, 6.0)
@@ -41,16 +39,7 @@ LIDAR = Lidar()
 @pytest.fixture(scope="module")
 def ckpt(tmp_path_factory):
     """A tiny prior's checkpoint (trained for 30 steps on synthetic pairs, ~2 s)."""
-    torch.manual_seed(0)
-    splits = splits_from_tensors(synthetic_pairs(256, seed=3, worlds=8), 0.25, 0)
-    cfg = make_config({
-        "model": {"channels": [4, 8], "features": 16, "hidden": 32}, "batch_size": 32,
-        "max_steps": 30, "warmup_steps": 2, "device": "cpu", "progress": False, "threads": 1,
-        "val_max_batches": 1, "lr": 3e-3,
-    })  # fmt: skip
-    out = tmp_path_factory.mktemp("prior")
-    train_stage1(splits, cfg, out)
-    return out / "last.pt"
+    return train_tiny_prior(tmp_path_factory.mktemp("prior"))
 
 
 def _scan(world: World, pose) -> np.ndarray:
