@@ -10,7 +10,7 @@ class AutoPathError(Exception):
 class ConfigError(AutoPathError, ValueError):
     """A recipe or config value is unknown, of the wrong type, or out of range.
 
-    ``field`` is the dotted path of the offending key (``solver.neural.steps``).
+    ``field`` is the dotted path of the offending key (``solver.neural.training.steps``).
     """
 
     def __init__(self, field: str, message: str):

@@ -281,7 +281,12 @@ def main(argv=None) -> int:
     ap.add_argument("--families", type=lambda s: s.split(","), default=list(FAMILIES))
     ap.add_argument("--solvers", type=lambda s: s.split(","), default=["neural", "fmm", "ompl"])
     ap.add_argument("--radius", type=float, default=0.2, help="disc footprint radius (m)")
-    ap.add_argument("--neural-config", default="", help="JSON table of NeuralConfig overrides")
+    ap.add_argument(
+        "--neural-config",
+        default="",
+        help='JSON table of NeuralConfig overrides, nested by section (e.g. \'{"threads": 1, '
+        '"training": {"steps": 600}, "repair": {"beam": 1}}\')',
+    )
     ap.add_argument(
         "--fmm-config",
         default="",

@@ -127,6 +127,32 @@ def test_fmm_then_ompl_chain(world: World) -> None:
     assert b.extra["per_solver"][1]["attempted"] == 0
 
 
+def test_progress_reaches_solvers_that_take_it(world: World) -> None:
+    # A solver without a progress keyword still runs; FMM and OMPL report (phase, done,
+    # total) rising to total; the arrays are those of a plan without a callback.
+    starts = np.array([[0.6, 0.6], [0.6, 3.6], [1.0, 1.0]])
+    goals = np.array([[3.4, 0.6], [1.4, 3.6], [3.0, 1.0]])
+    seen: list[tuple[str, int, int]] = []
+    solvers = [_ThroughObstacles(), FmmSolver(), OmplSolver(OmplConfig(iterations=5000))]
+    chain = SolverChain(solvers, PathValidator)
+    b = chain.plan(world, starts, goals, DISC, progress=lambda *a: seen.append(a))
+    ref = SolverChain(solvers, PathValidator).plan(world, starts, goals, DISC)
+    assert {p for p, _, _ in seen} == {"fmm"}  # OMPL is not reached: FMM solves the rest
+    assert seen[0] == ("fmm", 0, 2) and seen[-1] == ("fmm", 2, 2)  # two unique goals left
+    assert all(d <= t for _, d, t in seen)
+    for q in range(len(starts)):
+        np.testing.assert_array_equal(b.paths[q], ref.paths[q])
+    ompl = SolverChain([OmplSolver(OmplConfig(iterations=5000))], PathValidator)
+    seen.clear()
+
+    def broken(*a):
+        seen.append(a)
+        raise RuntimeError("progress display gone")
+
+    assert ompl.plan(world, starts[:2], goals[:2], DISC, progress=broken).ok.all()
+    assert seen == [("ompl", 0, 2)]  # switched off after its first exception
+
+
 def test_registry() -> None:
     assert {"fmm", "ompl", "neural"} <= set(SOLVERS)
     s = make_solver("ompl", {"planner": "BITstar", "iterations": 2000}, "solver.ompl")

@@ -211,3 +211,61 @@ def test_a_world_without_the_episode_shape_is_replaced():
     assert spec.world == (fam, seed) == (world.family, world.seed)
     d = np.hypot(*np.diff(np.vstack([spec.start[:2], spec.waypoints]), axis=0).T)
     assert np.all((d >= 6.0 - 1e-9) & (d <= 10.0 + 1e-9))
+
+
+def test_replanner_triggers_on_offset_and_stall_at_most_once_per_period():
+    from autopath_data.evaluate.config import RouteConfig
+    from autopath_data.evaluate.route import Replanner, Route
+
+    cfg = RouteConfig(replan_offset=0.5, replan_stall=5.0, stall_distance=0.25, replan_period=1.0)
+    route = Route(np.array([[0.0, 0.0], [10.0, 0.0]]))
+    rp = Replanner(cfg)
+    route.project([0.5, 0.6])  # 0.6 m beside the route
+    assert route.offset == pytest.approx(0.6)
+    assert rp.due(0.5, route) is None  # within the first period
+    assert rp.due(1.0, route) == "offset"
+    rp.restart(1.0, route.progress)
+    route.project([0.6, 0.1])
+    assert [rp.due(t, route) for t in (2.0, 5.9)] == [None, None]
+    assert rp.due(6.0, route) == "stall"  # 5 s with 0.1 m of progress
+    rp.restart(6.0, route.progress)
+    for k in range(1, 60):  # 0.3 m/s along the route: never stalls, never off
+        route.project([0.6 + 0.03 * k, 0.0])
+        assert rp.due(6.0 + 0.1 * k, route) is None
+
+
+class _Veer:
+    """Drives at 0.4 m/s turning left for 3 s (about 0.7 m off a straight route), then follows
+    the oracle (a test policy)."""
+
+    name = "veer"
+
+    def __init__(self, cfg):
+        self.oracle = make_policy(cfg)
+
+    def reset(self, world, seed):
+        self.oracle.reset(world, seed)
+
+    def act(self, obs):
+        from autopath_data.evaluate.methods import Command
+
+        if obs.t < 3.0:
+            return Command(0.4, 0.5)
+        return self.oracle.act(obs)
+
+
+def test_a_robot_off_its_route_gets_a_new_route_from_where_it_is():
+    cfg = load_suite_config("static-dense", method="oracle", overrides=QUICK)
+    world = World((0.0, 0.0, 10.0, 4.0))
+    res = run_episode(cfg, 0, _Veer(cfg), world, _spec([1.0, 1.0, 0.0], [8.0, 1.0]))
+    assert res.status == "success"
+    whys = [w for _, w in res.info["replans"]]
+    assert whys and whys[0] == "offset"
+    t0 = res.info["replans"][0][0]
+    k = int(round(t0 / cfg.robot.dt))
+    new = res.arrays["routes"][1]
+    assert np.allclose(new[0], res.arrays["pose"][k, :2])  # planned from the robot's position
+    off = load_suite_config("static-dense", method="oracle",
+                            overrides=[*QUICK, "route.replan_offset=0", "route.replan_stall=0"])  # fmt: skip
+    res2 = run_episode(off, 0, _Veer(off), world, _spec([1.0, 1.0, 0.0], [8.0, 1.0]))
+    assert res2.info["replans"] == [] and len(res2.arrays["routes"]) == 1

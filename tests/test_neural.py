@@ -1,4 +1,5 @@
-"""NeuralTimeField: empty-space optimality, obstacle avoidance, weight cache, determinism."""
+"""NeuralTimeField: empty-space optimality, obstacle avoidance, weight cache, determinism,
+the nested config (cache key, dotted errors) and the public descent."""
 
 from __future__ import annotations
 
@@ -9,32 +10,45 @@ import torch
 from autopath_data.config import build
 from autopath_data.errors import ConfigError
 from autopath_data.solvers.base import SpeedModel
-from autopath_data.solvers.neural import NeuralConfig, NeuralTimeField
+from autopath_data.solvers.neural import NeuralConfig, NeuralTimeField, descend
 from autopath_data.worlds import Footprint, World
 
-TINY = dict(
-    frequencies=16,
-    width=32,
-    layers=2,
-    batch=256,
-    steps=60,
-    epoch_steps=20,
-    threads=1,
-    fourier_scale=1.0,
-    max_step_m=0.05,
-)
+TINY = {
+    "network": {"frequencies": 16, "width": 32, "layers": 2, "fourier_scale": 1.0},
+    "training": {"batch": 256, "steps": 60, "epoch_steps": 20},
+    "planning": {"max_step_m": 0.05},
+    "threads": 1,
+}
 FP = Footprint(radius=0.05)
 
 
-def _solver(tmp_path, **kw) -> NeuralTimeField:
-    return NeuralTimeField(NeuralConfig(cache_dir=str(tmp_path), **{**TINY, **kw}))
+def _config(tmp_path=None, **over) -> NeuralConfig:
+    """TINY with ``over`` merged in (a section's dict updates that section's keys)."""
+    table = {k: dict(v) if isinstance(v, dict) else v for k, v in TINY.items()}
+    for key, value in over.items():
+        if isinstance(value, dict):
+            table.setdefault(key, {}).update(value)
+        else:
+            table[key] = value
+    if tmp_path is not None:
+        table.setdefault("cache_dir", str(tmp_path))
+    return build(NeuralConfig, table, "solver.neural")
+
+
+def _solver(tmp_path, **over) -> NeuralTimeField:
+    return NeuralTimeField(_config(tmp_path, **over))
+
+
+def _run_descent(solver: NeuralTimeField, world, starts, goals):
+    fld = solver.field(world, FP)
+    return descend(fld, fld.to_unit(starts), fld.to_unit(goals), solver.config.planning), fld
 
 
 def test_empty_world_gives_straight_segment_at_free_speed(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0))
     starts = np.array([[0.2, 0.2], [0.3, 1.7], [1.8, 1.0]])
     goals = np.array([[1.8, 1.8], [1.6, 0.4], [0.2, 1.1]])
-    b = _solver(tmp_path, steps=20).plan(world, starts, goals, FP)
+    b = _solver(tmp_path, training={"steps": 20}).plan(world, starts, goals, FP)
     assert list(b.status) == ["ok"] * 3
     v_max = SpeedModel().v_max
     for i, p in enumerate(b.paths):
@@ -52,7 +66,7 @@ def test_paths_avoid_a_single_obstacle(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
     starts = np.array([[0.2, 1.0], [1.0, 0.2], [0.3, 0.3]])
     goals = np.array([[1.8, 1.0], [1.0, 1.8], [1.7, 1.7]])
-    b = _solver(tmp_path, steps=150).plan(world, starts, goals, FP)
+    b = _solver(tmp_path, training={"steps": 150}).plan(world, starts, goals, FP)
     assert b.ok.all(), b.reason
     for p in b.paths:
         d = world.exact_signed_distance(p) - FP.radius
@@ -75,12 +89,37 @@ def test_cache_hit_skips_training(tmp_path):
     assert b2.extra["trained"] is False
     assert b2.extra["train_seconds"] == pytest.approx(b1.extra["train_seconds"])
     np.testing.assert_allclose(b1.paths[0], b2.paths[0], atol=1e-6)
-    # Runtime-only options keep the key; training options and another world change it.
-    assert _solver(tmp_path, max_steps=100).cache_path(world, FP) == first.cache_path(world, FP)
-    assert _solver(tmp_path, steps=61).cache_path(world, FP) != first.cache_path(world, FP)
     other = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.1, 0.2]])
     assert first.cache_path(other, FP) != first.cache_path(world, FP)
     assert first.cache_path(world, Footprint(radius=0.1)) != first.cache_path(world, FP)
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"planning": {"max_steps": 100}},
+        {"planning": {"stall_steps": 5, "batch_queries": 7}},
+        {"repair": {"beam": 1, "vias": [3]}},
+        {"repair": {"relax_iters": 0}},
+        {"threads": 2, "device": "cpu", "cache": False},
+    ],
+)
+def test_planning_repair_and_runtime_settings_share_the_cache_key(over):
+    assert _config(**over).training_key() == _config().training_key()
+
+
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"training": {"steps": 61}},
+        {"training": {"seed": 1}},
+        {"training": {"max_seconds": 5.0}},
+        {"network": {"width": 33}},
+        {"speed": {"d_max": 0.4}},
+    ],
+)
+def test_weight_settings_change_the_cache_key(over):
+    assert _config(**over).training_key() != _config().training_key()
 
 
 def test_training_is_deterministic_for_a_seed(tmp_path):
@@ -88,7 +127,7 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
     states = []
     for seed in (3, 3, 4):
         solver = NeuralTimeField(
-            NeuralConfig(cache=False, seed=seed, **{**TINY, "steps": 4, "batch": 128})
+            _config(cache=False, training={"seed": seed, "steps": 4, "batch": 128})
         )
         fld = solver.field(world, FP)
         states.append(torch.cat([p.flatten() for p in fld.model.state_dict().values()]))
@@ -96,16 +135,29 @@ def test_training_is_deterministic_for_a_seed(tmp_path):
     assert not torch.equal(states[0], states[2])
 
 
+def test_max_seconds_is_a_training_deadline(tmp_path):
+    # 10^5 steps would take minutes; the deadline stops training after about 0.2 s.
+    world = World((0.0, 0.0, 1.0, 1.0))
+    cfg = _config(cache=False, training={"steps": 10**5, "max_seconds": 0.2})
+    fld = NeuralTimeField(cfg).field(world, FP)
+    assert 0.2 <= fld.train_seconds < 10.0
+
+
 def test_threads_option_is_scoped(tmp_path):
     before = torch.get_num_threads()
     world = World((0.0, 0.0, 1.0, 1.0))
-    _solver(tmp_path, steps=2, threads=1).plan(world, [[0.2, 0.2]], [[0.8, 0.8]], FP)
+    _solver(tmp_path, training={"steps": 2}, threads=1).plan(world, [[0.2, 0.2]], [[0.8, 0.8]], FP)
     assert torch.get_num_threads() == before
 
 
 def test_bad_queries_and_unconverged_are_reported(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
-    solver = _solver(tmp_path, steps=5, max_steps=2, repair_vias=(), relax_iters=0)
+    solver = _solver(
+        tmp_path,
+        training={"steps": 5},
+        planning={"max_steps": 2},
+        repair={"vias": [], "relax_iters": 0},
+    )
     b = solver.plan(
         world, [[1.0, 1.0], [0.2, 1.0], [0.2, 0.2]], [[1.8, 1.8], [1.8, 1.0], [1.8, 0.2]], FP
     )
@@ -121,8 +173,11 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
     starts = np.array([[0.2, 1.05], [1.0, 0.2], [0.3, 0.3]])
     goals = np.array([[1.8, 0.95], [1.05, 1.8], [1.7, 1.7]])
-    raw = _solver(tmp_path, steps=150, relax_iters=0).plan(world, starts, goals, FP)
-    relaxed = _solver(tmp_path, steps=150).plan(world, starts, goals, FP)
+    trained = {"steps": 150}
+    raw = _solver(tmp_path, training=trained, repair={"relax_iters": 0}).plan(
+        world, starts, goals, FP
+    )
+    relaxed = _solver(tmp_path, training=trained).plan(world, starts, goals, FP)
     assert raw.ok.all() and relaxed.ok.all()
     assert (relaxed.cost <= raw.cost + 1e-9).all()
     assert relaxed.cost.sum() < raw.cost.sum()
@@ -134,27 +189,45 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
 @pytest.mark.parametrize(
     ("mapping", "field"),
     [
-        ({"steps": 0}, "solver.steps"),
-        ({"lr": -1.0}, "solver.lr"),
-        ({"band_fraction": 1.5}, "solver.band_fraction"),
-        ({"device": "tpu"}, "solver.device"),
-        ({"activation": "relu"}, "solver.activation"),
-        ({"repair_vias": [5, 0]}, "solver.repair_vias[1]"),
-        ({"speed": {"d_max": 0.01}}, "solver.speed.d_max"),
-        ({"bogus": 1}, "solver.bogus"),
-        ({"threads": -1}, "solver.threads"),
-        ({"relax_points": 2}, "solver.relax_points"),
-        ({"clamp_margin_m": -0.1}, "solver.clamp_margin_m"),
-        ({"stall_steps": -1}, "solver.stall_steps"),
-        ({"repair_depth": -1}, "solver.repair_depth"),
-        ({"repair_growth": 0.5}, "solver.repair_growth"),
-        ({"repair_beam": 0}, "solver.repair_beam"),
+        ({"training": {"steps": 0}}, "solver.neural.training.steps"),
+        ({"training": {"lr": -1.0}}, "solver.neural.training.lr"),
+        ({"training": {"band_fraction": 1.5}}, "solver.neural.training.band_fraction"),
+        ({"device": "tpu"}, "solver.neural.device"),
+        ({"network": {"activation": "relu"}}, "solver.neural.network.activation"),
+        ({"repair": {"vias": [5, 0]}}, "solver.neural.repair.vias[1]"),
+        ({"repair": {"vias": [1] * 65}}, "solver.neural.repair.vias"),
+        ({"speed": {"d_max": 0.01}}, "solver.neural.speed.d_max"),
+        ({"bogus": 1}, "solver.neural.bogus"),
+        ({"training": {"bogus": 1}}, "solver.neural.training.bogus"),
+        ({"steps": 300}, "solver.neural.steps"),  # the flat spelling of before is refused
+        ({"network": {"smooth_beta": 5.0}}, "solver.neural.network.smooth_beta"),  # removed
+        ({"planning": {"check_spacing": 0.01}}, "solver.neural.planning.check_spacing"),
+        ({"network": 3}, "solver.neural.network"),
+        ({"threads": -1}, "solver.neural.threads"),
+        ({"repair": {"relax_points": 2}}, "solver.neural.repair.relax_points"),
+        ({"planning": {"clamp_margin_m": -0.1}}, "solver.neural.planning.clamp_margin_m"),
+        ({"planning": {"stall_steps": -1}}, "solver.neural.planning.stall_steps"),
+        ({"repair": {"depth": -1}}, "solver.neural.repair.depth"),
+        ({"repair": {"growth": 0.5}}, "solver.neural.repair.growth"),
+        ({"repair": {"beam": 0}}, "solver.neural.repair.beam"),
     ],
 )
-def test_config_validation_names_the_field(mapping, field):
+def test_config_validation_names_the_dotted_field(mapping, field):
     with pytest.raises(ConfigError) as e:
-        build(NeuralConfig, mapping, field="solver")
+        build(NeuralConfig, mapping, field="solver.neural")
     assert e.value.field == field
+    assert len(str(e.value).splitlines()) == 1
+
+
+def test_unknown_nested_key_exits_2_naming_the_field(tmp_path, capsys):
+    from autopath_data.pipeline.cli import main
+
+    args = ["run", "paper", "--paths", "10", "--out", str(tmp_path / "ds")]
+    args += ["--set", "solver.neural.training.stepz=10"]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "solver.neural.training.stepz" in err[0], err
+    assert not (tmp_path / "ds").exists()
 
 
 def test_mismatched_query_shapes_raise(tmp_path):
@@ -166,20 +239,21 @@ def test_descent_is_clamped_out_of_obstacles(tmp_path):
     # A barely trained field points straight through the disc; the SDF clamp keeps every
     # descended point at least clamp_margin_m clear of it (up to the grid's interpolation).
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
-    solver = _solver(tmp_path, steps=2, clamp_margin_m=0.03, repair_vias=())
-    fld = solver.field(world, FP)
     starts = np.array([[0.2, 1.02], [1.0, 0.2]])
     goals = np.array([[1.8, 0.98], [1.03, 1.8]])
-    paths, _, _ = solver._descend(fld, (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale)
-    for p in paths:
-        pts = p * fld.scale + fld.lo
-        clr = world.interpolate_sdf(pts) - FP.radius
-        assert clr.min() > 0.03 - 0.01
-    unclamped = _solver(tmp_path, steps=2, clamp_margin_m=0.0, repair_vias=())
-    paths, _, _ = unclamped._descend(
-        unclamped.field(world, FP), (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
+    kw = dict(training={"steps": 2}, repair={"vias": []})
+    clamped, fld = _run_descent(
+        _solver(tmp_path, planning={"clamp_margin_m": 0.03}, **kw), world, starts, goals
     )
-    assert min((world.interpolate_sdf(p * fld.scale + fld.lo) - FP.radius).min() for p in paths) < 0
+    for p in clamped.paths:
+        clr = world.interpolate_sdf(p * fld.scale + fld.lo) - FP.radius
+        assert clr.min() > 0.03 - 0.01
+    unclamped, _ = _run_descent(
+        _solver(tmp_path, planning={"clamp_margin_m": 0.0}, **kw), world, starts, goals
+    )
+    worst = min((world.interpolate_sdf(p * fld.scale + fld.lo) - FP.radius).min()
+                for p in unclamped.paths)  # fmt: skip
+    assert worst < 0
 
 
 def test_stalled_ends_stop_early_and_say_so(tmp_path):
@@ -187,28 +261,76 @@ def test_stalled_ends_stop_early_and_say_so(tmp_path):
     # on its faces, head-on, so their gap stops closing: with stall_steps they stop early.
     world = World((0.0, 0.0, 2.0, 2.0), boxes=[[1.0, 0.8, 0.2, 1.6, 0.0]])
     starts, goals = np.array([[0.2, 0.8]]), np.array([[1.8, 0.8]])
-    kw = dict(steps=2, max_steps=400, repair_vias=(), relax_iters=0)
-    fld = _solver(tmp_path, **kw).field(world, FP)
-    us, ug = (starts - fld.lo) / fld.scale, (goals - fld.lo) / fld.scale
-    _, met, iters = _solver(tmp_path, stall_steps=20, **kw)._descend(fld, us, ug)
-    assert not met[0] and iters[0] < 200
-    _, met, iters = _solver(tmp_path, stall_steps=0, **kw)._descend(fld, us, ug)
-    assert not met[0] and iters[0] == 400
-    b = _solver(tmp_path, stall_steps=20, **kw).plan(world, starts, goals, FP)
+    kw = dict(training={"steps": 2}, repair={"vias": [], "relax_iters": 0})
+    d, _ = _run_descent(
+        _solver(tmp_path, planning={"max_steps": 400, "stall_steps": 20}, **kw),
+        world,
+        starts,
+        goals,
+    )
+    assert not d.met[0] and d.iterations[0] < 200
+    d, _ = _run_descent(
+        _solver(tmp_path, planning={"max_steps": 400, "stall_steps": 0}, **kw),
+        world,
+        starts,
+        goals,
+    )
+    assert not d.met[0] and d.iterations[0] == 400
+    solver = _solver(tmp_path, planning={"max_steps": 400, "stall_steps": 20}, **kw)
+    b = solver.plan(world, starts, goals, FP)
     assert b.status[0] == "not_converged" and "stalled" in b.reason[0]
+
+
+def test_descent_reports_progress_and_is_unchanged_by_it(tmp_path):
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    starts = np.array([[0.2, 1.0], [1.0, 0.2], [0.3, 0.3]])
+    goals = np.array([[1.8, 1.0], [1.0, 1.8], [1.7, 1.7]])
+    solver = _solver(tmp_path, training={"steps": 2}, planning={"batch_queries": 2})
+    fld = solver.field(world, FP)
+    us, ug = fld.to_unit(starts), fld.to_unit(goals)
+    seen = []
+    with_sink = descend(fld, us, ug, solver.config.planning, lambda *a: seen.append(a))
+    without = descend(fld, us, ug, solver.config.planning)
+    assert seen[0] == ("descend", 0, 3) and seen[-1] == ("descend", 3, 3)
+    assert ("descend", 2, 3) in seen  # the first batch of 2 done
+    done = [d for _, d, _ in seen]
+    assert done == sorted(done) and all(t == 3 for _, _, t in seen)
+    for a, b in zip(with_sink.paths, without.paths, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(with_sink.iterations, without.iterations)
+
+
+def test_a_failing_progress_callback_never_fails_a_plan(tmp_path):
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    starts, goals = np.array([[0.2, 1.0], [0.3, 0.3]]), np.array([[1.8, 1.0], [1.7, 1.7]])
+    calls = []
+
+    def boom(phase, done, total):
+        calls.append(phase)
+        raise RuntimeError("display gone")
+
+    kw = dict(training={"steps": 3}, cache=False)
+    b = _solver(tmp_path, **kw).plan(world, starts, goals, FP, progress=boom)
+    ref = _solver(tmp_path, **kw).plan(world, starts, goals, FP)
+    assert calls == ["train"]  # switched off after its first exception
+    for p, q in zip(b.paths, ref.paths, strict=True):
+        np.testing.assert_array_equal(p, q)
 
 
 @pytest.mark.parametrize("beam", [1, 3])
 def test_recursive_jump_points_keep_paths_free(tmp_path, beam):
     # Two staggered walls: a barely trained (straight-line) field stalls on them and the
-    # repair goes down its recursive levels; whatever it returns must be free and whole.
+    # repair goes down its levels; whatever it returns must be free and whole.
     world = World(
         (0.0, 0.0, 2.0, 2.0), boxes=[[0.7, 0.65, 0.1, 1.3, 0.0], [1.3, 1.35, 0.1, 1.3, 0.0]]
     )
     starts = np.array([[0.3, 0.3], [0.3, 1.0], [0.4, 0.2]])
     goals = np.array([[1.7, 0.3], [1.7, 1.0], [1.6, 1.8]])
-    solver = _solver(tmp_path, steps=2, repair_depth=2, repair_beam=beam, relax_iters=0)
-    b = solver.plan(world, starts, goals, FP)
+    solver = _solver(
+        tmp_path, training={"steps": 2}, repair={"depth": 2, "beam": beam, "relax_iters": 0}
+    )
+    events = []
+    b = solver.plan(world, starts, goals, FP, progress=lambda *a: events.append(a))
     assert b.ok.any()
     for i in np.nonzero(b.ok)[0]:
         p = b.paths[i]
@@ -218,16 +340,17 @@ def test_recursive_jump_points_keep_paths_free(tmp_path, beam):
         )
         assert world.exact_signed_distance(dense).min() > FP.radius
         assert "jump point" in b.reason[i]
+    repair = [(d, t) for ph, d, t in events if ph == "repair"]
+    assert repair[0][0] == 0 and repair[-1][0] == repair[-1][1] > 0
+    assert all(d <= t for d, t in repair)
 
 
 def test_reload_guard_keeps_epochs_while_the_target_ramps(tmp_path):
     # Progressive speed scaling makes the target harder every epoch, so the loss may rise
     # while alpha ramps; the guard must not throw those epochs away (only at alpha = 1).
     world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.4]])
-    solver = _solver(
-        tmp_path, steps=80, epoch_steps=10, alpha_start=0.0, alpha_ramp=1.0, reload_factor=1.0001
-    )
-    solver.field(world, FP)
+    training = dict(steps=80, epoch_steps=10, alpha_start=0.0, alpha_ramp=1.0, reload_factor=1.0001)
+    _solver(tmp_path, training=training).field(world, FP)
     blob = torch.load(next(tmp_path.glob("*.pt")), weights_only=True)
     losses = blob["losses"]
     assert len(losses) == 8

@@ -572,7 +572,7 @@ def test_neural_chain_is_reproducible_for_any_worker_count(tiny, tmp_path):
     """The neural time field (trained per world, no cache: each run trains afresh in its own
     worker processes) then OMPL: step budgets and per-world seeds, so 1 and 2 workers store
     the same arrays."""
-    chain = ('solver.chain=["neural","ompl"]', "solver.neural.steps=150",
+    chain = ('solver.chain=["neural","ompl"]', "solver.neural.training.steps=150",
              "solver.neural.cache=false", "solver.ompl.iterations=5000")  # fmt: skip
     outs = []
     for workers in (1, 2):

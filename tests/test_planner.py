@@ -297,6 +297,32 @@ def test_a_corridor_gives_a_feasible_trajectory_through_it(ckpt, method):
     assert res.clearance > 0 and np.isfinite(res.cost)
 
 
+@pytest.mark.parametrize("method", ["autopath", "bern-samp"])
+def test_a_robot_inside_its_margin_escapes_without_coming_closer(ckpt, method):
+    """The robot 0.025 m inside its inflation (0.2 m disc + margin) from a wall, beyond the
+    0.02 m tolerance, driving along it: with the fixed tolerance nothing is feasible; with
+    ``escape`` the chosen trajectory never comes closer than the robot is and is back
+    within the tolerance after ``escape_time``."""
+    world = World(BOUNDS, boxes=[[1.0, 0.6, 8.0, 0.1, 0.0], [1.0, -0.6, 8.0, 0.1, 0.0]])
+    margin = PlannerConfig().platform.margin
+    pose = np.array([-2.0, 0.55 - (0.2 + margin - 0.025), 0.0])
+    st, goal = RobotState(*pose, v=0.2), np.array([1.0, 0.0])
+    res = {}
+    for escape in (False, True):
+        cfg = PlannerConfig.from_dict({"method": method, "optimizer": {"escape": escape}})
+        pl = Planner(None, cfg) if method == "bern-samp" else Planner.from_checkpoint(ckpt, cfg)
+        res[escape] = pl.plan(_scan(world, pose), st, goal)
+    assert not res[False].feasible and res[False].fallback == "stop"
+    r = res[True]
+    assert r.feasible and r.fallback is None
+    sdf = world.signed_distance(r.positions) - 0.2
+    start = float(world.signed_distance(pose[None, :2])[0]) - 0.2
+    assert start == pytest.approx(margin - 0.025)
+    assert sdf.min() >= start - 1e-3  # never closer (scan points sample the wall's surface)
+    late = r.times >= r.times[0] + cfg.optimizer.escape_time - 1e-9
+    assert sdf[late].min() >= margin - 0.02 - 1e-3  # margin minus the tolerance
+
+
 def test_mean_method_follows_the_prior_mean_at_the_nominal_speed(ckpt):
     world = World(BOUNDS, boxes=[[1.0, 0.9, 8.0, 0.1, 0.0], [1.0, -0.9, 8.0, 0.1, 0.0]])
     pose = np.array([-2.0, 0.0, 0.0])
@@ -328,7 +354,7 @@ def test_results_are_deterministic_for_a_seed(ckpt):
 
 
 def test_boxed_in_robot_falls_back_to_braking(ckpt):
-    """A ring of obstacles 0.22 m around the robot (inside its 0.23 m inflation): no feasible
+    """A ring of obstacles 0.22 m around the robot (inside its 0.25 m inflation): no feasible
     trajectory; "stop" brakes
     along the current velocity, "least_violating" returns a refined candidate."""
     ang = np.linspace(0, 2 * math.pi, 24, endpoint=False)

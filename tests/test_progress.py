@@ -14,7 +14,13 @@ from test_pipeline import assert_same_arrays
 from autopath_data.pipeline import executors, runner
 from autopath_data.pipeline.cli import main
 from autopath_data.pipeline.runner import RunOptions, run
-from autopath_data.pipeline.unit import STAGES, UnitProgress
+from autopath_data.pipeline.unit import (
+    MAX_STAGE_CODE,
+    SOLVE_PHASES,
+    STAGES,
+    UnitProgress,
+    stage_label,
+)
 
 N = 60  # 5 shards of 12 paths, 3 worlds
 PER_SHARD = 12
@@ -68,7 +74,7 @@ def _check_counts(log: dict[str, list], total: int = N) -> None:
     assert any(0 < p for p in inside), "no report from inside a running shard"
     assert all(0 <= p < PER_SHARD for p in inside)  # exact only from the unit's summary
     stages = {c for r in log["running"] for _, c in r.values()}
-    assert stages <= set(range(1, len(STAGES) + 1)) and len(stages) >= 2
+    assert stages <= set(range(1, MAX_STAGE_CODE + 1)) and len(stages) >= 2
     assert not log["overlap"]  # a unit leaves the running ones before its summary arrives
 
 
@@ -114,6 +120,63 @@ def test_a_failing_progress_consumer_never_fails_the_run(tiny, tmp_path, workers
     res = run(RunOptions(recipe=str(tiny), n_paths=24, out=str(out), workers=workers))
     assert res["paths"] == 24 and res["shards_done"] == 2 and not res["interrupted"]
     assert zarr.open_group(str(out), mode="r").attrs["autopath"]["finalized"]
+
+
+def test_a_neural_unit_reports_its_solver_phases(tiny, tmp_path, seen, monkeypatch):
+    """Inside the solve stage the neural chain reports training, then descent (each phase's
+    done rising to at most its total), the bar's stage codes read as "solve: train 40%"; the
+    arrays are those of a run without progress."""
+    events: list[tuple[str, int, int]] = []
+    solver = UnitProgress.solver
+
+    def record(self, phase, done, total):
+        events.append((phase, done, total))
+        solver(self, phase, done, total)
+
+    monkeypatch.setattr(UnitProgress, "solver", record)
+    chain = ('solver.chain=["neural","ompl"]', "solver.neural.training.steps=20",
+             "solver.neural.cache=false", "solver.ompl.iterations=5000")  # fmt: skip
+    outs = []
+    for progress in (True, False):
+        outs.append(tmp_path / f"progress-{progress}")
+        opts = RunOptions(recipe=str(tiny), n_paths=PER_SHARD, out=str(outs[-1]), workers=1,
+                          overrides=chain, progress=progress)  # fmt: skip
+        assert run(opts)["paths"] == PER_SHARD
+    assert_same_arrays(*outs)
+    phases = [p for p, _, _ in events]
+    assert phases[0] == "train" and "descend" in phases
+    assert phases.index("descend") > max(i for i, p in enumerate(phases) if p == "train")
+    assert set(phases) <= set(SOLVE_PHASES)
+    runs: list[list[tuple[int, int]]] = []  # consecutive events of one phase
+    for k, (p, d, t) in enumerate(events):
+        if k == 0 or p != events[k - 1][0] or d < events[k - 1][1]:
+            runs.append([])
+        runs[-1].append((d, t))
+    for r in runs:
+        assert all(0 <= d <= t for d, t in r) and len({t for _, t in r}) == 1
+    assert events[0] == ("train", 0, 20) and ("train", 20, 20) in events
+    labels = [stage_label(c) for r in seen["running"] for _, c in r.values()]
+    assert "solve: train 0%" in labels and any(x.startswith("solve: descend") for x in labels)
+    assert all(x for x in labels)  # every code the bar got reads as a stage
+
+
+def test_stage_labels_fit_the_pool_channel():
+    assert [stage_label(k + 1) for k in range(len(STAGES))] == list(STAGES)
+    assert stage_label(0) == "" and stage_label(MAX_STAGE_CODE + 1) == ""
+    assert MAX_STAGE_CODE <= 127  # the process pool's channel is int8
+    sent = []
+    p = UnitProgress(lambda u, n, s: sent.append(stage_label(s)), unit=0, need=10, every=3600.0)
+    p.set_stage("solve")
+    for done in range(0, 101, 5):
+        p.solver("train", done, 100)  # a new phase at once, a new tenth throttled
+    p.solver("descend", 3, 4)
+    p.solver("mystery", 1, 2)  # not a known phase: not shown
+    p.solver("relax", 5, 0)  # no total: shown as done
+    assert sent == ["solve", "solve: train 0%", "solve: descend 70%", "solve: relax 100%"]
+    # The bar counts the running units by what their codes say, solver phases included.
+    bar = runner.Progress(total=10, initial=0, enabled=False)
+    bar.running({0: (0, STAGES.index("solve") + 1), 1: (0, p.stage), 2: (0, 0)})
+    assert bar._postfix().endswith("| solve:1 solve: relax 100%:1")
 
 
 def test_unit_progress_is_throttled_capped_monotone_and_never_raises():

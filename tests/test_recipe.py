@@ -183,7 +183,11 @@ def test_seeds_depend_only_on_root_and_index():
         ("run.worlds=100000000", "run.worlds", "[1, 10_000_000]"),
         ("run.max_rounds=1000000", "run.max_rounds", "[1, 1000]"),
         ("footprint.radius=inf", "footprint.radius", "(0, 10] m"),
-        ("solver.neural.steps=1000000000000", "solver.neural.steps", "[1, 10_000_000]"),
+        (
+            "solver.neural.training.steps=1000000000000",
+            "solver.neural.training.steps",
+            "[1, 10_000_000]",
+        ),
         ("solver.ompl.time_budget=inf", "solver.ompl.time_budget", "(0, 3600] s"),
         ("solver.fmm.max_steps=100000000000", "solver.fmm.max_steps", "[0, 10_000_000]"),
         ("solver.speed.v_max=inf", "solver.fmm.speed.v_max", "(0, 100] m/s"),

@@ -141,10 +141,20 @@ class RouteConfig:
     next waypoint, with ``margin`` m of clearance beyond the footprint (retried with 0 when no
     path keeps it); the nominal local goal is the route point ``rho`` m of arc length ahead of
     the robot's projection on the route (the waypoint itself when it is nearer).
+
+    Global re-planning (as a ROS navigation stack's global planner does): the route is planned
+    again from the robot's position when the robot is more than ``replan_offset`` m from it
+    (a local method that left the route for a shortcut, or a dead end), or when its progress
+    along the route has grown by less than ``stall_distance`` m in ``replan_stall`` s; at most
+    once every ``replan_period`` s. 0 switches a trigger off. Every method gets the same.
     """
 
     rho: float = setting(3.0, ge=0.1, le=50, unit="m")
     margin: float = setting(0.05, ge=0, le=1, unit="m")
+    replan_offset: float = setting(0.5, ge=0, le=100, unit="m")
+    replan_stall: float = setting(5.0, ge=0, le=1000, unit="s")
+    stall_distance: float = setting(0.25, ge=0, le=100, unit="m")
+    replan_period: float = setting(1.0, ge=0, le=1000, unit="s")
 
     def __post_init__(self) -> None:
         check_settings(self)

@@ -2,7 +2,9 @@
 
 Each control period (``robot.dt``): the LiDAR scans from the robot's pose (pedestrians
 included); the nominal local goal advances along the route to the current waypoint; the
-policy returns (v, omega); the robot's limits clip it; robot and pedestrians then move
+route is planned again from the robot's position when it strays from the route or stalls
+(:class:`~autopath_data.evaluate.route.Replanner`); the policy returns (v, omega); the
+robot's limits clip it; robot and pedestrians then move
 together over the period (the robot along its exact arc, each pedestrian in a straight line)
 and the period is checked for contact (:mod:`.collision`). The episode ends with
 
@@ -28,7 +30,7 @@ from autopath_data.evaluate.config import EvalSuiteConfig
 from autopath_data.evaluate.crowd import Crowd
 from autopath_data.evaluate.methods import Observation, Policy
 from autopath_data.evaluate.robot import RobotState, Unicycle
-from autopath_data.evaluate.route import RoutePlanner
+from autopath_data.evaluate.route import Replanner, RoutePlanner
 from autopath_data.evaluate.sensor import CrowdLidar
 from autopath_data.evaluate.suites import EpisodeSpec, build_world, episode_spec
 from autopath_data.worlds.world import World
@@ -97,6 +99,8 @@ def run_episode(
     legs = [route.length] + [planner.route(wps[i - 1], wps[i]).length for i in range(1, len(wps))]
     limit = time_limit(cfg, float(sum(legs)))
     policy.reset(world, spec.crowd_seed)
+    replanner = Replanner(cfg.route)
+    replans: list[tuple[float, str]] = []
     steps = min(int(math.ceil(limit / rb.dt - 1e-9)), MAX_STEPS)
     ts, poses, cmds, lgoals, pms, peds, plans, clear, gaps = [], [], [], [], [], [], [], [], []
     feasible: list[bool] = []
@@ -114,6 +118,17 @@ def run_episode(
         ranges = lidar.scan(world, [state.x, state.y, state.yaw], discs, sensor_rng)
         goal = wps[leg]
         local = route.local_goal(state.xy, cfg.route.rho)
+        why = replanner.due(t, route)
+        if why is not None:
+            new_route = planner.route(state.xy, goal)
+            if new_route.reachable or not route.reachable:
+                route = new_route
+                routes.append(route)
+                local = route.local_goal(state.xy, cfg.route.rho)
+            else:  # no way from here on the grid (e.g. closer to an obstacle than its cells)
+                why = f"{why}_kept"
+            replans.append((t, why))
+            replanner.restart(t, route.progress)
         obs = Observation(
             t, state, ranges, local, goal, route, crowd.positions.copy(),
             crowd.velocities.copy(), crowd.radius,
@@ -150,6 +165,7 @@ def run_episode(
             leg += 1
             route = planner.route(state.xy, wps[leg])
             routes.append(route)
+            replanner.restart(t + rb.dt, 0.0)
     n = len(cmds)
     t_max = max((len(p) for p in plans if p is not None), default=0)
     plan_arr = np.full((n, t_max, 2), np.nan, dtype=np.float32)
@@ -176,6 +192,7 @@ def run_episode(
         "reachable": bool(routes[0].reachable),
         "time_limit": limit,
         "legs_done": leg + (1 if status == "success" else 0),
+        "replans": [[round(t, 6), why] for t, why in replans],
         "wall_s": time.perf_counter() - wall0,
         "ped_radius": crowd.radius,
         "ped_speeds": crowd.speeds.tolist(),

@@ -9,6 +9,9 @@ methods then know there is no way; the learned planner still gets a local goal).
 The nominal local goal is the route point ``rho`` m of arc length beyond the robot's
 projection on the route. The projection only moves forward, and only within a window ahead
 of the last one, so a route that doubles back is not shortcut.
+
+:class:`Replanner` decides when the route is planned again from the robot's position (off the
+route, or no progress; see :class:`~autopath_data.evaluate.config.RouteConfig`).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ class Route:
         seg = np.hypot(*np.diff(p, axis=0).T)
         self.cum = np.concatenate([[0.0], np.cumsum(seg)])
         self.progress = 0.0  # arc length (m) of the robot's last projection
+        self.offset = 0.0  # distance (m) of the robot from the route at its last projection
 
     @property
     def length(self) -> float:
@@ -71,7 +75,9 @@ class Route:
         dd = np.maximum((d * d).sum(1), 1e-300)
         u = np.clip(((q - a) * d).sum(1) / dd, 0.0, 1.0)
         foot = a + u[:, None] * d
-        k = int(np.argmin(np.hypot(*(foot - q).T)))
+        dist = np.hypot(*(foot - q).T)
+        k = int(np.argmin(dist))
+        self.offset = float(dist[k])
         s = self.cum[i0 + k] + u[k] * np.sqrt(dd[k])
         self.progress = max(self.progress, float(s))
         return self.progress
@@ -108,3 +114,32 @@ class RoutePlanner:
                 pts[0], pts[-1] = s[0], g[0]
                 return Route(pts, reachable=True, margin=solver.config.margin)
         return Route(np.concatenate([s, g]), reachable=False)
+
+
+class Replanner:
+    """When to plan the route again (:class:`RouteConfig`'s ``replan_*`` triggers); ``due`` is
+    asked once per control cycle after the route's projection was updated."""
+
+    def __init__(self, config: RouteConfig):
+        self.config = config
+        self.restart(0.0, 0.0)
+        self.count = 0
+
+    def restart(self, t: float, progress: float) -> None:
+        """A new route (or leg) starts at time ``t`` (s) with ``progress`` m done."""
+        self.since = t  # last (re)plan
+        self.mark_t, self.mark_s = t, progress  # the stall window's start
+
+    def due(self, t: float, route: Route) -> str | None:
+        """``"offset"`` / ``"stall"`` when the route should be planned again at time ``t``,
+        else None."""
+        c = self.config
+        if route.progress - self.mark_s >= c.stall_distance:
+            self.mark_t, self.mark_s = t, route.progress
+        if t - self.since < c.replan_period - 1e-9:
+            return None
+        if c.replan_offset > 0 and route.offset > c.replan_offset:
+            return "offset"
+        if c.replan_stall > 0 and t - self.mark_t >= c.replan_stall - 1e-9:
+            return "stall"
+        return None

@@ -136,7 +136,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cli.add_overrides(
         p_run,
-        "Override a recipe value (a TOML value), e.g. solver.neural.steps=2000; repeatable.",
+        "Override a recipe value (a TOML value), e.g. solver.neural.training.steps=2000; "
+        "repeatable.",
         dest="overrides",
     )
     p_run.add_argument("--json", action="store_true", help="Print the run's summary as JSON.")

@@ -26,7 +26,7 @@ from autopath_data.pipeline import executors as ex
 from autopath_data.pipeline import recipe as rc
 from autopath_data.pipeline.executors import Interrupted, run_local, run_ray, signals_interrupt
 from autopath_data.pipeline.plan import RunPlan, check_paths
-from autopath_data.pipeline.unit import STAGES, UnitSpec, optional_fields, unit_key
+from autopath_data.pipeline.unit import STAGES, UnitSpec, optional_fields, stage_label, unit_key
 
 META_KEY = "pipeline"
 
@@ -237,7 +237,7 @@ class Progress:
         tot = max(sum(self.mix.values()), 1)
         mix = " ".join(f"{k}:{100 * v / tot:.0f}%" for k, v in sorted(self.mix.items()))
         text = f"{mix} fail:{sum(self.rejected.values())}".strip()
-        stages = Counter(STAGES[c - 1] for _, c in self.units.values() if 0 < c <= len(STAGES))
+        stages = Counter(x for _, c in self.units.values() if (x := stage_label(c)))
         if stages:
             text += " | " + " ".join(f"{k}:{v}" for k, v in sorted(stages.items()))
         return text

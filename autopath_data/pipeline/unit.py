@@ -38,6 +38,24 @@ if TYPE_CHECKING:
     from autopath_data.worlds.world import World
 
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
+# What a solver reports inside the solve stage (``solvers.base.ProgressCallback`` phases),
+# sent as stage codes after STAGES' own: one per phase and tenth done (``stage_label``).
+SOLVE_PHASES = ("train", "descend", "repair", "relax", "ompl", "fmm")
+_DETAIL = len(STAGES) + 1  # the first solve-detail code
+MAX_STAGE_CODE = _DETAIL + 11 * len(SOLVE_PHASES) - 1  # fits the pool's int8 channel
+
+
+def stage_label(code: int) -> str:
+    """What a unit's stage code says: a stage of STAGES (``"solve"``), a solver's phase in
+    the solve stage (``"solve: train 40%"``), or ``""`` (0: not running, or unknown)."""
+    if 0 < code < _DETAIL:
+        return STAGES[code - 1]
+    if _DETAIL <= code <= MAX_STAGE_CODE:
+        phase, tenths = divmod(code - _DETAIL, 11)
+        return f"solve: {SOLVE_PHASES[phase]} {10 * tenths}%"
+    return ""
+
+
 # Pair fields the unit stores from canonical pairs; the index fields (path_index, world_index)
 # are set from the unit's plan. (A recipe can add optional ones: ``optional_fields``.)
 SAMPLE_KEYS = tuple(f.name for f in fields("samples") if f.index is None)
@@ -126,7 +144,8 @@ class Timer:
 
 
 # A unit's progress as the driver sees it: ``sink(unit, paths, stage)`` (stage: 1 + the index in
-# STAGES of what the unit does now, 0 when it is not running).
+# STAGES of what the unit does now, a solve-detail code up to MAX_STAGE_CODE, 0 when it is not
+# running; ``stage_label`` reads it).
 ProgressSink = Callable[[int, int, int], None]
 
 
@@ -156,6 +175,22 @@ class UnitProgress:
         if code != self.stage:
             self.stage = code
             self._send(force=True)
+
+    def solver(self, phase: str, done: int, total: int) -> None:
+        """A solver's ``(phase, done, total)`` inside the solve stage: sent as that phase's
+        tenth done (:func:`stage_label`), a new phase at once, a new tenth throttled; phases
+        not in SOLVE_PHASES are not shown."""
+        if phase not in SOLVE_PHASES:
+            return
+        tenths = min(max(10 * done // total, 0), 10) if total > 0 else 10
+        code = _DETAIL + 11 * SOLVE_PHASES.index(phase) + tenths
+        if code == self.stage:
+            return
+        same_phase = (
+            self.stage >= _DETAIL and (self.stage - _DETAIL) // 11 == (code - _DETAIL) // 11
+        )
+        self.stage = code
+        self._send(force=not same_phase)
 
     def start_round(self, kept: int, short: int) -> None:
         """A round starts with ``kept`` paths kept and ``short`` still needed."""
@@ -392,8 +427,11 @@ def solve_unit(
         progress.start_round(len(kept_paths), short)
         progress.set_stage("solve")
         chain.validator.on_valid = progress.valid if progress.sink is not None else None
+        solver_progress = progress.solver if progress.sink is not None else None
         try:
-            batch = chain.plan(world, starts, goals, ctx.footprint, labels=labels)
+            batch = chain.plan(
+                world, starts, goals, ctx.footprint, labels=labels, progress=solver_progress
+            )
         finally:
             chain.validator.on_valid = None
         solve_s = time.perf_counter() - t0

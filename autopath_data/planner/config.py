@@ -55,7 +55,10 @@ class PlatformConfig:
     a_max: float = setting(1.0, gt=0, le=100, unit="m/s^2")
     v_nominal: float = setting(0.45, gt=0, le=20, unit="m/s")
     semi_axes: tuple[float, float] = setting((0.2, 0.2), gt=0, le=5, unit="m")
-    margin: float = setting(0.03, ge=0, le=5, unit="m")
+    # 0.05: with 0.03, pure pursuit's corner cutting left the robot within millimetres of
+    # obstacles (2 static collisions and 3 timeouts in 100 static-dense episodes, against
+    # 0 and 3 with 0.05; docs/evaluation.md)
+    margin: float = setting(0.05, ge=0, le=5, unit="m")
     footprint_radius: float = setting(0.2, ge=0, le=5, unit="m")
 
     def __post_init__(self) -> None:
@@ -105,7 +108,13 @@ class OptimizerConfig:
     obstacle targets and on the velocity / acceleration targets (one fixed KKT matrix).
     ``obstacle_tol`` (m), ``speed_tol`` (m/s), ``accel_tol`` (m/s^2): a refined trajectory is
     feasible when no point is deeper than ``obstacle_tol`` inside an inflated scan point and
-    the limits hold within these tolerances. ``voxel`` (m): scan points are thinned to one per
+    the limits hold within these tolerances. ``escape``: when the robot itself is already
+    deeper than ``obstacle_tol`` inside an inflated scan point (tracking error near an
+    obstacle, or a start in a pinch), the tolerance becomes that depth: a trajectory may stay
+    as close as the robot is now but not come closer, and from ``escape_time`` s on it must be
+    back within ``obstacle_tol``, so the planner drives out instead of declaring every
+    trajectory infeasible and stopping for good (off: the fixed tolerance).
+    ``voxel`` (m): scan points are thinned to one per
     ``voxel`` cell (0: all points) for the optimiser, and the feasible ones are confirmed
     against every point; ``obstacle_range`` (m): points farther away are ignored.
     ``blind_range`` (m): how far the robot centre may move into the LiDAR's blind sector
@@ -131,6 +140,8 @@ class OptimizerConfig:
     accel_tol: float = setting(0.1, ge=0, le=100, unit="m/s^2")
     voxel: float = setting(0.05, ge=0, le=1, unit="m")
     obstacle_range: float = setting(5.0, gt=0, le=100, unit="m")
+    escape: bool = True
+    escape_time: float = setting(1.0, gt=0, le=60, unit="s")
     blind_range: float = setting(0.1, ge=0, le=100, unit="m")
     visibility: bool = True
     visibility_window_deg: float = setting(10.0, ge=0, le=360, unit="deg")

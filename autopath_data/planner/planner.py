@@ -64,7 +64,9 @@ from autopath_data.planner.sampling import (
 from autopath_data.planner.select import (
     braking,
     feasible_mask,
+    obstacle_tolerance,
     point_clearance,
+    start_depth,
     trajectory_costs,
     unseen_points,
 )
@@ -321,6 +323,8 @@ class Planner:
         if opt.visibility:
             vis = Visibility(r, lid.fov_deg, lid.resolution_deg, lid.range_max,
                              opt.visibility_window_deg, arc)  # fmt: skip
+        full = ObstacleSet(obs_pts, plat.inflation, 0.0, opt.obstacle_range)
+        tol = obstacle_tolerance(opt, start_depth(full, plat.inflation))
         t4 = time.perf_counter()
         timings["obstacles"] = 1e3 * (t4 - t3)
         times = self.basis.times
@@ -329,7 +333,9 @@ class Planner:
         if cfg.method == "mean":
             pos, vel = _retime(samples[0], lengths[0], times, plat.v_nominal)
             m, _ = point_clearance(pos[:, None], obstacles, reach)
-            ok = bool(np.all(m[1:] >= 1.0 - cfg.optimizer.obstacle_tol / min(plat.inflation)))
+            ok = bool(np.all(m[1:] >= 1.0 - tol / min(plat.inflation)))
+            if ok and tol > opt.obstacle_tol:
+                ok = bool(_escapes(pos[:, None], times, full, plat, opt)[0])
             ok = ok and not unseen_points(pos[:, None], vis).any()
             refined = pos[None]
             fmask = np.array([ok])
@@ -346,12 +352,14 @@ class Planner:
             proj, origin = self.priest.refine(seed_coeffs, b_eq, obstacles, cost_fn, rng, vis)
             t5 = time.perf_counter()
             timings["optimise"] = 1e3 * (t5 - t4)
-            fmask = feasible_mask(proj, cfg.optimizer, vis)
+            fmask = feasible_mask(proj, cfg.optimizer, vis, tol)
             if fmask.any() and opt.voxel > 0:  # confirm against every scan point
-                full = ObstacleSet(obs_pts, plat.inflation, 0.0, opt.obstacle_range)
                 idx = np.flatnonzero(fmask)
                 m, _ = point_clearance(proj.pos[1:, idx], full, max(plat.inflation), False)
-                fmask[idx] = m.min(0) >= 1.0 - opt.obstacle_tol / min(plat.inflation)
+                fmask[idx] = m.min(0) >= 1.0 - tol / min(plat.inflation)
+            if fmask.any() and tol > opt.obstacle_tol:  # escaping: out of the margin in time
+                idx = np.flatnonzero(fmask)
+                fmask[idx] = _escapes(proj.pos[:, idx], times, full, plat, opt)
             costs = cost_fn(proj)
             refined = np.transpose(proj.pos, (1, 0, 2))  # [C, T, 2]
             if fmask.any():
@@ -373,7 +381,7 @@ class Planner:
                 i = int(np.argmin(proj.residual))
                 pos, vel = refined[i], proj.vel[:, i]
             elif fallback == "keep_last" and world_last is not None:
-                kept = _keep_last(world_last, state, obstacles, vis, plat, cfg, times)
+                kept = _keep_last(world_last, state, obstacles, vis, plat, tol, times)
                 if kept is None:
                     fallback = "stop"
                     pos, vel = braking(times, b_eq[1], plat.a_max)
@@ -445,7 +453,15 @@ def _retime(path: np.ndarray, length: float, times: np.ndarray, speed: float):
     return pos, np.where(moving, speed * u, 0.0)
 
 
-def _keep_last(last_w: np.ndarray, state: RobotState, obstacles, vis, plat, cfg, times):
+def _escapes(pos: np.ndarray, times: np.ndarray, full, plat, opt) -> np.ndarray:
+    """bool [C]: trajectories [T, C, 2] whose points from ``opt.escape_time`` on are within the
+    normal ``obstacle_tol`` of every inflated scan point (an escape has to get out)."""
+    k = min(int(np.searchsorted(times, times[0] + opt.escape_time - 1e-9)), len(times) - 1)
+    m, _ = point_clearance(pos[k:], full, max(plat.inflation), False)
+    return m.min(0) >= 1.0 - opt.obstacle_tol / min(plat.inflation)
+
+
+def _keep_last(last_w: np.ndarray, state: RobotState, obstacles, vis, plat, tol, times):
     """The last plan from its point nearest the robot on, padded with its end, robot frame;
     None when it now violates an inflated scan point or runs where the scan does not see."""
     c, s = math.cos(state.yaw), math.sin(state.yaw)
@@ -454,7 +470,7 @@ def _keep_last(last_w: np.ndarray, state: RobotState, obstacles, vis, plat, cfg,
     i = int(np.argmin(np.hypot(p[:, 0], p[:, 1])))
     rest = np.concatenate([p[i:], np.repeat(p[-1:], i, 0)])
     m, _ = point_clearance(rest[1:, None], obstacles, max(plat.inflation))
-    if np.any(m < 1.0 - cfg.optimizer.obstacle_tol / min(plat.inflation)):
+    if np.any(m < 1.0 - tol / min(plat.inflation)):
         return None
     if unseen_points(rest[:, None], vis).any():
         return None

@@ -89,13 +89,32 @@ def unseen_points(pos: np.ndarray, visibility: Visibility | None) -> np.ndarray:
     return u
 
 
+def start_depth(obstacles: ObstacleSet | None, inflation: tuple[float, float]) -> float:
+    """How deep (m) the robot's own position, the robot-frame origin, lies inside the nearest
+    inflated scan point (0 when outside every one)."""
+    if obstacles is None or not len(obstacles):
+        return 0.0
+    m, _ = point_clearance(np.zeros((1, 1, 2)), obstacles, max(inflation), False)
+    return float(max(0.0, (1.0 - float(m.min())) * min(inflation)))
+
+
+def obstacle_tolerance(opt: OptimizerConfig, depth0: float) -> float:
+    """The obstacle tolerance (m) of this cycle: ``obstacle_tol``, or with ``escape`` the start's
+    own depth ``depth0`` when that is larger (see :class:`OptimizerConfig`)."""
+    return max(opt.obstacle_tol, depth0) if opt.escape else opt.obstacle_tol
+
+
 def feasible_mask(
-    proj: Projected, opt: OptimizerConfig, visibility: Visibility | None = None
+    proj: Projected,
+    opt: OptimizerConfig,
+    visibility: Visibility | None = None,
+    obstacle_tol: float | None = None,
 ) -> np.ndarray:
-    """bool [C]: obstacle push <= obstacle_tol, speed / acceleration excess within tolerance,
-    and (with ``visibility``) no unseen point."""
+    """bool [C]: obstacle push <= ``obstacle_tol`` (default ``opt.obstacle_tol``), speed /
+    acceleration excess within tolerance, and (with ``visibility``) no unseen point."""
+    tol = opt.obstacle_tol if obstacle_tol is None else obstacle_tol
     ok = (
-        (proj.push <= opt.obstacle_tol)
+        (proj.push <= tol)
         & (proj.speed_excess <= opt.speed_tol)
         & (proj.accel_excess <= opt.accel_tol)
     )

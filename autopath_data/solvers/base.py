@@ -8,6 +8,7 @@ re-exported here.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Protocol
@@ -187,11 +188,45 @@ class PlanBatch:
         )
 
 
+# A solver's progress while it plans: ``progress(phase, done, total)``, ``done <= total``
+# rising within a phase. Phases: ``train``, ``descend``, ``repair``, ``relax`` (neural),
+# ``ompl`` (queries), ``fmm`` (goals). A side channel: it never changes a result.
+ProgressCallback = Callable[[str, int, int], None]
+
+
+class _Reporter:
+    """A progress callback that cannot fail its caller: the first exception it raises
+    switches it off."""
+
+    def __init__(self, fn: ProgressCallback | None) -> None:
+        self.fn = fn
+
+    def __call__(self, phase: str, done: int, total: int) -> None:
+        if self.fn is None:
+            return
+        try:
+            self.fn(phase, int(done), int(total))
+        except Exception:  # progress never fails a plan
+            self.fn = None
+
+
+def reporter(progress: ProgressCallback | None) -> ProgressCallback:
+    """``progress`` made safe to call (a no-op for None; exceptions switch it off)."""
+    return progress if isinstance(progress, _Reporter) else _Reporter(progress)
+
+
 class Solver(Protocol):
-    """Anything that plans a batch of queries in one world for one footprint."""
+    """Anything that plans a batch of queries in one world for one footprint. ``progress``
+    (optional, keyword): a :data:`ProgressCallback`; the chain passes it only to solvers whose
+    ``plan`` takes it."""
 
     name: str
 
     def plan(
-        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+        self,
+        world: World,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        footprint: Footprint,
+        progress: ProgressCallback | None = None,
     ) -> PlanBatch: ...

@@ -9,6 +9,7 @@ and never given to a solver. Units: metres, seconds, world frame.
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -17,7 +18,15 @@ import numpy as np
 
 from autopath_data.config import check
 from autopath_data.geometry import resample_by_spacing
-from autopath_data.solvers.base import PlanBatch, Solver, SpeedModel, Status, path_metrics
+from autopath_data.solvers.base import (
+    PlanBatch,
+    ProgressCallback,
+    Solver,
+    SpeedModel,
+    Status,
+    path_metrics,
+    reporter,
+)
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -26,6 +35,15 @@ def _default_factory(world: World, footprint: Footprint) -> Any:
     from autopath_data.worlds.collision import PathValidator
 
     return PathValidator(world, footprint)
+
+
+def _takes_progress(solver: Any) -> bool:
+    """True when ``solver.plan`` takes a ``progress`` keyword (or ``**kwargs``)."""
+    try:
+        params = inspect.signature(solver.plan).parameters.values()
+    except (TypeError, ValueError):
+        return False
+    return any(p.name == "progress" or p.kind is p.VAR_KEYWORD for p in params)
 
 
 def _reject_kind(reason: str) -> str:
@@ -144,8 +162,12 @@ class SolverChain:
         goals: np.ndarray,
         footprint: Footprint,
         labels: np.ndarray | None = None,
+        progress: ProgressCallback | None = None,
     ) -> PlanBatch:
-        """Plan N queries (starts/goals [N, 2], m). ``labels``: precomputed ``free_components``."""
+        """Plan N queries (starts/goals [N, 2], m). ``labels``: precomputed ``free_components``.
+        ``progress``: ``(phase, done, total)`` from each solver whose ``plan`` takes it (see
+        ``base.ProgressCallback``); it never changes the result and its exceptions are
+        ignored."""
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
         n = len(starts)
@@ -187,12 +209,14 @@ class SolverChain:
         remaining = np.nonzero(out.status != Status.UNREACHABLE)[0]
         out.seconds[:] = (time.perf_counter() - t0) / n
         validator = self._validator(world, footprint) if len(remaining) else None
+        report = reporter(progress) if progress is not None else None
         for k, solver in enumerate(self.solvers):
             if len(remaining) == 0:
                 break
             stats = per_solver[k]
             t1 = time.perf_counter()
-            b = solver.plan(world, starts[remaining], goals[remaining], footprint)
+            kw = {"progress": report} if report is not None and _takes_progress(solver) else {}
+            b = solver.plan(world, starts[remaining], goals[remaining], footprint, **kw)
             stats["attempted"] += len(remaining)
             out.seconds[remaining] += np.asarray(b.seconds, dtype=np.float64)
             t_ref = b.extra.get("fmm_time")

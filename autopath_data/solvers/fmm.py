@@ -31,9 +31,11 @@ from autopath_data.geometry import (
 )
 from autopath_data.solvers.base import (  # path_metrics: also importable from here
     PlanBatch,
+    ProgressCallback,
     SpeedModel,
     Status,
     path_metrics,
+    reporter,
 )
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -537,9 +539,15 @@ class FmmSolver:
 
     # ------------------------------------------------------------------- plan
     def plan(
-        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+        self,
+        world: World,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        footprint: Footprint,
+        progress: ProgressCallback | None = None,
     ) -> PlanBatch:
-        """Plan N queries (starts/goals [N, 2], m); one FMM solve per unique goal."""
+        """Plan N queries (starts/goals [N, 2], m); one FMM solve per unique goal.
+        ``progress`` hears ``("fmm", goals done, unique goals)``."""
         cfg = self.config
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
         goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
@@ -563,7 +571,9 @@ class FmmSolver:
         setup = time.perf_counter() - t_all
         uniq, inv = np.unique(goals, axis=0, return_inverse=True)
         inv = inv.reshape(-1)
+        report = reporter(progress)
         for g, goal in enumerate(uniq):
+            report("fmm", g, len(uniq))
             t0 = time.perf_counter()
             sel = np.nonzero(inv == g)[0]
             fail = {}
@@ -606,6 +616,7 @@ class FmmSolver:
                         batch.status[q] = Status.NOT_CONVERGED
                         batch.reason[q] = f"descent did not reach the goal in {steps[m]} steps"
             batch.seconds[sel] = (time.perf_counter() - t0) / len(sel)
+        report("fmm", len(uniq), len(uniq))
         batch.seconds += setup / n
         batch.extra["fmm_time"] = fmm_time
         batch.extra["goal_solves"] = len(uniq)

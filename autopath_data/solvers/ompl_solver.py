@@ -20,7 +20,14 @@ import numpy as np
 
 from autopath_data.config import check_settings, setting
 from autopath_data.geometry import grid_cell, resample_by_count, scalar_bilinear
-from autopath_data.solvers.base import PlanBatch, SpeedModel, Status, path_metrics
+from autopath_data.solvers.base import (
+    PlanBatch,
+    ProgressCallback,
+    SpeedModel,
+    Status,
+    path_metrics,
+    reporter,
+)
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -333,9 +340,15 @@ class OmplSolver:
         return path, cost0
 
     def plan(
-        self, world: World, starts: np.ndarray, goals: np.ndarray, footprint: Footprint
+        self,
+        world: World,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        footprint: Footprint,
+        progress: ProgressCallback | None = None,
     ) -> PlanBatch:
-        """Plan N queries (starts/goals [N, 2], m) one by one."""
+        """Plan N queries (starts/goals [N, 2], m) one by one; ``progress`` hears ``("ompl",
+        queries done, N)``."""
         cfg = self.config
         ob, og, ou = _import_ompl()
         level = {
@@ -385,7 +398,9 @@ class OmplSolver:
         bounds_lo, bounds_hi = np.array([x0 + r, y0 + r]), np.array([x1 - r, y1 - r])
         paths: list[np.ndarray] = []
         solved: list[int] = []
+        report = reporter(progress)
         for q in range(n):
+            report("ompl", q, n)
             t0 = time.perf_counter()
             (sx, sy), (gx, gy) = starts[q], goals[q]
             why = ""
@@ -473,6 +488,7 @@ class OmplSolver:
             batch.status[q] = Status.OK
             batch.iterations[q] = states
             batch.seconds[q] = time.perf_counter() - t0
+        report("ompl", n, n)
         if solved:
             cost, length, clear = path_metrics(world, footprint, cfg.speed, paths)
             # Whatever the planning objective, the stored cost is the travel time under the

@@ -1,0 +1,165 @@
+"""The neural solver's settings: ``NeuralConfig`` with one section per job.
+
+TOML: ``[solver.neural]`` holds the runtime keys (``device``, ``threads``, ``cache``,
+``cache_dir``) and the optional ``[solver.neural.speed]``; ``[solver.neural.network]``,
+``[solver.neural.training]``, ``[solver.neural.planning]`` and ``[solver.neural.repair]`` the
+sections below (``--set solver.neural.training.steps=150``). Lengths marked *unit* are
+fractions of the world's longer side ``L``; ``*_m`` are metres.
+
+The weight cache's key hashes exactly the fields declared with ``weights=True`` metadata
+(``speed``, ``network``, ``training``): what shapes the trained weights; planning, repair and
+runtime settings never retrain a world. Settings no recipe needs to change (the loss's
+weights, the descent's step, the check spacing, ...) are named constants next to the code
+that uses them (:mod:`.model`, :mod:`.train`, :mod:`.descent`, :mod:`.repair`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import typing
+from dataclasses import dataclass, field
+from typing import Literal
+
+from autopath_data.config import check, check_settings, fraction, setting, to_dict
+from autopath_data.solvers.base import SpeedModel
+
+# Bump when what the key hashes, or how the weights are made from it, changes.
+FORMAT_VERSION = 4
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """The time-field network: ``frequencies`` random Fourier features with ``B ~
+    fourier_scale * N(0, 1)`` (cycles per ``L``), an encoder of ``layers`` x ``width``
+    (``activation``), smooth max/min of the two ends' features (``model.SMOOTH_BETA``), then
+    a two-layer head."""
+
+    frequencies: int = setting(128, ge=1, le=4096)
+    fourier_scale: float = setting(8.0, gt=0, le=1000)
+    width: int = setting(128, ge=1, le=4096)
+    layers: int = setting(3, ge=1, le=64)
+    activation: Literal["elu", "silu"] = setting("elu", choices=("elu", "silu"))
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Physics-informed training: ``steps`` AdamW steps of ``batch`` pairs, ``lr`` with a
+    cosine decay; progressive speed ``alpha`` from ``alpha_start`` to 1 over the first
+    ``alpha_ramp`` fraction of the steps; ``band_fraction`` of the starts in the speed band
+    ``d - r in (0, d_max]``, the rest uniform over the box; a reload guard every
+    ``epoch_steps`` steps (an epoch loss above ``reload_factor`` x the previous one reloads the
+    last good state); ``max_seconds`` > 0 (s) is a training deadline (training then stops
+    early and is not reproducible). ``seed``: with the world's hash and the footprint, the seed
+    of the weights' initialisation, the training draws and the repair's via points. The fixed
+    constants (weight decay, lr floor, viscosity, hinge, near goals, ...) are in
+    :mod:`.train`."""
+
+    steps: int = setting(300, ge=1, le=10**7)
+    batch: int = setting(1024, ge=1, le=2**20)
+    lr: float = setting(3e-3, gt=0, le=10)
+    alpha_start: float = fraction(0.5)
+    alpha_ramp: float = setting(0.7, gt=0, le=1)
+    band_fraction: float = fraction(0.6)
+    epoch_steps: int = setting(50, ge=1, le=10**7)
+    reload_factor: float = setting(1.2, gt=1, le=100)
+    max_seconds: float = setting(0.0, ge=0, le=10**6, unit="s")
+    seed: int = setting(0, ge=0, lt=2**63)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    """Bidirectional descent: steps of at most ``max_step_m`` (m; the step's unit-box length
+    and the meeting distance are in :mod:`.descent`); the ends stop when they meet, after
+    ``max_steps`` iterations, or when their gap has not closed by half a step for
+    ``stall_steps`` iterations (0 = never); descended points are pushed out of obstacles to a
+    clearance of ``clamp_margin_m`` (0 = off); at most ``batch_queries`` queries descend in
+    one batch (a memory bound: the descent holds every step of a batch)."""
+
+    max_step_m: float = setting(0.08, ge=1e-4, le=100, unit="m")
+    max_steps: int = setting(500, ge=1, le=10**6)
+    stall_steps: int = setting(30, ge=0, le=10**6)
+    clamp_margin_m: float = setting(0.02, ge=0, le=10, unit="m")
+    batch_queries: int = setting(8192, ge=1, le=2**20)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+
+
+@dataclass(frozen=True)
+class RepairConfig:
+    """Jump-point repair of colliding paths and relaxation of every path.
+
+    Repair: rounds of ``vias[k]`` via points within ``repair.VIA_RADIUS * growth**k`` (unit)
+    of the first collision (empty = no repair); ``depth`` levels of repair on the missing
+    halves of the ``beam`` best half-free splits. Relaxation: ``relax_iters`` Adam steps on
+    the travel time of each path resampled to ``relax_points`` points (0 = off)."""
+
+    vias: tuple[int, ...] = setting((5, 10, 20, 40), ge=1, le=10**4)
+    growth: float = setting(2.0, ge=1, le=100)
+    depth: int = setting(2, ge=0, le=16)
+    beam: int = setting(3, ge=1, le=64)
+    relax_iters: int = setting(150, ge=0, le=10**5)
+    relax_points: int = setting(96, ge=3, le=10**4)
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+        check(len(self.vias) <= 64, "vias", "must have at most 64 rounds")
+
+
+def _weights(default_factory) -> dataclasses.Field:
+    """A section that shapes the trained weights (hashed into the cache key)."""
+    return field(default_factory=default_factory, metadata={"weights": True})
+
+
+@dataclass(frozen=True)
+class NeuralConfig:
+    """Neural time-field solver settings: the sections above, the speed model it learns
+    (``speed``), and runtime: ``device`` (``auto`` = CUDA when available), ``threads`` (torch
+    intra-op threads while planning, 0 = leave torch's setting), ``cache`` / ``cache_dir``
+    (the weight cache, see ``train.cache_path``)."""
+
+    speed: SpeedModel = _weights(SpeedModel)
+    network: NetworkConfig = _weights(NetworkConfig)
+    training: TrainingConfig = _weights(TrainingConfig)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
+    repair: RepairConfig = field(default_factory=RepairConfig)
+    device: Literal["auto", "cpu", "cuda"] = setting("auto", choices=("auto", "cpu", "cuda"))
+    threads: int = setting(0, ge=0, le=1024)
+    cache: bool = True
+    cache_dir: str = ""
+
+    def __post_init__(self) -> None:
+        check_settings(self)
+        for name, cls in _sections().items():
+            value = getattr(self, name)
+            check(isinstance(value, cls), name, f"must be a {cls.__name__}, got {value!r}")
+
+    def training_key(self) -> str:
+        """Hash (16 hex) of the sections that shape the trained weights (``weights=True``)."""
+        d = {
+            f.name: to_dict(getattr(self, f.name))
+            for f in dataclasses.fields(self)
+            if f.metadata.get("weights")
+        }
+        d["format"] = FORMAT_VERSION
+        return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@functools.cache
+def _sections() -> dict[str, type]:
+    """NeuralConfig's dataclass-typed fields: ``{name: class}``."""
+    hints = typing.get_type_hints(NeuralConfig)
+    return {
+        f.name: hints[f.name]
+        for f in dataclasses.fields(NeuralConfig)
+        if dataclasses.is_dataclass(hints[f.name])
+    }

@@ -1,0 +1,325 @@
+"""Fixing and improving descended paths: PC-Planner's jump-point repair and a relaxation.
+
+Jump points (:func:`jump_points`): a colliding path's query is split at via points near its
+first collision; both halves are descended and the cheapest free join wins. Where no via
+frees both halves, the best half-free splits are kept and their missing halves are repaired
+the same way, one level deeper, ``repair.depth`` levels in all. Relaxation (:func:`relax`):
+gradient steps on the travel time of every path (not in PC-Planner). Units: metres, world
+frame, except where a name says *unit* (the field's unit box).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from autopath_data.geometry import path_length, resample_by_count
+from autopath_data.solvers.base import PlanBatch, ProgressCallback, SpeedModel, Status, reporter
+from autopath_data.solvers.neural.config import NeuralConfig
+from autopath_data.solvers.neural.descent import descend, path_collision, poses
+from autopath_data.solvers.neural.model import TrainedField
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+# The first via round's radius around the first collision (unit: a fraction of the world's
+# longer side L), times ``repair.growth`` each round: 0.1 L, tuned with the growth (docs).
+VIA_RADIUS = 0.1
+# The relaxation's Adam learning rate (unit per step, Adam's step is about its lr): 0.002 L,
+# so ``repair.relax_iters`` = 150 steps move a point by at most about 0.3 L.
+RELAX_LR = 0.002
+
+
+def accept(
+    out: PlanBatch,
+    i: int,
+    path: np.ndarray,
+    clearance: float,
+    world: World,
+    footprint: Footprint,
+    speed: SpeedModel,
+) -> None:
+    """Store ``path`` as query ``i``'s result (status OK, cost under ``speed``)."""
+    out.paths[i] = path
+    out.status[i], out.reason[i] = Status.OK, ""
+    out.cost[i] = speed.path_cost(world, footprint, path)
+    out.length[i] = path_length(path)
+    out.min_clearance[i] = clearance
+
+
+# ------------------------------------------------------------------ jump points
+@dataclass
+class _Split:
+    """A via point that freed one half of a query: ``half`` (m) is free, from the query's
+    start to ``via`` when ``side_a``, else from ``via`` to its goal; ``score`` = the half's
+    exact cost plus the field's time for the missing half (s)."""
+
+    score: float
+    via: np.ndarray
+    half: np.ndarray
+    side_a: bool
+
+
+@dataclass
+class _Level:
+    """One level of the repair: the queries ``a[i] -> b[i]`` whose paths ``failed[i]``
+    collide, what its via rounds freed (``found``: ``{i: (path, note)}``), and the missing
+    halves handed down (``sub[m] = (i, free half, side_a)``; ``direct``: ``{m: path}`` of
+    those whose descended missing half came out free)."""
+
+    a: np.ndarray
+    b: np.ndarray
+    failed: dict[int, np.ndarray]
+    found: dict[int, tuple[np.ndarray, str]] = field(default_factory=dict)
+    sub: list[tuple[int, np.ndarray, bool]] = field(default_factory=list)
+    direct: dict[int, np.ndarray] = field(default_factory=dict)
+
+
+class _Repair:
+    """The jump-point repair of one solve (one world, footprint, field and via generator)."""
+
+    def __init__(self, world, footprint, fld: TrainedField, cfg: NeuralConfig, rng) -> None:
+        self.world, self.footprint, self.fld, self.cfg, self.rng = world, footprint, fld, cfg, rng
+
+    def free(self, path: np.ndarray) -> bool:
+        return path_collision(self.world, self.footprint, path)[1] < 0
+
+    def cost(self, path: np.ndarray) -> float:
+        return self.cfg.speed.path_cost(self.world, self.footprint, path)
+
+    def descend(self, a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
+        """Descended paths ``a[j] -> b[j]`` (m, exact ends)."""
+        f = self.fld
+        paths_u = descend(f, f.to_unit(a), f.to_unit(b), self.cfg.planning).paths
+        return [f.to_world(p, a[j], b[j]) for j, p in enumerate(paths_u)]
+
+    def stretch(self, path: np.ndarray) -> tuple[np.ndarray, float]:
+        """(centre, radius floor) (m) of the first colliding stretch of ``path``: its middle
+        and 0.75x its length, so a via point can clear an obstacle hit head-on."""
+        _, first, p = path_collision(self.world, self.footprint, path)
+        clr = self.footprint.clearance(self.world, poses(p))
+        last = first
+        while last + 1 < len(p) and clr[last + 1] < 0:
+            last += 1
+        return 0.5 * (p[first] + p[last]), 0.75 * float(np.linalg.norm(p[last] - p[first]))
+
+    def via_rounds(self, level: _Level, keep_splits: bool, report) -> dict[int, list[_Split]]:
+        """Rounds of ``repair.vias[r]`` via points around each query's first collision (radius
+        ``VIA_RADIUS * growth**r`` L, at least the stretch's floor), clearance > d_min; the
+        cheapest free join of a round goes into ``level.found``. Returns, per query still
+        colliding, the splits with one free half (``keep_splits``: else none)."""
+        cfg, rep, f, w, fp = self.cfg, self.cfg.repair, self.fld, self.world, self.footprint
+        a, b = level.a, level.b
+        todo = list(level.failed)
+        stretch = {i: self.stretch(level.failed[i]) for i in todo}
+        splits: dict[int, list[_Split]] = {}
+        for round_, k in enumerate(rep.vias):
+            if not todo:
+                break
+            radius_u = VIA_RADIUS * rep.growth**round_
+            vias, owner = [], []
+            for i in todo:
+                centre, floor = stretch[i]
+                rad = max(radius_u * f.scale, floor)
+                cand = centre + self.rng.uniform(-1, 1, size=(8 * k, 2)) * rad
+                ok = w.in_bounds(cand, fp.circumscribed_radius) & (
+                    fp.clearance(w, cand) > cfg.speed.d_min
+                )
+                cand = cand[ok][:k]
+                vias.append(cand)
+                owner += [i] * len(cand)
+            if not owner:
+                continue
+            v = np.concatenate(vias, 0)
+            own = np.asarray(owner)
+            first_halves = self.descend(a[own], v)
+            second_halves = self.descend(v, b[own])
+            best: dict[int, tuple[float, np.ndarray]] = {}
+            halves = []  # (query, via, free half, side_a, the missing half's far end)
+            for j, i in enumerate(own):
+                pa, pb = first_halves[j], second_halves[j]
+                fa, fb = self.free(pa), self.free(pb)
+                if fa and fb:
+                    path = np.concatenate([pa, pb[1:]], 0)
+                    cost = self.cost(path)
+                    if i not in best or cost < best[i][0]:
+                        best[i] = (cost, path)
+                elif (fa or fb) and keep_splits:
+                    halves.append((i, v[j], pa if fa else pb, fa, b[i] if fa else a[i]))
+            for i, (_, path) in best.items():
+                level.found[i] = (path, f"a jump point ({k} candidates)")
+            if halves:
+                # Score a split by its free half's exact cost plus the field's estimate of
+                # the missing half.
+                far = np.stack([h[4] for h in halves])
+                vv = np.stack([h[1] for h in halves])
+                with torch.no_grad():
+                    t = f.model.time(f.unit_tensor(vv), f.unit_tensor(far))
+                est = t.cpu().numpy().astype(np.float64) * f.scale / cfg.speed.v_max
+                for (i, via, half, side_a, _), e in zip(halves, est, strict=True):
+                    if i not in best:
+                        split = _Split(self.cost(half) + float(e), via, half, side_a)
+                        splits.setdefault(i, []).append(split)
+            todo = [i for i in todo if i not in best]
+            report(len(level.failed) - len(todo))
+        return {i: splits.get(i, []) for i in todo}
+
+    def beam(self, level: _Level, splits: dict[int, list[_Split]]) -> tuple[list, list]:
+        """Each query's ``repair.beam`` best splits (their vias at least ``VIA_RADIUS / 4`` L
+        apart, so the beam is not one split) into ``level.sub``; returns the missing halves'
+        ends (lists of starts and goals, m)."""
+        spread = 0.25 * VIA_RADIUS * self.fld.scale
+        sa, sb = [], []
+        for i, cands in splits.items():
+            kept: list[np.ndarray] = []
+            for s in sorted(cands, key=lambda x: x.score):
+                if len(kept) == self.cfg.repair.beam:
+                    break
+                if any(np.linalg.norm(s.via - u) < spread for u in kept):
+                    continue
+                kept.append(s.via)
+                level.sub.append((i, s.half, s.side_a))
+                sa.append(s.via if s.side_a else level.a[i])
+                sb.append(level.b[i] if s.side_a else s.via)
+        return sa, sb
+
+    def join(self, level: _Level, deeper: dict[int, tuple[np.ndarray, str]]) -> None:
+        """Join each kept split's free half with its missing half (descended free, or repaired
+        one level down: ``deeper``); the cheapest free whole per query goes into
+        ``level.found``."""
+        joined: dict[int, tuple[float, np.ndarray, str]] = {}
+        for m, (i, half, side_a) in enumerate(level.sub):
+            if m in level.direct:
+                rest, note = level.direct[m], "a jump point"
+            elif m in deeper:
+                rest, note = deeper[m][0], deeper[m][1].replace("a jump point", "jump points")
+            else:
+                continue
+            path = np.concatenate([half, rest[1:]] if side_a else [rest, half[1:]], 0)
+            if not self.free(path):
+                continue
+            cost = self.cost(path)
+            if i not in joined or cost < joined[i][0]:
+                joined[i] = (cost, path, note)
+        for i, (_, path, note) in joined.items():
+            level.found[i] = (path, f"{note}, then one more (split)")
+
+
+def jump_points(
+    world: World,
+    footprint: Footprint,
+    fld: TrainedField,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    failed: dict[int, np.ndarray],
+    cfg: NeuralConfig,
+    rng: np.random.Generator,
+    progress: ProgressCallback | None = None,
+) -> dict[int, tuple[np.ndarray, str]]:
+    """Free paths for the queries ``starts[i] -> goals[i]`` (m) whose descended path
+    ``failed[i]`` collides: ``{i: (path, note)}`` (see the module docstring; via points drawn
+    from ``rng``). ``progress`` hears ``("repair", queries freed by the top level's rounds,
+    len(failed))``, and the whole count at the end."""
+    rp = _Repair(world, footprint, fld, cfg, rng)
+    report = reporter(progress)
+    total = len(failed)
+    report("repair", 0, total)
+    # Down: each level's via rounds; the missing halves of its best splits are descended, and
+    # those still colliding are the next level's queries.
+    levels = [_Level(starts, goals, failed)]
+    depth = cfg.repair.depth
+    while True:
+        level = levels[-1]
+        top = len(levels) == 1
+        splits = rp.via_rounds(
+            level, depth > 0, (lambda d: report("repair", d, total)) if top else (lambda d: None)
+        )
+        sa, sb = rp.beam(level, splits)
+        if not level.sub:
+            break
+        sa, sb = np.stack(sa), np.stack(sb)
+        failed_below: dict[int, np.ndarray] = {}
+        for m, p in enumerate(rp.descend(sa, sb)):
+            if rp.free(p):
+                level.direct[m] = p
+            else:
+                failed_below[m] = p
+        levels.append(_Level(sa, sb, failed_below))
+        depth -= 1
+    # Up: join each level's splits with what the level below freed.
+    deeper: dict[int, tuple[np.ndarray, str]] = {}
+    for level in reversed(levels):
+        rp.join(level, deeper)
+        deeper = level.found
+    report("repair", total, total)
+    return deeper
+
+
+# ------------------------------------------------------------------ relaxation
+def relax(
+    world: World,
+    footprint: Footprint,
+    fld: TrainedField,
+    out: PlanBatch,
+    failed: dict[int, np.ndarray],
+    cfg: NeuralConfig,
+    progress: ProgressCallback | None = None,
+) -> None:
+    """Lower the travel time of accepted paths by gradient steps on their resampled interior
+    points (ends fixed; the cost ``sum |dq| / S`` with ``S`` bilinear on the SDF grid, three
+    samples per segment, a small even-spacing term, and a penetration penalty below
+    ``planning.clamp_margin_m`` that pushes colliding stretches out of obstacles). A relaxed
+    path replaces an accepted one only when it is collision-free and its exact cost is lower;
+    ``failed`` ({index: colliding path}) are repaired this way when they come out free.
+    ``progress`` hears ``("relax", iterations done, repair.relax_iters)`` about every 1 %."""
+    rep, sm = cfg.repair, cfg.speed
+    ok = out.status == Status.OK
+    idx = [i for i in range(len(out.status)) if ok[i] and len(out.paths[i]) > 1]
+    idx += [i for i in failed if not ok[i]]
+    if not idx:
+        return
+    report = reporter(progress)
+    every = max(1, rep.relax_iters // 100)
+    report("relax", 0, rep.relax_iters)
+    k = rep.relax_points
+    src = [out.paths[i] if ok[i] else failed[i] for i in idx]
+    pts = np.stack([resample_by_count(p, k) for p in src])
+    q0 = torch.as_tensor(fld.to_unit(pts), dtype=torch.float32, device=fld.device)
+    x = q0[:, 1:-1].clone().requires_grad_(True)
+    opt = torch.optim.Adam([x], lr=RELAX_LR)
+    w = torch.tensor([1 / 6, 1 / 2, 5 / 6], device=fld.device)
+    n = len(idx)
+    m_u = cfg.planning.clamp_margin_m / fld.scale
+    pen = 100.0 * fld.scale / sm.d_max  # extra slowness per unit of penetration
+    with torch.enable_grad():
+        for it in range(rep.relax_iters):
+            q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1)
+            d = q[:, 1:] - q[:, :-1]
+            ln = torch.sqrt((d**2).sum(-1) + 1e-12)
+            smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
+            slow = 1 / fld.speed(smp) + pen * torch.relu(m_u - fld.clearance(smp))
+            cost = (ln / 3 * slow.reshape(n, k - 1, 3).sum(-1)).sum(1)
+            spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (k / ln.sum(1).detach())
+            opt.zero_grad(set_to_none=True)
+            (cost + spread).sum().backward()
+            opt.step()
+            with torch.no_grad():
+                x.copy_(torch.maximum(torch.minimum(x, fld.box_hi), fld.box_lo))
+            if (it + 1) % every == 0:
+                report("relax", it + 1, rep.relax_iters)
+    q = torch.cat([q0[:, :1], x.detach(), q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
+    for j, i in enumerate(idx):
+        path = fld.to_world(q[j], src[j][0], src[j][-1])
+        clr, first, _ = path_collision(world, footprint, path)
+        if first >= 0:
+            continue
+        cost = sm.path_cost(world, footprint, path)
+        if out.status[i] != Status.OK:
+            accept(out, i, path, clr, world, footprint, sm)
+            out.reason[i] = "repaired by relaxing the colliding path"
+        elif cost < out.cost[i]:
+            out.paths[i] = path
+            out.cost[i] = cost
+            out.length[i] = path_length(path)
+            out.min_clearance[i] = clr

@@ -1,0 +1,159 @@
+"""``NeuralTimeField``: the Solver that plans with a world's trained time field.
+
+``plan`` gets the world's field (:func:`train.trained_field`: memory, disk cache, or training
+now), descends every query (:func:`descent.descend`), checks the paths on the SDF, repairs the
+colliding ones with jump points and relaxes them all (:mod:`repair`). Units: metres and
+seconds in the world frame at the interface.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from autopath_data.errors import ConfigError
+from autopath_data.solvers.base import PlanBatch, ProgressCallback, Status, reporter
+from autopath_data.solvers.neural.config import NeuralConfig
+from autopath_data.solvers.neural.descent import descend, path_collision
+from autopath_data.solvers.neural.model import TrainedField
+from autopath_data.solvers.neural.repair import accept, jump_points, relax
+from autopath_data.solvers.neural.train import cache_path, field_seed, trained_field
+from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.world import World
+
+# Offset of the repair's via generator from the field's seed.
+REPAIR_SEED_OFFSET = 7
+
+
+@contextlib.contextmanager
+def _torch_threads(n: int):
+    """Run with ``n`` intra-op threads (0 = unchanged), restoring the previous setting."""
+    if n <= 0:
+        yield
+        return
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+class NeuralTimeField:
+    """Neural time-field solver (PC-Planner style). ``plan`` trains or loads the world's model.
+
+    ``extra`` of a plan: ``train_seconds``, ``trained``, ``final_loss``, ``plan_seconds``,
+    ``total_seconds``."""
+
+    name = "neural"
+
+    def __init__(self, config: NeuralConfig | None = None) -> None:
+        self.config = config or NeuralConfig()
+        c = self.config
+        if c.device == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("device", "'cuda' requested but torch.cuda.is_available() is False")
+        use_cuda = c.device == "cuda" or (c.device == "auto" and torch.cuda.is_available())
+        self.device = torch.device("cuda" if use_cuda else "cpu")
+        self._fields: dict[str, TrainedField] = {}
+
+    def cache_path(self, world: World, footprint: Footprint) -> Path:
+        """Where this world's weights are cached."""
+        return cache_path(self.config, world, footprint)
+
+    def field(
+        self, world: World, footprint: Footprint, progress: ProgressCallback | None = None
+    ) -> TrainedField:
+        """The world's trained field: from memory, the disk cache, or by training now."""
+        key = f"{world.content_hash}:{footprint}"
+        if key not in self._fields:
+            self._fields[key] = trained_field(self.config, world, footprint, self.device, progress)
+        return self._fields[key]
+
+    def plan(
+        self,
+        world: World,
+        starts: np.ndarray,
+        goals: np.ndarray,
+        footprint: Footprint,
+        progress: ProgressCallback | None = None,
+    ) -> PlanBatch:
+        """Plan N queries ``starts[N, 2]`` -> ``goals[N, 2]`` (m, world frame). ``progress``
+        hears ``(phase, done, total)`` for the phases ``train`` (steps; only when the world is
+        trained now), ``descend`` (queries), ``repair`` (colliding queries) and ``relax``
+        (iterations); it never changes the result, and an exception it raises is ignored."""
+        t0 = time.perf_counter()
+        starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, 2)
+        if starts.shape != goals.shape:
+            raise ConfigError("goals", f"shape {goals.shape} does not match starts {starts.shape}")
+        n = len(starts)
+        out = PlanBatch.empty(self.name, n)
+        if n == 0:
+            return out
+        report = reporter(progress) if progress is not None else None
+        with _torch_threads(self.config.threads):
+            fld = self.field(world, footprint, report)
+            t1 = time.perf_counter()
+            self._plan_into(world, footprint, fld, starts, goals, out, report)
+        elapsed = time.perf_counter() - t1
+        out.seconds[:] = elapsed / n
+        out.extra.update(
+            train_seconds=fld.train_seconds,
+            trained=fld.trained,
+            final_loss=fld.final_loss,
+            plan_seconds=elapsed,
+            total_seconds=time.perf_counter() - t0,
+        )
+        return out
+
+    def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch, report) -> None:
+        c = self.config
+        pc = c.planning
+        rr = footprint.circumscribed_radius
+        bad_ends = (footprint.clearance(world, starts) < 0) | ~world.in_bounds(starts, rr)
+        bad_ends |= (footprint.clearance(world, goals) < 0) | ~world.in_bounds(goals, rr)
+        d = descend(fld, fld.to_unit(starts), fld.to_unit(goals), pc, report)
+        failed: dict[int, np.ndarray] = {}  # colliding descended paths (m)
+        for i in range(len(starts)):
+            out.iterations[i] = d.iterations[i]
+            if bad_ends[i]:
+                out.status[i], out.reason[i] = (
+                    Status.INVALID_QUERY,
+                    "start or goal is not free for the footprint",
+                )
+                continue
+            path = fld.to_world(d.paths[i], starts[i], goals[i])
+            clr, first, _ = path_collision(world, footprint, path)
+            if first >= 0:
+                failed[i] = path
+                if d.met[i]:
+                    out.status[i] = Status.COLLISION
+                    out.reason[i] = (
+                        "the descended path collides and jump-point repair found no free path"
+                    )
+                else:
+                    out.status[i] = Status.NOT_CONVERGED
+                    why = (
+                        f"did not meet within {pc.max_steps} steps"
+                        if d.iterations[i] >= pc.max_steps
+                        else f"stalled (their gap stopped closing for {pc.stall_steps} steps)"
+                    )
+                    out.reason[i] = f"the two ends {why} and jump-point repair found no free path"
+                continue
+            accept(out, i, path, clr, world, footprint, c.speed)
+            if not d.met[i]:
+                # Stalled ends that see each other: the straight join is free, keep it.
+                out.reason[i] = "the stalled ends are joined by a free straight segment"
+        if failed and c.repair.vias:
+            rng = np.random.default_rng(field_seed(c, world, footprint) + REPAIR_SEED_OFFSET)
+            found = jump_points(world, footprint, fld, starts, goals, failed, c, rng, report)
+            for i, (path, note) in found.items():
+                clr, _, _ = path_collision(world, footprint, path)
+                accept(out, i, path, clr, world, footprint, c.speed)
+                out.reason[i] = f"repaired with {note}"
+        if c.repair.relax_iters:
+            relax(world, footprint, fld, out, failed, c, report)
