@@ -265,7 +265,7 @@ def test_a_robot_off_its_route_gets_a_new_route_from_where_it_is():
     k = int(round(t0 / cfg.robot.dt))
     new = res.arrays["routes"][1]
     assert np.allclose(new[0], res.arrays["pose"][k, :2])  # planned from the robot's position
-    off = load_suite_config("static-dense", method="oracle",
-                            overrides=[*QUICK, "route.replan_offset=0", "route.replan_stall=0"])  # fmt: skip
+    never = [*QUICK, "route.replan_offset=0", "route.replan_stall=0"]
+    off = load_suite_config("static-dense", method="oracle", overrides=never)
     res2 = run_episode(off, 0, _Veer(off), world, _spec([1.0, 1.0, 0.0], [8.0, 1.0]))
     assert res2.info["replans"] == [] and len(res2.arrays["routes"]) == 1
