@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import io
 import logging
+import math
 import os
 
 import numpy as np
@@ -22,6 +23,7 @@ from autopath_data.evaluate.crowd import (  # noqa: E402
     obstacle_lines,
 )
 from autopath_data.evaluate.suites import build_world  # noqa: E402
+from autopath_data.worlds.world import World  # noqa: E402
 
 
 def test_import_leaves_no_file_and_no_debug_root_logger(tmp_path, monkeypatch):
@@ -55,6 +57,27 @@ def test_vectorised_obstacle_force_equals_the_library():
     ref.step(5)
     fast.step(5)
     assert np.allclose(fast.peds.state, ref.peds.state, atol=1e-9)
+
+
+def test_an_obstacle_edge_shorter_than_the_point_spacing_is_skipped():
+    """pysocialforce samples a line into length / step_width points, so a 4 cm box edge gives
+    an empty (0,) array, on which the library's own obstacle force fails (crowd55 episode 27
+    failed so); ours skips it: the same force as the library's without those edges."""
+    psf = load_pysocialforce()
+    world = World((0.0, 0.0, 10.0, 10.0), boxes=[[5.0, 5.0, 0.04, 2.0, 0.0]])
+    st = np.zeros((3, 6))
+    st[:, 0], st[:, 1] = [4.8, 5.2, 5.0], [5.0, 5.5, 6.05]
+    st[:, 4], st[:, 5] = 9.0, 9.0
+    cfg = "agent_radius = 0.3\nstep_width = 0.1\n[scene]\nenable_group = false\n"
+    lines = obstacle_lines(world)
+    fast = _make_simulator_class(psf)(st.copy(), obstacles=lines, config_file=io.StringIO(cfg))
+    assert any(np.asarray(o).size == 0 for o in fast.forces[2].scene.get_obstacles())
+    long = [ln for ln in lines if math.hypot(ln[1] - ln[0], ln[3] - ln[2]) > 0.1]
+    assert len(long) == 2
+    ref = psf.Simulator(st.copy(), obstacles=long, config_file=io.StringIO(cfg))
+    f_ref, f_fast = ref.forces[2].get_force(), fast.forces[2].get_force()
+    assert np.abs(f_ref).max() > 0.1
+    assert np.allclose(f_fast, f_ref, atol=1e-9, rtol=1e-12)
 
 
 def _crowd(seed: int, n: int = 20, **kw) -> Crowd:

@@ -140,8 +140,10 @@ def _make_simulator_class(psf: Any) -> type:
             pos = self.peds.pos()
             force = np.zeros((len(pos), 2))
             if self._points is None:
-                obs = self.scene.get_obstacles()
-                self._points = np.vstack(obs) if len(obs) else np.zeros((0, 2))
+                # an obstacle line shorter than the library's point spacing comes back empty,
+                # shape (0,) (crowd55 episode 27: vstack failed on it)
+                obs = [np.asarray(o, float).reshape(-1, 2) for o in self.scene.get_obstacles()]
+                self._points = np.vstack(obs) if obs else np.zeros((0, 2))
                 self._tree = cKDTree(self._points) if len(self._points) else None
             reach = threshold + radius  # d = |p - o| - radius < threshold
             if self._tree is not None:
