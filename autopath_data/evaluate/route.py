@@ -123,7 +123,6 @@ class Replanner:
     def __init__(self, config: RouteConfig):
         self.config = config
         self.restart(0.0, 0.0)
-        self.count = 0
 
     def restart(self, t: float, progress: float) -> None:
         """A new route (or leg) starts at time ``t`` (s) with ``progress`` m done."""

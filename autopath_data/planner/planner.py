@@ -323,8 +323,18 @@ class Planner:
         if opt.visibility:
             vis = Visibility(r, lid.fov_deg, lid.resolution_deg, lid.range_max,
                              opt.visibility_window_deg, arc)  # fmt: skip
-        full = ObstacleSet(obs_pts, plat.inflation, 0.0, opt.obstacle_range)
-        tol = obstacle_tolerance(opt, start_depth(full, plat.inflation))
+        tol = obstacle_tolerance(opt, start_depth(obs_pts, plat.inflation))
+        full: list[ObstacleSet] = []  # every scan point, built only when a check needs them
+
+        def unthinned() -> ObstacleSet:
+            if not full:
+                full.append(
+                    obstacles
+                    if opt.voxel <= 0
+                    else ObstacleSet(obs_pts, plat.inflation, 0.0, opt.obstacle_range)
+                )
+            return full[0]
+
         t4 = time.perf_counter()
         timings["obstacles"] = 1e3 * (t4 - t3)
         times = self.basis.times
@@ -335,7 +345,7 @@ class Planner:
             m, _ = point_clearance(pos[:, None], obstacles, reach)
             ok = bool(np.all(m[1:] >= 1.0 - tol / min(plat.inflation)))
             if ok and tol > opt.obstacle_tol:
-                ok = bool(_escapes(pos[:, None], times, full, plat, opt)[0])
+                ok = bool(_escapes(pos[:, None], times, unthinned(), plat, opt)[0])
             ok = ok and not unseen_points(pos[:, None], vis).any()
             refined = pos[None]
             fmask = np.array([ok])
@@ -355,11 +365,11 @@ class Planner:
             fmask = feasible_mask(proj, cfg.optimizer, vis, tol)
             if fmask.any() and opt.voxel > 0:  # confirm against every scan point
                 idx = np.flatnonzero(fmask)
-                m, _ = point_clearance(proj.pos[1:, idx], full, max(plat.inflation), False)
+                m, _ = point_clearance(proj.pos[1:, idx], unthinned(), max(plat.inflation), False)
                 fmask[idx] = m.min(0) >= 1.0 - tol / min(plat.inflation)
             if fmask.any() and tol > opt.obstacle_tol:  # escaping: out of the margin in time
                 idx = np.flatnonzero(fmask)
-                fmask[idx] = _escapes(proj.pos[:, idx], times, full, plat, opt)
+                fmask[idx] = _escapes(proj.pos[:, idx], times, unthinned(), plat, opt)
             costs = cost_fn(proj)
             refined = np.transpose(proj.pos, (1, 0, 2))  # [C, T, 2]
             if fmask.any():

@@ -89,12 +89,19 @@ def unseen_points(pos: np.ndarray, visibility: Visibility | None) -> np.ndarray:
     return u
 
 
-def start_depth(obstacles: ObstacleSet | None, inflation: tuple[float, float]) -> float:
+def start_depth(points: np.ndarray, inflation: tuple[float, float]) -> float:
     """How deep (m) the robot's own position, the robot-frame origin, lies inside the nearest
-    inflated scan point (0 when outside every one)."""
-    if obstacles is None or not len(obstacles):
+    inflated scan point of ``points`` [B, 2] (robot frame; 0 when outside every one). Only
+    the points within the larger semi-axis can contain it, so only those are indexed."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    reach = max(inflation)
+    near = p[np.isfinite(p).all(1)]
+    near = near[np.hypot(near[:, 0], near[:, 1]) < reach]
+    if not len(near):
         return 0.0
-    m, _ = point_clearance(np.zeros((1, 1, 2)), obstacles, max(inflation), False)
+    m, _ = point_clearance(
+        np.zeros((1, 1, 2)), ObstacleSet(near, inflation, 0.0, reach), reach, False
+    )
     return float(max(0.0, (1.0 - float(m.min())) * min(inflation)))
 
 
