@@ -242,13 +242,36 @@ def table(summary: dict) -> str:
     return "\n".join(lines)
 
 
+class _PhaseClock:
+    """A solver progress callback that adds up the wall seconds spent in each phase (the
+    phase named by the latest report): the neural solver's descend / repair / relax."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.phase, self.since = "", time.perf_counter()
+
+    def __call__(self, phase: str, done: int, total: int) -> None:
+        if phase != self.phase:
+            self.stop()
+            self.phase = phase
+
+    def stop(self) -> None:
+        now = time.perf_counter()
+        if self.phase:
+            self.seconds[self.phase] = self.seconds.get(self.phase, 0.0) + now - self.since
+        self.since = now
+
+    def text(self) -> str:
+        return ", ".join(f"{k} {v:.1f}" for k, v in self.seconds.items()) or "-"
+
+
 def throughput(args) -> int:
     """Planning paths/s of each solver on one big batch (the neural field trained or cached
-    first, so its training is not counted)."""
+    first, so its training is not counted), and the neural solver's seconds per phase."""
     fp = Footprint(radius=args.radius)
     qcfg = QueryConfig(component_margin=args.component_margin)
-    print("| solver | family | queries | valid | plan s | paths/s |")
-    print("|---|---|---|---|---|---|")
+    print("| solver | family | queries | valid | plan s | paths/s | phases s |")
+    print("|---|---|---|---|---|---|---|")
     for family in args.families:
         world = world_for(family, args.first)
         starts, goals = sample_queries(
@@ -259,8 +282,14 @@ def throughput(args) -> int:
             solver = make_solver(name, _config(args, name))
             if name == "neural":
                 solver.field(world, fp)
+            clock = _PhaseClock()
             t0 = time.perf_counter()
-            b = solver.plan(world, starts, goals, fp)
+            if name == "neural":
+                clock.since = t0
+                b = solver.plan(world, starts, goals, fp, progress=clock)
+                clock.stop()
+            else:
+                b = solver.plan(world, starts, goals, fp)
             dt = time.perf_counter() - t0
             ok = [
                 b.status[k] == "ok" and validator.validate(b.paths[k], starts[k], goals[k])[0]
@@ -268,7 +297,7 @@ def throughput(args) -> int:
             ]
             print(
                 f"| {name} | {family} | {len(starts)} | {np.mean(ok):.1%} | {dt:.1f} | "
-                f"{len(starts) / dt:.1f} |",
+                f"{len(starts) / dt:.1f} | {clock.text()} |",
                 flush=True,
             )
     return 0

@@ -53,3 +53,9 @@ def test_resample_by_arclength_spaces_points_evenly():
     want = np.array([[0, 0], [0.5, 0], [1, 0], [1, 0.5], [1, 1], [1, 1.5], [1, 2]])
     assert np.allclose(out[0], want, atol=1e-9)
     assert np.allclose(out[1], 0.0)
+    # with a reach: the first 1.5 m of the L-shaped path, 7 points 0.25 m apart
+    out, length = resample_by_arclength(np.stack([a, b]), 7, reach=1.5)
+    assert np.allclose(length, [1.5, 0.0])
+    want = np.array([[0, 0], [0.25, 0], [0.5, 0], [0.75, 0], [1, 0], [1, 0.25], [1, 0.5]])
+    assert np.allclose(out[0], want, atol=1e-9)
+    assert np.allclose(out[1], 0.0)

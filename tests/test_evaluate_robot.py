@@ -105,3 +105,21 @@ def test_pure_pursuit_turns_towards_the_path():
     behind = np.stack([np.linspace(0, -3, 31), np.zeros(31)], 1)
     v, w = pp.follow(s, behind, 0.5)
     assert v == 0.0 and abs(w) > 0  # turn on the spot
+
+
+def test_trajectory_speed_is_read_speed_preview_ahead():
+    """A straight trajectory along the heading whose speed ramps v(t) = 0.1 + 0.5 t: the
+    command is v(speed_preview) (0.35 m/s at the default 0.5 s, 0.15 m/s at 0.1 s), capped
+    at v_max."""
+    t = np.linspace(0.0, 4.0, 41)
+    speed = 0.1 + 0.5 * t
+    x = 0.1 * t + 0.25 * t**2
+    pos = np.stack([x, np.zeros_like(t)], -1)
+    vel = np.stack([speed, np.zeros_like(t)], -1)
+    state = RobotState(0.0, 0.0, 0.0, v=0.1)
+    robot = RobotConfig()
+    for preview, want in ((0.5, 0.35), (0.1, 0.15), (2.0, robot.v_max)):
+        tracker = PurePursuit(TrackerConfig(speed_preview=preview), robot)
+        v, w = tracker.follow_trajectory(state, t, pos, vel)
+        assert v == pytest.approx(want, abs=1e-9) and w == pytest.approx(0.0, abs=1e-9)
+    assert TrackerConfig().speed_preview == 0.5

@@ -99,6 +99,7 @@ def test_cache_hit_skips_training(tmp_path):
     [
         {"planning": {"max_steps": 100}},
         {"planning": {"stall_steps": 5, "batch_queries": 7}},
+        {"planning": {"slide_m": 0.3}},
         {"repair": {"beam": 1, "vias": [3]}},
         {"repair": {"relax_iters": 0}},
         {"threads": 2, "device": "cpu", "cache": False},
@@ -355,3 +356,138 @@ def test_reload_guard_keeps_epochs_while_the_target_ramps(tmp_path):
     losses = blob["losses"]
     assert len(losses) == 8
     assert any(b > 1.0001 * a for a, b in zip(losses, losses[1:], strict=False))
+
+
+# ------------------------------------------------------------------ grid encoding (issue 18)
+def _grid(levels=1, r=4, features=1):
+    from autopath_data.solvers.neural.config import NetworkConfig
+    from autopath_data.solvers.neural.model import GridEncoding
+
+    cfg = NetworkConfig(
+        encoding="grid", grid_levels=levels, grid_min=r, grid_max=r, grid_features=features
+    )
+    return GridEncoding(cfg, torch.Generator().manual_seed(0)).double()
+
+
+def _set_nodes(enc, fn):
+    """Node (i, j) of each level (x = i / R, y = j / R) gets ``fn(x, y)``."""
+    for r, table in zip(enc.res, enc.tables, strict=True):
+        j, i = np.divmod(np.arange((r + 1) ** 2), r + 1)
+        with torch.no_grad():
+            table[:, 0] = torch.as_tensor(fn(i / r, j / r))
+
+
+def test_grid_encoding_is_exactly_bilinear():
+    enc = _grid(r=4)
+    # A bilinear function of the point is reproduced exactly, with its exact gradient.
+    _set_nodes(enc, lambda x, y: 2 * x - 3 * y + 5 * x * y)
+    u = torch.tensor([[0.1, 0.7], [0.55, 0.2], [0.99, 0.01], [0.0, 1.0]], dtype=torch.float64)
+    u.requires_grad_(True)
+    f = enc(u)[:, 0]
+    x, y = u[:, 0].detach(), u[:, 1].detach()
+    torch.testing.assert_close(f, 2 * x - 3 * y + 5 * x * y)
+    (g,) = torch.autograd.grad(f.sum(), [u])
+    torch.testing.assert_close(g, torch.stack([2 + 5 * y, -3 + 5 * x], -1))
+    # A quadratic is matched at the nodes and interpolated between them: error <= h^2/8.
+    _set_nodes(enc, lambda x, y: x**2)
+    v = torch.tensor([[0.125, 0.5]], dtype=torch.float64)  # mid-cell: (0^2 + 0.25^2) / 2
+    assert float(enc(v)[0, 0].detach()) == pytest.approx(0.03125)
+
+
+def test_grid_encoding_gradient_matches_finite_differences():
+    enc = _grid(levels=3, r=8, features=2)
+    u = torch.tensor([[0.31, 0.62], [0.77, 0.13]], dtype=torch.float64, requires_grad=True)
+    w = torch.randn(enc.dim, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+    for t in enc.tables:
+        with torch.no_grad():
+            t.normal_(generator=torch.Generator().manual_seed(3))
+    (g,) = torch.autograd.grad((enc(u) @ w).sum(), [u])
+    h = 1e-6  # the points stay inside their cells
+    for k in range(2):
+        e = torch.zeros_like(u)
+        e[:, k] = h
+        fd = ((enc(u + e) - enc(u - e)) @ w).detach() / (2 * h)
+        torch.testing.assert_close(g[:, k], fd, rtol=1e-6, atol=1e-8)
+
+
+def test_eikonal_double_backward_through_the_grid():
+    # d/d(table) of |grad_u f|: autograd's double backward against central differences.
+    enc = _grid(r=4)
+    with torch.no_grad():
+        enc.tables[0].normal_(generator=torch.Generator().manual_seed(4))
+    u = torch.tensor([[0.3, 0.4], [0.6, 0.9]], dtype=torch.float64)
+
+    def eik():
+        with torch.enable_grad():
+            x = u.clone().requires_grad_(True)
+            (g,) = torch.autograd.grad(enc(x).sum(), [x], create_graph=True)
+            return g.norm(dim=-1).sum()
+
+    (dt,) = torch.autograd.grad(eik(), [enc.tables[0]])
+    table = enc.tables[0]
+    # Nodes of the cells the points are in: (1, 1) of cell (1, 1), (2, 3) of cell (2, 3).
+    for node in (1 * 5 + 1, 3 * 5 + 2, 4 * 5 + 3):
+        with torch.no_grad():
+            table[node, 0] += 1e-6
+            up = float(eik())
+            table[node, 0] -= 2e-6
+            down = float(eik())
+            table[node, 0] += 1e-6
+        assert float(dt[node, 0]) == pytest.approx((up - down) / 2e-6, rel=1e-5, abs=1e-9)
+    assert float(dt[0, 0]) == 0.0  # a node of no point's cell
+
+
+def test_grid_field_avoids_an_obstacle(tmp_path):
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    starts = np.array([[0.2, 1.0], [1.0, 0.2]])
+    goals = np.array([[1.8, 1.0], [1.0, 1.8]])
+    net = {"encoding": "grid", "grid_levels": 2, "grid_min": 8, "grid_max": 32}
+    b = _solver(tmp_path, network=net, training={"steps": 150}).plan(world, starts, goals, FP)
+    assert b.ok.all(), b.reason
+    for p in b.paths:
+        assert world.exact_signed_distance(p).min() - FP.radius > -1e-3
+        assert np.linalg.norm(p - [1.0, 1.0], axis=1).min() > 0.3
+
+
+def test_grid_and_obstacle_speed_keys():
+    fourier = _config().training_key()
+    # Grid keys do not shape a Fourier network (and vice versa); obstacle_speed 0 is neutral.
+    assert _config(network={"grid_max": 128}).training_key() == fourier
+    assert _config(training={"obstacle_speed": 0.0}).training_key() == fourier
+    assert _config(training={"obstacle_speed": 0.01}).training_key() != fourier
+    grid = _config(network={"encoding": "grid"}).training_key()
+    assert grid != fourier
+    assert _config(network={"encoding": "grid", "frequencies": 3}).training_key() == grid
+    assert _config(network={"encoding": "grid", "grid_levels": 3}).training_key() != grid
+
+
+@pytest.mark.parametrize(
+    ("mapping", "field"),
+    [
+        ({"network": {"encoding": "hash"}}, "solver.neural.network.encoding"),
+        ({"network": {"grid_min": 64, "grid_max": 32}}, "solver.neural.network.grid_max"),
+        ({"network": {"grid_levels": 0}}, "solver.neural.network.grid_levels"),
+        ({"network": {"grid_lr_factor": 0}}, "solver.neural.network.grid_lr_factor"),
+        ({"training": {"obstacle_speed": 1.5}}, "solver.neural.training.obstacle_speed"),
+        ({"planning": {"slide_m": -0.1}}, "solver.neural.planning.slide_m"),
+    ],
+)
+def test_grid_config_validation_names_the_field(mapping, field):
+    with pytest.raises(ConfigError) as e:
+        build(NeuralConfig, mapping, field="solver.neural")
+    assert e.value.field == field
+
+
+def test_sliding_ends_never_step_further_into_the_band(tmp_path):
+    # A barely trained (straight-line) field pulls the ends into a flat wall. Without sliding
+    # they press on to the clamp's margin (0.02 m); with slide_m = 0.3 an end may enter the
+    # band by at most one step (max_step_m 0.05) and is never moved further in.
+    world = World((0.0, 0.0, 2.0, 2.0), boxes=[[1.0, 0.8, 0.2, 1.6, 0.0]])
+    starts, goals = np.array([[0.2, 1.2], [0.2, 0.9]]), np.array([[1.8, 0.5], [1.8, 1.1]])
+    kw = dict(training={"steps": 2}, repair={"vias": [], "relax_iters": 0})
+    for slide, lo, hi in ((0.0, 0.0, 0.05), (0.3, 0.3 - 0.05 - 0.01, 0.3)):
+        planning = {"max_steps": 400, "stall_steps": 20, "slide_m": slide}
+        d, fld = _run_descent(_solver(tmp_path, planning=planning, **kw), world, starts, goals)
+        for p in d.paths:
+            clr = world.exact_signed_distance(p * fld.scale + fld.lo) - FP.radius
+            assert lo < clr.min() < hi, (slide, clr.min())

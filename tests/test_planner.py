@@ -323,6 +323,24 @@ def test_a_robot_inside_its_margin_escapes_without_coming_closer(ckpt, method):
     assert sdf[late].min() >= margin - 0.02 - 1e-3  # margin minus the tolerance
 
 
+def test_seeds_timed_at_the_nominal_speed_give_trajectories_near_it():
+    """An empty world, the goal 3 m ahead: Bern-Samp's ~3 m seeds timed over the whole 4 s
+    horizon (the paper's t_i = T s_i / S) ask 0.75 m/s of a 0.5 m/s robot, and the refined
+    trajectory covers far less than the speed limit allows; timed at ``v_nominal`` (0.45 m/s,
+    default) it covers at least 90 % of ``v_nominal * T`` = 1.8 m."""
+    world = World(BOUNDS)
+    ranges = _scan(world, [0.0, 0.0, 0.0])
+    run = {}
+    for timing in ("horizon", "nominal"):
+        cfg = PlannerConfig.from_dict({"method": "bern-samp", "seed_timing": timing})
+        res = Planner(None, cfg).plan(ranges, RobotState(0.0, 0.0, 0.0, v=0.3), np.array([3.0, 0]))
+        assert res.feasible
+        run[timing] = np.hypot(*np.diff(res.positions, axis=0).T).sum()
+    v_nom, horizon = PlannerConfig().platform.v_nominal, PlannerConfig().horizon
+    assert run["nominal"] >= 0.9 * v_nom * horizon
+    assert run["horizon"] < 0.8 * v_nom * horizon
+
+
 def test_mean_method_follows_the_prior_mean_at_the_nominal_speed(ckpt):
     world = World(BOUNDS, boxes=[[1.0, 0.9, 8.0, 0.1, 0.0], [1.0, -0.9, 8.0, 0.1, 0.0]])
     pose = np.array([-2.0, 0.0, 0.0])

@@ -39,7 +39,7 @@ def test_packaged_recipes_are_identical_to_generators():
         assert p.read_bytes() == (pkg / p.name).read_bytes(), p.name
 
 
-@pytest.mark.parametrize("name", sorted(EXPECTED))
+@pytest.mark.parametrize("name", sorted(EXPECTED | {"paper-pcplanner"}))
 def test_shipped_recipes_validate(name):
     r = rc.load_recipe(name)
     assert r.run.paths_per_shard > 0

@@ -37,7 +37,12 @@ def recipe_stores(tmp_path_factory) -> dict[str, str]:
     out = {}
     for name in list_recipes():
         p = str(tmp_path_factory.mktemp(name) / "ds.zarr")
-        run(RunOptions(recipe=name, n_paths=6, out=p, workers=1, progress=False))
+        # the store's codecs are the point here, not the expert: a neural recipe's field is
+        # trained for a few steps, without repair or relaxation (OMPL plans most of its paths)
+        fast = ("solver.neural.training.steps=20", "solver.neural.cache=false",
+                "solver.neural.repair.vias=[]", "solver.neural.repair.relax_iters=0")  # fmt: skip
+        fast = fast if "pcplanner" in name else ()
+        run(RunOptions(recipe=name, n_paths=6, out=p, workers=1, progress=False, overrides=fast))
         out[name] = p
     return out
 

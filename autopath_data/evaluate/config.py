@@ -212,9 +212,15 @@ class TrackerConfig:
     The carrot is the point ``clip(v * lookahead_time, lookahead_min, lookahead_max)`` m of
     arc length ahead on the tracked path; ``omega = 2 v sin(alpha) / L`` with alpha its
     bearing; beyond ``turn_in_place`` rad of bearing the robot stops and turns
-    (``omega = k_turn * alpha``). The speed is the planned trajectory's speed one control
-    period ahead (planner) or the oracle's."""
+    (``omega = k_turn * alpha``). The speed is the planned trajectory's speed
+    ``speed_preview`` s ahead (planner) or the oracle's. A planned trajectory starts at the
+    robot's speed with no tangential acceleration (the planner's initial conditions), so its
+    speed one period (0.1 s) ahead is the robot's own, and pursuit's ``cos(alpha)`` then only
+    lowers it: read there, the robot never sped up (static-dense mean speed 0.33 m/s against
+    0.40 m/s with the 0.5 s preview, docs/evaluation.md); the robot's ``acc_max`` still bounds
+    the change per period."""
 
+    speed_preview: float = setting(0.5, gt=0, le=10, unit="s")
     lookahead_time: float = setting(0.8, gt=0, le=10, unit="s")
     lookahead_min: float = setting(0.25, ge=0.01, le=10, unit="m")
     lookahead_max: float = 0.8  # in [lookahead_min, 10] m

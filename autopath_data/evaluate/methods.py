@@ -270,7 +270,8 @@ class PlannerPolicy:
         st = obs.state
         state = self._state_cls(st.x, st.y, st.yaw, v=st.v, omega=st.omega, a_prev=self.a_prev)
         t0 = time.perf_counter()
-        res = self.planner.plan(np.asarray(obs.ranges), state, np.asarray(obs.local_goal))
+        res = self.planner.plan(np.asarray(obs.ranges), state, np.asarray(obs.local_goal),
+                                t=float(obs.t))  # fmt: skip
         ms = (time.perf_counter() - t0) * 1e3
         self.a_prev = getattr(res, "a_latent", None)
         pos = np.asarray(getattr(res, "positions", np.zeros((0, 2))), dtype=np.float64)

@@ -168,13 +168,13 @@ class PurePursuit:
         self, state: RobotState, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray
     ) -> tuple[float, float]:
         """(v, omega) to track a time-parametrised trajectory (times [T] s, positions and
-        velocities [T, 2] world frame): the speed is the trajectory's one control period ahead,
+        velocities [T, 2] world frame): the speed is the trajectory's ``speed_preview`` s ahead,
         the geometry is pursued as a path."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
         if len(t) == 0 or len(vel) != len(t):
             return 0.0, 0.0
-        t_ref = t[0] + self.robot.dt
+        t_ref = t[0] + self.config.speed_preview
         speed = float(
             np.interp(t_ref, t, np.hypot(vel[:, 0], vel[:, 1]), left=np.nan, right=np.nan)
         )

@@ -8,8 +8,9 @@ trajectory is ``P @ c`` with ``c`` [n + 1, 2]. Derivatives use the exact identit
 ``x(0) = c_0``, ``x(T) = c_n``.
 
 Seeds (paper Eq. arc_time): a path's N points are re-parameterised by arc length and placed
-at ``t_i = T s_i / S``; with the points resampled evenly in arc length the times are the fixed
-grid ``t_i = T i / (N - 1)``, so the least-squares fit is one constant matrix
+at ``t_i = T s_i / S`` (S: the path's length, or the length of the part that is seeded,
+``PlannerConfig.seed_timing``); with the points resampled evenly in arc length the times are
+the fixed grid ``t_i = T i / (N - 1)``, so the least-squares fit is one constant matrix
 ``F = pinv(P)`` [n + 1, N] for every candidate (:class:`BernsteinBasis.fit`).
 """
 
@@ -95,19 +96,23 @@ class BernsteinBasis:
         return np.matmul(m, np.asarray(coeffs, dtype=np.float64))
 
 
-def resample_by_arclength(paths: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """Polylines [C, M, 2] resampled at ``count`` points evenly spaced in arc length.
+def resample_by_arclength(paths: np.ndarray, count: int,
+                          reach: float | None = None) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Polylines [C, M, 2] resampled at ``count`` points evenly spaced in arc length, over the
+    whole path or, with ``reach`` (m), over its first ``min(reach, S)`` m.
 
-    Returns (points [C, count, 2], lengths S [C] m). A path of zero length gives ``count``
-    copies of its first point. Vectorised: all rows are interpolated in one ``np.interp``
-    call on one global arc-length axis (each row offset past the previous one).
+    Returns (points [C, count, 2], lengths [C] m: S, or min(reach, S)). A path of zero length
+    gives ``count`` copies of its first point. Vectorised: all rows are interpolated in one
+    ``np.interp`` call on one global arc-length axis (each row offset past the previous one).
     """
     p = np.asarray(paths, dtype=np.float64)
     c, m, _ = p.shape
     seg = np.hypot(*np.moveaxis(np.diff(p, axis=1), -1, 0))  # [C, M - 1]
     s = np.concatenate([np.zeros((c, 1)), np.cumsum(seg, axis=1)], axis=1)  # [C, M]
     length = s[:, -1].copy()
-    gap = float(length.max(initial=0.0)) + 1.0
+    if reach is not None:
+        length = np.minimum(length, float(reach))
+    gap = float(s[:, -1].max(initial=0.0)) + 1.0
     off = np.arange(c)[:, None] * gap
     # A row with repeated points keeps a strictly increasing axis by a tiny ramp.
     xp = (s + off + np.arange(m)[None] * 1e-12).ravel()

@@ -28,6 +28,7 @@ from typing import Any, Literal
 from autopath_data.canonical.config import CanonicalConfig
 from autopath_data.config import build, check, check_settings, fraction, setting, to_dict
 from autopath_data.errors import ConfigError
+from autopath_data.planner.motion import MotionConfig
 
 METHODS = ("autopath", "bern-samp", "ng-only", "mean")
 MAX_CONFIG_BYTES = 1 << 20  # a planner config is a small text file
@@ -197,7 +198,12 @@ class PlannerConfig:
     nominal goal), ``"mean"`` (the prior's mean path for the nominal goal, no sampling, no
     optimiser; executed at ``v_nominal``). ``goals``: K provisional goals on the circle of
     radius rho; ``candidates``: the batch (110); ``horizon`` (s) and ``points``: the
-    trajectory's time grid; ``order``: the Bernstein order (10); ``path_points``: points per
+    trajectory's time grid; ``seed_timing``: how a decoded path becomes a seed trajectory,
+    ``"horizon"`` (the paper's t_i = T s_i / S: the whole path over the horizon) or
+    ``"nominal"`` (default: its first ``min(S, v_nominal T)`` m over the horizon, so no seed is
+    faster than ``v_nominal``; a 3.6 m path over 4 s asks 0.9 m/s of a 0.5 m/s robot, and the
+    projection then returns trajectories far shorter than the speed limit allows,
+    docs/planner.md); ``order``: the Bernstein order (10); ``path_points``: points per
     decoded path. ``on_infeasible``: what ``plan`` returns when no refined trajectory is
     feasible: ``"stop"`` (brake at a_max along the current velocity), ``"least_violating"``
     (the candidate with the smallest residual) or ``"keep_last"`` (the previous plan, shifted
@@ -206,7 +212,9 @@ class PlannerConfig:
     executes it without optimisation); its ``feasible`` says whether it clears the inflated
     scan points and the seen space. ``profile`` names the platform (:data:`PROFILES`) whose
     constraint set ``platform`` is when not given (``from_dict`` merges a partial
-    ``[platform]`` table onto the profile's values). ``canonical``: the dataset's canonical
+    ``[platform]`` table onto the profile's values). ``motion``: moving obstacles tracked
+    over the scans and predicted at constant velocity (:mod:`.motion`). ``canonical``: the
+    dataset's canonical
     parameters (window, codec, LiDAR, action manifold, rho range). ``seed``: the root of every
     draw (cycle c draws from
     ``default_rng([seed, c])`` unless ``plan(seed=...)``).
@@ -225,6 +233,7 @@ class PlannerConfig:
     on_infeasible: Literal["stop", "least_violating", "keep_last"] = setting(
         "stop", choices=("stop", "least_violating", "keep_last")
     )
+    seed_timing: Literal["nominal", "horizon"] = setting("nominal", choices=("nominal", "horizon"))
     seed: int = setting(0, ge=0, le=2**63 - 1)
     # None until __post_init__ fills in the profile's (typed as the dataclass so that a bad
     # [platform] value's error names its own field, platform.v_max, ...)
@@ -232,6 +241,7 @@ class PlannerConfig:
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     bern_samp: BernSampConfig = field(default_factory=BernSampConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
     canonical: CanonicalConfig = field(default_factory=CanonicalConfig)
 
     def __post_init__(self) -> None:

@@ -10,7 +10,8 @@ the robot frame; inf = no return), ``state`` a :class:`RobotState` (world frame)
    action (zeros unless the prior was trained with it);
 3. one batched forward pass of the prior, ``counts[k]`` samples per goal (110 in all), decoded
    by ``PolarActionSpace`` and rotated into the robot frame (:mod:`.sampling`);
-4. seeds: each path resampled evenly in arc length onto the horizon (t_i = T s_i / S) and
+4. seeds: each path resampled evenly in arc length onto the horizon (its first
+   ``min(S, v_nominal T)`` m, or the paper's t_i = T s_i / S: ``seed_timing``) and
    fitted by least squares with an order-10 Bernstein polynomial (:mod:`.bernstein`);
 5. the PRIEST-like refinement against the scan's points (:mod:`.priest`);
 6. selection of the feasible trajectory of least cost, or the ``on_infeasible`` fallback
@@ -44,6 +45,13 @@ from autopath_data.planner.goals import (
     goal_points,
     provisional_directions,
     spread_candidates,
+)
+from autopath_data.planner.motion import (
+    MotionTracker,
+    Movers,
+    dynamic_cost,
+    dynamic_ok,
+    predicted_gap,
 )
 from autopath_data.planner.priest import (
     ObstacleSet,
@@ -113,7 +121,10 @@ class PlanResult:
     (-1: not from a goal); ``feasible_mask`` [C] over ``refined``; ``chosen`` the index into
     ``refined`` (-1: fallback); ``goal_index`` the chosen one's provisional goal (-1 if none);
     ``rho`` the circle radius (m); ``scan`` [B', 2] the scan's hit points; ``sdf`` [ny, nx]
-    the nominal goal's canonical SDF (m) as the prior saw it (None without a prior).
+    the nominal goal's canonical SDF (m) as the prior saw it (None without a prior);
+    ``movers`` [M, 5] the tracked moving bodies (x, y, vx, vy, radius; :mod:`.motion`).
+    ``fallback`` ``"evade"``: only predicted movers blocked every trajectory, and the one that
+    stays farthest from them was taken (braking when that stays farther).
     """
 
     times: np.ndarray
@@ -138,6 +149,7 @@ class PlanResult:
     feasible_mask: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     scan: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     sdf: np.ndarray | None = None
+    movers: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
 
     def summary(self) -> dict:
         """Plain numbers for JSON output."""
@@ -211,6 +223,7 @@ class Planner:
         self._cycle = 0
         self._root = int(cfg.seed)
         self._last: np.ndarray | None = None  # last chosen world positions (keep_last)
+        self.motion = MotionTracker(cfg.motion)
 
     @classmethod
     def from_checkpoint(cls, path, config: PlannerConfig | None = None, device="cpu") -> Planner:
@@ -234,13 +247,15 @@ class Planner:
         replaces ``config.seed`` as the root of the draws."""
         self._cycle = 0
         self._last = None
+        self.motion.reset()
         if seed is not None:
             self._root = int(seed)
 
     # ------------------------------------------------------------------------ plan
     def plan(self, ranges: np.ndarray, state: RobotState, goal: np.ndarray,
-             seed: int | None = None) -> PlanResult:  # fmt: skip
-        """One planning cycle (see the module docstring)."""
+             seed: int | None = None, t: float | None = None) -> PlanResult:  # fmt: skip
+        """One planning cycle (see the module docstring); ``t`` (s): the scan's time stamp for
+        the moving-obstacle tracks (default: cycles x ``motion.period``)."""
         t_start = time.perf_counter()
         cfg = self.config
         timings: dict[str, float] = {}
@@ -254,10 +269,16 @@ class Planner:
             rng = np.random.default_rng([self._root, self._cycle])
         else:
             rng = np.random.default_rng([self._root, int(seed)])
+        stamp = self._cycle * cfg.motion.period if t is None else float(t)
         self._cycle += 1
         torch_seed = int(rng.integers(0, 2**62))
         # ---- frames and goals
         pts = self.lidar.points(r[None])[0].astype(np.float64)  # [B, 2] robot frame, NaN
+        movers = Movers.empty()
+        if cfg.motion.enabled:
+            t_m = time.perf_counter()
+            movers = self.motion.update(pts, (state.x, state.y, state.yaw), stamp)
+            timings["motion"] = 1e3 * (time.perf_counter() - t_m)
         c, s = math.cos(state.yaw), math.sin(state.yaw)
         rel = g - np.array([state.x, state.y])
         g_r = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])
@@ -269,7 +290,7 @@ class Planner:
         n_cand = cfg.effective_candidates
         counts = spread_candidates(n_cand, k)
         t0 = time.perf_counter()
-        timings["goals"] = 1e3 * (t0 - t_start)
+        timings["goals"] = 1e3 * (t0 - t_start) - timings.get("motion", 0.0)
         # ---- candidates
         a_norm = None
         sdf = None
@@ -307,7 +328,10 @@ class Planner:
         t2 = time.perf_counter()
         timings["decode"] = 1e3 * (t2 - t1)
         # ---- seeds
-        samples, lengths = resample_by_arclength(paths, cfg.points)
+        seed_reach = None  # "horizon": the paper's t_i = T s_i / S over the whole path
+        if cfg.seed_timing == "nominal" and cfg.method != "mean":
+            seed_reach = cfg.platform.v_nominal * cfg.horizon
+        samples, lengths = resample_by_arclength(paths, cfg.points, seed_reach)
         seed_coeffs = self.basis.fit(samples)  # [C, n + 1, 2]
         seeds = self.basis.evaluate(seed_coeffs)  # [C, T, 2]
         t3 = time.perf_counter()
@@ -316,7 +340,10 @@ class Planner:
         opt = cfg.optimizer
         arc = opt.blind_range + max(plat.inflation) if opt.blind_range > 0 else 0.0
         blind = blind_sector_points(cfg.canonical.lidar.fov_deg, arc, max(opt.voxel, 0.02))
-        obs_pts = np.concatenate([pts[np.isfinite(pts).all(1)], blind])
+        static = np.isfinite(pts).all(1)
+        if movers.beams.size and not cfg.motion.keep_hits:  # movers only as predicted discs
+            static &= ~movers.beams
+        obs_pts = np.concatenate([pts[static], blind])
         obstacles = ObstacleSet(obs_pts, plat.inflation, opt.voxel, opt.obstacle_range)
         lid = cfg.canonical.lidar
         vis = None
@@ -340,6 +367,13 @@ class Planner:
         times = self.basis.times
         b_eq = initial_conditions(float(state.v), float(state.omega))
         reach = max(plat.inflation) + cfg.cost.safe_distance
+        motion = cfg.motion
+        gap = None  # [T', C] predicted gaps to the movers (None: no mover this cycle)
+        static_ok = None
+
+        def gap_of(p: np.ndarray) -> np.ndarray:
+            return predicted_gap(p, times, movers, max(plat.semi_axes), motion.horizon)
+
         if cfg.method == "mean":
             pos, vel = _retime(samples[0], lengths[0], times, plat.v_nominal)
             m, _ = point_clearance(pos[:, None], obstacles, reach)
@@ -357,7 +391,10 @@ class Planner:
         else:
 
             def cost_fn(pr: Projected) -> np.ndarray:
-                return trajectory_costs(pr, g_r, rho, obstacles, plat, cfg.cost, vis)
+                j = trajectory_costs(pr, g_r, rho, obstacles, plat, cfg.cost, vis)
+                if len(movers) and motion.cost > 0:
+                    j = j + motion.cost * dynamic_cost(gap_of(pr.pos), motion.safe_distance)
+                return j
 
             proj, origin = self.priest.refine(seed_coeffs, b_eq, obstacles, cost_fn, rng, vis)
             t5 = time.perf_counter()
@@ -370,6 +407,10 @@ class Planner:
             if fmask.any() and tol > opt.obstacle_tol:  # escaping: out of the margin in time
                 idx = np.flatnonzero(fmask)
                 fmask[idx] = _escapes(proj.pos[:, idx], times, unthinned(), plat, opt)
+            static_ok = fmask.copy()
+            if len(movers):  # clear of the movers' predicted discs
+                gap = gap_of(proj.pos)
+                fmask &= dynamic_ok(gap, motion.margin)
             costs = cost_fn(proj)
             refined = np.transpose(proj.pos, (1, 0, 2))  # [C, T, 2]
             if fmask.any():
@@ -387,7 +428,19 @@ class Planner:
             pass
         elif not feasible:
             fallback = cfg.on_infeasible
-            if fallback == "least_violating":
+            if gap is not None and static_ok is not None and static_ok.any():
+                # only movers block: the statically feasible trajectory that stays farthest
+                # from them, unless braking stays farther (a stopped robot gets walked into)
+                worst = np.where(static_ok, gap[1:].min(0), -np.inf)
+                i = int(np.argmax(worst))
+                b_pos, b_vel = braking(times, b_eq[1], plat.a_max)
+                if worst[i] > float(gap_of(b_pos[:, None])[1:].min()):
+                    fallback = "evade"
+                    pos, vel = refined[i], proj.vel[:, i]
+                else:
+                    fallback = "stop"
+                    pos, vel = b_pos, b_vel
+            elif fallback == "least_violating":
                 i = int(np.argmin(proj.residual))
                 pos, vel = refined[i], proj.vel[:, i]
             elif fallback == "keep_last" and world_last is not None:
@@ -445,6 +498,13 @@ class Planner:
             feasible_mask=fmask,
             scan=_to_world(pts[finite], state),
             sdf=None if sdf is None else sdf[0],
+            movers=np.column_stack(
+                [
+                    _to_world(movers.centres, state),
+                    rotate(movers.velocities, state.yaw),
+                    movers.radii,
+                ]
+            ).reshape(-1, 5),
         )
 
 

@@ -32,19 +32,42 @@ FORMAT_VERSION = 4
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """The time-field network: ``frequencies`` random Fourier features with ``B ~
-    fourier_scale * N(0, 1)`` (cycles per ``L``), an encoder of ``layers`` x ``width``
-    (``activation``), smooth max/min of the two ends' features (``model.SMOOTH_BETA``), then
-    a two-layer head."""
+    """The time-field network: a point encoding (``encoding``), an encoder of ``layers`` x
+    ``width`` (``activation``), smooth max/min of the two ends' features
+    (``model.SMOOTH_BETA``), then a two-layer head.
 
+    ``encoding = "fourier"``: ``frequencies`` random Fourier features with ``B ~
+    fourier_scale * N(0, 1)`` (cycles per ``L``). ``encoding = "grid"``: ``grid_levels``
+    dense feature grids of ``grid_features`` features each, from ``grid_min`` to
+    ``grid_max`` cells per ``L`` (geometric), bilinear at the point (instant-NGP style, but
+    dense: no hashing), learnt at ``grid_lr_factor`` x the training lr; the Fourier keys are
+    then unused (and the grid keys under ``"fourier"``)."""
+
+    encoding: Literal["fourier", "grid"] = setting("fourier", choices=("fourier", "grid"))
     frequencies: int = setting(128, ge=1, le=4096)
     fourier_scale: float = setting(8.0, gt=0, le=1000)
+    grid_levels: int = setting(4, ge=1, le=16)
+    grid_features: int = setting(4, ge=1, le=64)
+    grid_min: int = setting(16, ge=1, le=4096)
+    grid_max: int = setting(256, ge=1, le=4096)
+    grid_lr_factor: float = setting(10.0, gt=0, le=1000)
     width: int = setting(128, ge=1, le=4096)
     layers: int = setting(3, ge=1, le=64)
     activation: Literal["elu", "silu"] = setting("elu", choices=("elu", "silu"))
 
     def __post_init__(self) -> None:
         check_settings(self)
+        check(self.grid_max >= self.grid_min, "grid_max", f"must be >= grid_min ({self.grid_min})")
+
+    def shaping(self) -> dict:
+        """The keys that shape this encoding's weights (the cache key hashes only these)."""
+        d = to_dict(self)
+        grid = ("grid_levels", "grid_features", "grid_min", "grid_max", "grid_lr_factor")
+        # Fourier: the keys of before the grid existed, so its cached weights stay valid.
+        unused = ("frequencies", "fourier_scale") if self.encoding == "grid" else grid
+        for k in unused + (() if self.encoding == "grid" else ("encoding",)):
+            d.pop(k)
+        return d
 
 
 @dataclass(frozen=True)
@@ -55,8 +78,13 @@ class TrainingConfig:
     ``d - r in (0, d_max]``, the rest uniform over the box; a reload guard every
     ``epoch_steps`` steps (an epoch loss above ``reload_factor`` x the previous one reloads the
     last good state); ``max_seconds`` > 0 (s) is a training deadline (training then stops
-    early and is not reproducible). ``seed``: with the world's hash and the footprint, the seed
-    of the weights' initialisation, the training draws and the repair's via points. The fixed
+    early and is not reproducible). ``obstacle_speed`` > 0: the target speed (a fraction of
+    ``v_max``) wherever the footprint collides, in place of the speed model's floor
+    ``d_min / d_max`` (0 = the speed model's): a wall then costs its width /
+    ``obstacle_speed``, so the field learns no shortcut through a thin wall that the speed
+    model's floor would price below the detour (planning still uses the speed model).
+    ``seed``: with the world's hash and the footprint, the seed of the weights'
+    initialisation, the training draws and the repair's via points. The fixed
     constants (weight decay, lr floor, viscosity, hinge, near goals, ...) are in
     :mod:`.train`."""
 
@@ -70,9 +98,18 @@ class TrainingConfig:
     reload_factor: float = setting(1.2, gt=1, le=100)
     max_seconds: float = setting(0.0, ge=0, le=10**6, unit="s")
     seed: int = setting(0, ge=0, lt=2**63)
+    obstacle_speed: float = setting(0.0, ge=0, le=1)
 
     def __post_init__(self) -> None:
         check_settings(self)
+
+    def shaping(self) -> dict:
+        """The keys that shape the weights: all, less ``obstacle_speed`` when 0 (so the
+        cache keys of before it existed stay valid)."""
+        d = to_dict(self)
+        if self.obstacle_speed == 0:
+            d.pop("obstacle_speed")
+        return d
 
 
 @dataclass(frozen=True)
@@ -82,13 +119,16 @@ class PlanningConfig:
     ``max_steps`` iterations, or when their gap has not closed by half a step for
     ``stall_steps`` iterations (0 = never); descended points are pushed out of obstacles to a
     clearance of ``clamp_margin_m`` (0 = off); at most ``batch_queries`` queries descend in
-    one batch (a memory bound: the descent holds every step of a batch)."""
+    one batch (a memory bound: the descent holds every step of a batch); within ``slide_m``
+    (m) of an obstacle a step's component into it is removed (0 = off), so ends slide along
+    faces instead of pinning against them."""
 
     max_step_m: float = setting(0.08, ge=1e-4, le=100, unit="m")
     max_steps: int = setting(500, ge=1, le=10**6)
     stall_steps: int = setting(30, ge=0, le=10**6)
     clamp_margin_m: float = setting(0.02, ge=0, le=10, unit="m")
     batch_queries: int = setting(8192, ge=1, le=2**20)
+    slide_m: float = setting(0.0, ge=0, le=10, unit="m")
 
     def __post_init__(self) -> None:
         check_settings(self)
@@ -150,6 +190,8 @@ class NeuralConfig:
             for f in dataclasses.fields(self)
             if f.metadata.get("weights")
         }
+        d["network"] = self.network.shaping()
+        d["training"] = self.training.shaping()
         d["format"] = FORMAT_VERSION
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 

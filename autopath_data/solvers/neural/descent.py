@@ -61,6 +61,7 @@ def descend(
     step = min(STEP, cfg.max_step_m / field.scale)
     meet = MEET_STEPS * step
     margin = cfg.clamp_margin_m / field.scale
+    slide = cfg.slide_m / field.scale
     report = reporter(progress)
     total = len(starts_unit)
     report("descend", 0, total)
@@ -98,6 +99,7 @@ def descend(
                 step,
                 MIN_STEP_FRACTION,
                 margin,
+                slide,
             )
             na, nb = nab[: len(idx)], nab[len(idx) :]
             a = a.index_put((idx,), na)
@@ -142,6 +144,22 @@ def path_collision(
     return float(clr.min()), int(bad[0]) if len(bad) else -1, p
 
 
+def paths_free(
+    world: World, footprint: Footprint, paths: list[np.ndarray], spacing: float = CHECK_SPACING_M
+) -> np.ndarray:
+    """``[len(paths)]`` bool: :func:`path_collision` finds no colliding sample, for many paths
+    (m) in one clearance lookup (the same samples and test, so the same answers)."""
+    if not paths:
+        return np.zeros(0, dtype=bool)
+    pts = [resample_by_spacing(p, spacing) for p in paths]
+    ps = np.concatenate([poses(p) for p in pts], 0)
+    bad = (footprint.clearance(world, ps) < 0) | ~world.in_bounds(
+        ps[:, :2], margin=footprint.circumscribed_radius
+    )
+    starts = np.cumsum([0] + [len(p) for p in pts[:-1]])
+    return np.add.reduceat(bad.astype(np.int64), starts) == 0
+
+
 def poses(p: np.ndarray) -> np.ndarray:
     """Points ``[M, 2]`` with the heading of the segment each one starts: ``[M, 3]``."""
     d = np.diff(p, axis=0, append=p[-1:] + (p[-1:] - p[-2:-1] if len(p) > 1 else 0))
@@ -159,13 +177,24 @@ def _move(
     step: float,
     floor: float,
     margin: float,
+    slide: float = 0.0,
 ) -> torch.Tensor:
-    """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step],
+    """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step];
+    where the clearance is below ``slide`` (unit, 0 = off) the step's component into the
+    obstacle (against the clearance gradient) is removed first, so an end slides along the
+    obstacle's face instead of pressing into it;
     kept inside the bounds shrunk by the footprint radius and pushed out of obstacles to a
     clearance of ``margin`` (unit) along the clearance gradient (bilinear on the node
     gradients of the grid), up to 3 Newton steps."""
     s = field.speed(x)
     d = (s * s)[:, None] * g
+    if slide > 0:
+        cg = field.clearance_grad(x)
+        n = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
+        # The step is -d: it goes into the obstacle where d . n > 0.
+        into = (d * n).sum(-1)
+        near = (cg[:, 0] < slide) & (into > 0)
+        d = d - torch.where(near, into, torch.zeros_like(into))[:, None] * n
     ln = _norm(d)
     target = ln.clamp(min=floor, max=1.0) * step
     nx = x - d * (target / ln.clamp_min(1e-12))[:, None]

@@ -26,18 +26,79 @@ from autopath_data.solvers.neural.config import NetworkConfig
 SMOOTH_BETA = 10.0
 
 
+# A grid encoding's initial features: uniform in +-GRID_INIT (instant-NGP's 1e-4).
+GRID_INIT = 1e-4
+
+
+def grid_resolutions(cfg: NetworkConfig) -> list[int]:
+    """Cells per unit-box side of each grid level: geometric from ``grid_min`` to
+    ``grid_max``."""
+    n = cfg.grid_levels
+    if n == 1:
+        return [cfg.grid_max]
+    ratio = (cfg.grid_max / cfg.grid_min) ** (1.0 / (n - 1))
+    return [int(round(cfg.grid_min * ratio**k)) for k in range(n)]
+
+
+class GridEncoding(nn.Module):
+    """Multi-resolution dense feature grids over the unit box ``[0, 1]^2``: level ``k`` is a
+    ``(R_k + 1)^2`` node table of ``F`` features, bilinear at the point. The interpolation is
+    written with gathers (``index_select``), so ``grad_u`` of the features is twice
+    differentiable in the tables (the Eikonal loss's double backward); points outside the box
+    are clamped to its border cells (a linear extrapolation of the border cell)."""
+
+    def __init__(self, cfg: NetworkConfig, gen: torch.Generator) -> None:
+        super().__init__()
+        self.res = grid_resolutions(cfg)
+        self.features = cfg.grid_features
+        self.tables = nn.ParameterList(
+            nn.Parameter(
+                (torch.rand((r + 1) ** 2, cfg.grid_features, generator=gen) * 2 - 1) * GRID_INIT
+            )
+            for r in self.res
+        )
+
+    @property
+    def dim(self) -> int:
+        return len(self.res) * self.features
+
+    def forward(self, u: torch.Tensor) -> torch.Tensor:
+        """Features ``[B, levels * F]`` at unit-box points ``u`` ``[B, 2]``."""
+        out = []
+        for r, table in zip(self.res, self.tables, strict=True):
+            x = u * r
+            i0 = torch.floor(x.detach()).clamp(0, r - 1)
+            t = x - i0  # in [0, 1] inside the box; its gradient is r per unit
+            i0 = i0.long()
+            base = i0[:, 1] * (r + 1) + i0[:, 0]
+            idx = torch.stack([base, base + 1, base + r + 1, base + r + 2], 0).reshape(-1)
+            v = table.index_select(0, idx).reshape(4, len(u), -1)
+            tx, ty = t[:, :1], t[:, 1:]
+            bottom = v[0] + tx * (v[1] - v[0])
+            top = v[2] + tx * (v[3] - v[2])
+            out.append(bottom + ty * (top - bottom))
+        return torch.cat(out, -1)
+
+
 class TimeFieldNet(nn.Module):
     """Symmetric travel-time field over pairs of unit-box points ``[B, 2]``."""
 
     def __init__(self, cfg: NetworkConfig, seed: int) -> None:
         super().__init__()
         gen = torch.Generator().manual_seed(seed)
-        # Fixed (not trained) Fourier basis, B ~ scale * N(0, 1): P-NTFields.
-        basis = cfg.fourier_scale * torch.randn(2, cfg.frequencies, generator=gen)
-        self.register_buffer("B", basis)
+        self.encoding = cfg.encoding
+        self.grid_lr_factor = cfg.grid_lr_factor
+        if cfg.encoding == "grid":
+            self.grid = GridEncoding(cfg, gen)
+            enc_dim = self.grid.dim
+        else:
+            # Fixed (not trained) Fourier basis, B ~ scale * N(0, 1): P-NTFields.
+            basis = cfg.fourier_scale * torch.randn(2, cfg.frequencies, generator=gen)
+            self.register_buffer("B", basis)
+            enc_dim = 2 * cfg.frequencies
         act = {"elu": nn.ELU, "silu": nn.SiLU}[cfg.activation]
         width = cfg.width
-        dims = [2 + 2 * cfg.frequencies] + [width] * cfg.layers
+        dims = [2 + enc_dim] + [width] * cfg.layers
         enc: list[nn.Module] = []
         for a, b in zip(dims[:-1], dims[1:], strict=True):
             enc += [nn.Linear(a, b), act()]
@@ -55,7 +116,20 @@ class TimeFieldNet(nn.Module):
             self.head[-1].weight.mul_(0.1)
             self.head[-1].bias.fill_(30.0)
 
+    def param_groups(self, weight_decay: float) -> list[dict]:
+        """AdamW's groups: the grid tables (if any) at ``grid_lr_factor`` x the lr and no
+        weight decay, the rest at the lr with ``weight_decay``; ``lr_factor`` per group."""
+        grid = list(self.grid.parameters()) if self.encoding == "grid" else []
+        ids = {id(p) for p in grid}
+        rest = [p for p in self.parameters() if id(p) not in ids]
+        groups = [{"params": rest, "weight_decay": weight_decay, "lr_factor": 1.0}]
+        if grid:
+            groups.append({"params": grid, "weight_decay": 0.0, "lr_factor": self.grid_lr_factor})
+        return groups
+
     def encode(self, u: torch.Tensor) -> torch.Tensor:
+        if self.encoding == "grid":
+            return self.encoder(torch.cat([u - 0.5, self.grid(u)], -1))
         proj = (2.0 * math.pi) * (u @ self.B)
         return self.encoder(torch.cat([u - 0.5, torch.sin(proj), torch.cos(proj)], -1))
 

@@ -18,7 +18,7 @@ import torch
 from autopath_data.geometry import path_length, resample_by_count
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, SpeedModel, Status, reporter
 from autopath_data.solvers.neural.config import NeuralConfig
-from autopath_data.solvers.neural.descent import descend, path_collision, poses
+from autopath_data.solvers.neural.descent import descend, path_collision, paths_free, poses
 from autopath_data.solvers.neural.model import TrainedField
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -85,6 +85,9 @@ class _Repair:
     def free(self, path: np.ndarray) -> bool:
         return path_collision(self.world, self.footprint, path)[1] < 0
 
+    def free_many(self, paths: list[np.ndarray]) -> np.ndarray:
+        return paths_free(self.world, self.footprint, paths)
+
     def cost(self, path: np.ndarray) -> float:
         return self.cfg.speed.path_cost(self.world, self.footprint, path)
 
@@ -133,13 +136,16 @@ class _Repair:
                 continue
             v = np.concatenate(vias, 0)
             own = np.asarray(owner)
-            first_halves = self.descend(a[own], v)
-            second_halves = self.descend(v, b[own])
+            # Both halves of every via in one descent and one clearance lookup.
+            nv = len(own)
+            both = self.descend(np.concatenate([a[own], v]), np.concatenate([v, b[own]]))
+            first_halves, second_halves = both[:nv], both[nv:]
+            free = self.free_many(both)
             best: dict[int, tuple[float, np.ndarray]] = {}
             halves = []  # (query, via, free half, side_a, the missing half's far end)
             for j, i in enumerate(own):
                 pa, pb = first_halves[j], second_halves[j]
-                fa, fb = self.free(pa), self.free(pb)
+                fa, fb = bool(free[j]), bool(free[nv + j])
                 if fa and fb:
                     path = np.concatenate([pa, pb[1:]], 0)
                     cost = self.cost(path)
@@ -240,8 +246,9 @@ def jump_points(
             break
         sa, sb = np.stack(sa), np.stack(sb)
         failed_below: dict[int, np.ndarray] = {}
-        for m, p in enumerate(rp.descend(sa, sb)):
-            if rp.free(p):
+        rest = rp.descend(sa, sb)
+        for m, (p, ok) in enumerate(zip(rest, rp.free_many(rest), strict=True)):
+            if ok:
                 level.direct[m] = p
             else:
                 failed_below[m] = p

@@ -67,10 +67,13 @@ class NeuralTimeField:
     def field(
         self, world: World, footprint: Footprint, progress: ProgressCallback | None = None
     ) -> TrainedField:
-        """The world's trained field: from memory, the disk cache, or by training now."""
+        """The world's trained field: from memory, the disk cache, or by training now (with
+        ``threads`` torch threads, as ``plan``)."""
         key = f"{world.content_hash}:{footprint}"
         if key not in self._fields:
-            self._fields[key] = trained_field(self.config, world, footprint, self.device, progress)
+            with _torch_threads(self.config.threads):
+                fld = trained_field(self.config, world, footprint, self.device, progress)
+            self._fields[key] = fld
         return self._fields[key]
 
     def plan(

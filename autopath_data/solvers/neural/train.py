@@ -101,6 +101,10 @@ def trained_field(
         np.stack([clear / scale, gx, gy]), world.origin, world.resolution, scale, device
     )
     speed_fn = GridSpeed(speed_grid, world.origin, world.resolution, scale, device)
+    target_fn = speed_fn
+    if cfg.training.obstacle_speed > 0:
+        slow = np.where(clear < 0, cfg.training.obstacle_speed, speed_grid)
+        target_fn = GridSpeed(slow, world.origin, world.resolution, scale, device)
     seed = field_seed(cfg, world, footprint)
     model = TimeFieldNet(cfg.network, seed).to(device)
     path = cache_path(cfg, world, footprint)
@@ -113,7 +117,7 @@ def trained_field(
         sampler = _sampler(world, r, scale, lo, sm.d_max, device, seed)
         gen = sampler.gen
         model.train()
-        result = train_field(model, sampler, speed_fn, cfg.training, gen, clear_fn, progress)
+        result = train_field(model, sampler, target_fn, cfg.training, gen, clear_fn, progress)
         trained = True
         if cfg.cache:
             _save(path, model, result)
@@ -200,7 +204,7 @@ def train_field(
     hears ``("train", steps done, s.steps)`` about every 1 % of the steps.
     """
     dev = sampler.device
-    opt = torch.optim.AdamW(model.parameters(), lr=s.lr, weight_decay=WEIGHT_DECAY)
+    opt = torch.optim.AdamW(model.param_groups(WEIGHT_DECAY), lr=s.lr)
     t0 = time.perf_counter()
     losses: list[float] = []
     prev_epoch = math.inf
@@ -221,7 +225,7 @@ def train_field(
             LR_FINAL_FACTOR + (1 - LR_FINAL_FACTOR) * 0.5 * (1 + math.cos(math.pi * frac))
         )
         for g in opt.param_groups:
-            g["lr"] = cur_lr
+            g["lr"] = cur_lr * g["lr_factor"]
         us, ug = sampler.draw(
             s.batch, s.band_fraction, NEAR_GOAL_FRACTION, NEAR_GOAL_RADIUS, clearance_fn
         )

@@ -1,0 +1,145 @@
+"""Moving obstacles from scans (autopath_data.planner.motion): blobs, tracks, prediction and the
+planner's checks against predicted pedestrians. Scans come from the package's ray caster
+(``CrowdLidar``) over worlds whose geometry the tests set, so expected centres and velocities
+are the scene's own."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from fixtures import train_tiny_prior
+
+from autopath_data.canonical import Lidar
+from autopath_data.errors import ConfigError
+from autopath_data.evaluate.sensor import CrowdLidar
+from autopath_data.planner import Planner, PlannerConfig, RobotState
+from autopath_data.planner.motion import (
+    MotionConfig,
+    MotionTracker,
+    Movers,
+    blobs,
+    dynamic_cost,
+    dynamic_ok,
+    predicted_gap,
+)
+from autopath_data.worlds.world import World
+
+BOUNDS = (-8.0, -8.0, 8.0, 8.0)
+SENSOR = CrowdLidar()
+LIDAR = Lidar()
+WALL = World(BOUNDS, boxes=[[3.0, 0.0, 0.1, 6.0, 0.0]])  # a wall 3 m ahead, 6 m long
+
+
+def _points(world, pose, discs=None):
+    d = None if discs is None else np.asarray(discs, float)
+    ranges = SENSOR.scan(world, np.asarray(pose, float), d)
+    return LIDAR.points(ranges[None])[0].astype(np.float64), ranges
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    return train_tiny_prior(tmp_path_factory.mktemp("prior"))
+
+
+def test_a_pedestrian_in_front_of_a_wall_is_one_blob_at_its_centre():
+    """A 0.3 m disc 1.5 m ahead of the robot, before a long wall: one blob, centred within
+    5 cm of the disc's centre, radius about the disc's; the wall is no blob."""
+    pts, _ = _points(WALL, (0.0, 0.0, 0.0), [[1.5, 0.4, 0.3]])
+    c, r, _ = blobs(pts, MotionConfig())
+    assert len(c) == 1
+    assert np.hypot(*(c[0] - [1.5, 0.4])) < 0.05
+    assert r[0] == pytest.approx(0.3, abs=0.05)
+
+
+def test_a_wall_piece_between_two_pedestrians_is_not_a_blob():
+    """Two discs 1 m ahead leave a 0.5 m piece of the wall visible between them: its ends are
+    hidden behind nearer bodies, so only the two discs are blobs."""
+    discs = [[1.0, 0.35, 0.2], [1.0, -0.35, 0.2]]
+    pts, _ = _points(WALL, (0.0, 0.0, 0.0), discs)
+    c, _, _ = blobs(pts, MotionConfig())
+    assert len(c) == 2
+    assert np.allclose(np.sort(c[:, 1]), [-0.35, 0.35], atol=0.05)
+    assert (c[:, 0] < 1.5).all()
+
+
+def test_the_tracker_recovers_a_constant_velocity_and_ignores_a_static_pillar():
+    """A disc walking at (0.8, -0.6) m/s and a static pillar, seen at 10 Hz by a robot that
+    drives at 0.4 m/s and turns: after 6 scans the walker's estimated velocity is within
+    0.1 m/s of the truth (world frame), the pillar is no mover."""
+    pillar = World(BOUNDS, circles=[[2.0, -1.5, 0.3]])
+    tr = MotionTracker()
+    v_true = np.array([0.8, -0.6])
+    for k in range(7):
+        t = 0.1 * k
+        pose = (0.4 * t, 0.0, 0.05 * k)
+        ped = np.array([2.5, 1.5]) + v_true * t
+        pts, _ = _points(pillar, pose, [[*ped, 0.3]])
+        movers = tr.update(pts, pose, t)
+    assert len(movers) == 1
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rot = np.array([[c, -s], [s, c]])
+    v_world = rot @ movers.velocities[0]
+    assert np.hypot(*(v_world - v_true)) < 0.1
+    centre_world = np.array(pose[:2]) + rot @ movers.centres[0]
+    assert np.hypot(*(centre_world - ped)) < 0.06
+    tr.reset()
+    assert len(tr.update(pts, pose, 1.0)) == 0  # a new track has no velocity yet
+
+
+def test_predicted_gap_and_checks_by_hand():
+    """A mover at (2, 0) walking at -1 m/s along x, radius 0.3, and a robot disc of 0.2 m
+    standing at the origin: the gap at t is 2 - t - 0.5 (hand-computed)."""
+    times = np.linspace(0.0, 4.0, 41)
+    mv = Movers(np.array([[2.0, 0.0]]), np.array([[-1.0, 0.0]]), np.array([0.3]))
+    pos = np.zeros((41, 1, 2))
+    gap = predicted_gap(pos, times, mv, 0.2, horizon=1.0)
+    assert gap.shape == (11, 1)
+    assert np.allclose(gap[:, 0], 1.5 - times[:11])
+    assert dynamic_ok(gap, 0.6)[0] == False  # noqa: E712 - the gap falls to 0.5 < 0.6
+    assert dynamic_ok(gap, 0.5)[0] == True  # noqa: E712
+    # already closer than the margin: a trajectory may stay as close as now, not closer
+    assert dynamic_ok(np.array([[0.05], [0.06], [0.05]]), 0.1)[0]
+    assert not dynamic_ok(np.array([[0.05], [0.04]]), 0.1)[0]
+    assert np.allclose(dynamic_cost(gap, 1.0), np.maximum(0, 1 - gap[1:, 0]).mean())
+    none = predicted_gap(pos, times, Movers.empty(), 0.2, 1.0)
+    assert np.isinf(none).all()
+
+
+def test_motion_config_errors_name_the_field():
+    with pytest.raises(ConfigError, match="motion.gap"):
+        PlannerConfig.from_dict({"motion": {"gap": -1.0}})
+    with pytest.raises(ConfigError, match="motion.colour"):
+        PlannerConfig.from_dict({"motion": {"colour": 1}})
+
+
+def _crossing(pl: Planner, disc_v=(0.0, 1.0)):
+    """Feed a planner four scans (10 Hz) of a 0.3 m pedestrian walking across the robot's way (from
+    (0.9, -1.6) at ``disc_v``), the robot at the origin facing +x, goal 3 m ahead; return the
+    last plan and the pedestrian's true motion."""
+    start, v = np.array([0.9, -1.6]), np.asarray(disc_v)
+    empty = World(BOUNDS)
+    res = None
+    for k in range(4):
+        t = 0.1 * k
+        _, ranges = _points(empty, (0.0, 0.0, 0.0), [[*(start + v * t), 0.3]])
+        res = pl.plan(ranges, RobotState(0.0, 0.0, 0.0, v=0.4), np.array([3.0, 0.0]), t=t)
+    return res, start + v * 0.3, v
+
+
+def test_the_planner_keeps_clear_of_a_crossing_pedestrian(ckpt):
+    """With motion tracking (2 s horizon, 0.1 m margin) the chosen trajectory keeps its margin
+    from the pedestrian's true future positions over the horizon; without it the same planner
+    drives into the pedestrian's way."""
+    cfg = PlannerConfig.from_dict({"motion": {"horizon": 2.0, "margin": 0.1}})
+    res, now, v = _crossing(Planner.from_checkpoint(ckpt, cfg))
+    assert res.movers.shape == (1, 5)
+    truth = Movers(now[None], v[None], np.array([0.3]))
+    gap = predicted_gap(res.positions[:, None], res.times, truth, 0.2, cfg.motion.horizon)
+    assert gap.min() > cfg.motion.margin - 0.05  # the estimate's error
+    off = PlannerConfig.from_dict({"motion": {"enabled": False, "horizon": 2.0}})
+    blind, _, _ = _crossing(Planner.from_checkpoint(ckpt, off))
+    assert len(blind.movers) == 0
+    gap_off = predicted_gap(blind.positions[:, None], blind.times, truth, 0.2, cfg.motion.horizon)
+    assert gap_off.min() < 0.0  # contact within the horizon
