@@ -498,13 +498,9 @@ class Planner:
             feasible_mask=fmask,
             scan=_to_world(pts[finite], state),
             sdf=None if sdf is None else sdf[0],
-            movers=np.column_stack(
-                [
-                    _to_world(movers.centres, state),
-                    rotate(movers.velocities, state.yaw),
-                    movers.radii,
-                ]
-            ).reshape(-1, 5),
+            movers=Movers(
+                _to_world(movers.centres, state), rotate(movers.velocities, state.yaw), movers.radii
+            ).table(),
         )
 
 

@@ -138,10 +138,9 @@ def path_collision(
     """(minimum clearance m, index of the first colliding or out-of-bounds sample or -1, the
     samples) of a path ``[M, 2]`` (m) resampled every ``spacing`` m, on the world's SDF."""
     p = resample_by_spacing(path, spacing)
-    clr = footprint.clearance(world, poses(p))
-    inside = world.in_bounds(p, margin=footprint.circumscribed_radius)
-    bad = np.nonzero((clr < 0) | ~inside)[0]
-    return float(clr.min()), int(bad[0]) if len(bad) else -1, p
+    clr, bad = _check_samples(world, footprint, poses(p))
+    first = np.nonzero(bad)[0]
+    return float(clr.min()), int(first[0]) if len(first) else -1, p
 
 
 def paths_free(
@@ -152,12 +151,17 @@ def paths_free(
     if not paths:
         return np.zeros(0, dtype=bool)
     pts = [resample_by_spacing(p, spacing) for p in paths]
-    ps = np.concatenate([poses(p) for p in pts], 0)
-    bad = (footprint.clearance(world, ps) < 0) | ~world.in_bounds(
-        ps[:, :2], margin=footprint.circumscribed_radius
-    )
+    _, bad = _check_samples(world, footprint, np.concatenate([poses(p) for p in pts], 0))
     starts = np.cumsum([0] + [len(p) for p in pts[:-1]])
     return np.add.reduceat(bad.astype(np.int64), starts) == 0
+
+
+def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
+    """(clearance [M] m, bad [M]) of poses ``[M, 3]``: bad = colliding or out of the bounds
+    shrunk by the footprint's circumscribed radius."""
+    clr = footprint.clearance(world, ps)
+    inside = world.in_bounds(ps[:, :2], margin=footprint.circumscribed_radius)
+    return clr, (clr < 0) | ~inside
 
 
 def poses(p: np.ndarray) -> np.ndarray:
