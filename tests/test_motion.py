@@ -22,6 +22,7 @@ from autopath_data.planner.motion import (
     blobs,
     dynamic_cost,
     dynamic_ok,
+    fit_circles,
     predicted_gap,
 )
 from autopath_data.worlds.world import World
@@ -62,6 +63,70 @@ def test_a_wall_piece_between_two_pedestrians_is_not_a_blob():
     assert len(c) == 2
     assert np.allclose(np.sort(c[:, 1]), [-0.35, 0.35], atol=0.05)
     assert (c[:, 0] < 1.5).all()
+
+
+def test_fit_circles_recovers_arcs_and_rejects_a_line():
+    """Two segments at once: 40 points on a 60 deg arc of the circle (1.5, 0.4) r 0.3, then 30
+    on a 20 deg arc of (-2, 1) r 0.5: centres and radii to 1e-9, residuals ~0; a straight run
+    of points gets an infinite radius; a curve off a circle a residual."""
+    a = np.linspace(-2.6, -1.55, 40)
+    b = np.linspace(0.1, 0.45, 30)
+    p = np.concatenate([
+        np.column_stack([1.5 + 0.3 * np.cos(a), 0.4 + 0.3 * np.sin(a)]),
+        np.column_stack([-2.0 + 0.5 * np.cos(b), 1.0 + 0.5 * np.sin(b)]),
+    ])  # fmt: skip
+    seg = np.repeat([0, 1], [40, 30])
+    c, r, rms = fit_circles(p, seg)
+    assert np.allclose(c, [[1.5, 0.4], [-2.0, 1.0]], atol=1e-9)
+    assert np.allclose(r, [0.3, 0.5], atol=1e-9)
+    assert (rms < 1e-9).all()
+    line = np.column_stack([np.linspace(0, 1, 20), 2.0 + np.linspace(0, 1, 20)])
+    _, r_line, _ = fit_circles(line, np.zeros(20, np.int64))
+    assert r_line[0] > 1e6
+    x = np.linspace(-0.3, 0.3, 40)
+    _, _, rms_p = fit_circles(np.column_stack([x, x**2 * 3 + x**4 * 40]), np.zeros(40, np.int64))
+    assert rms_p[0] > 0.005
+
+
+def test_a_partly_hidden_pedestrian_is_a_blob_with_the_circle_fit():
+    """A disc (2, 0.45) r 0.3 behind another (1, 0) r 0.3: one of its ends is hidden behind
+    the nearer disc, so the chord rule (``shape = "chord"``) drops it; the fitted circle finds
+    it within 1 cm, with its radius."""
+    pts, _ = _points(WALL, (0.0, 0.0, 0.0), [[1.0, 0.0, 0.3], [2.0, 0.45, 0.3]])
+    c, _, _ = blobs(pts, MotionConfig(shape="chord"))
+    assert len(c) == 1 and np.hypot(*(c[0] - [1.0, 0.0])) < 0.05
+    c, r, label = blobs(pts, MotionConfig())
+    assert len(c) == 2
+    k = int(np.argmax(c[:, 0]))
+    assert np.hypot(*(c[k] - [2.0, 0.45])) < 0.01
+    assert r[k] == pytest.approx(0.3, abs=0.01)
+    assert (label == k).sum() >= 5
+
+
+def test_a_track_coasts_through_a_short_occlusion():
+    """A walker at (0.8, -0.6) m/s tracked for 6 scans, then unseen for 2: it is still a
+    mover, at its predicted place (3 cm), with no beams; seen again it keeps its track (a
+    mover at once, where a new track needs four scans). With ``coast = 0`` it is gone."""
+    v_true = np.array([0.8, -0.6])
+    empty = World(BOUNDS)
+    pose = (0.0, 0.0, 0.0)
+
+    def run(cfg, hidden):
+        tr, out = MotionTracker(cfg), []
+        for k in range(9):
+            ped = np.array([2.0, 1.5]) + v_true * 0.1 * k
+            pts, _ = _points(empty, pose, None if k in hidden else [[*ped, 0.3]])
+            out.append((tr.update(pts, pose, 0.1 * k), ped))
+        return out
+
+    out = run(MotionConfig(), hidden={6, 7})
+    for k in (6, 7):
+        mv, ped = out[k]
+        assert len(mv) == 1 and not mv.beams.any()
+        assert np.hypot(*(mv.centres[0] - ped)) < 0.03
+    mv, ped = out[8]
+    assert len(mv) == 1 and mv.beams.any() and np.hypot(*(mv.centres[0] - ped)) < 0.03
+    assert [len(m) for m, _ in run(MotionConfig(coast=0), hidden={6, 7})[6:]] == [0, 0, 0]
 
 
 def test_the_tracker_recovers_a_constant_velocity_and_ignores_a_static_pillar():
@@ -110,6 +175,10 @@ def test_predicted_gap_and_checks_by_hand():
 def test_motion_config_errors_name_the_field():
     with pytest.raises(ConfigError, match="motion.gap"):
         PlannerConfig.from_dict({"motion": {"gap": -1.0}})
+    with pytest.raises(ConfigError, match="motion.shape"):
+        PlannerConfig.from_dict({"motion": {"shape": "square"}})
+    with pytest.raises(ConfigError, match="motion.coast"):
+        PlannerConfig.from_dict({"motion": {"coast": -1}})
     with pytest.raises(ConfigError, match="motion.colour"):
         PlannerConfig.from_dict({"motion": {"colour": 1}})
 

@@ -3,26 +3,34 @@
 The planner sees only scans. :class:`MotionTracker` finds what moves in them:
 
 1. **Segments.** The scan's hit points, in beam order, are cut where a beam has no return or
-   two neighbouring hits are more than ``gap`` m apart. A segment is a *foreground blob* when
-   its chord is at most ``max_extent`` m, it has at least ``min_points`` hits and both its ends
-   are occlusion edges in front of what lies beside them (the neighbouring beam has no return
-   or hits farther away), so a wall piece cut out by a pedestrian in front of it is not one,
-   nor is a segment clipped by the field of view.
-2. **Centres.** A blob is a body's visible near side, taken as a disc: its radius is half
-   the chord between its end hits (at least ``min_radius``) and its centre lies on the
-   bearing of the hits' mean, one radius beyond the nearest hit.
-3. **Tracks.** Each blob is matched to the nearest track (world frame) predicted one cycle
-   ahead within ``gate`` m, greedily by distance. A match gives a raw velocity, the centre's
-   displacement over the time between scans. When it agrees with the track's previous raw
-   velocity (within ``jitter`` m/s) it joins the track's estimate, a running mean over the
-   last ``window`` agreeing ones; otherwise the estimate starts again from it. Unmatched
-   tracks are dropped, unmatched blobs start new tracks.
+   two neighbouring hits are more than ``gap`` m apart (0.1 m; at 0.2 m, 17 % of the visible
+   pedestrians near the robot merged with a neighbour or the wall behind, docs/planner.md).
+2. **Blobs.** With ``shape = "circle"`` (default) a segment of at least ``min_points`` hits
+   is a body when a circle fits it (:func:`fit_circles`): radius at most ``max_radius``, RMS
+   residual at most ``fit_tolerance`` and centre beyond the hits (convex towards the
+   sensor). The fit needs neither end of the body: a pedestrian half hidden behind another
+   or cut by the field of view is found, at its true centre. A segment that fits no circle
+   (or any, with ``shape = "chord"``) is a body by the *chord rule*: its chord is at most
+   ``max_extent`` m and both its ends are occlusion edges in front of what lies beside them
+   (the neighbouring beam has no return or hits farther away), so a wall piece cut out by a
+   pedestrian in front of it is not one, nor is a segment clipped by the field of view; its
+   disc has radius half the chord (at least ``min_radius``) and its centre on the bearing of
+   the hits' mean, one radius beyond the nearest hit.
+3. **Tracks.** Each blob is matched to the nearest track (world frame) predicted to the scan's
+   time within ``gate`` m, greedily by distance. A match gives a raw velocity, the centre's
+   displacement over the time since the track was last seen. When it agrees with the
+   track's previous raw velocity (within ``jitter`` m/s) and the blob's radius with the
+   track's (within ``radius_jitter`` m) it joins the track's estimate, a running mean over
+   the last ``window`` agreeing ones; otherwise the estimate starts again from it. A track
+   with no blob coasts at its velocity for up to ``coast`` scans (a pedestrian briefly
+   hidden behind another); unmatched blobs start new tracks.
 
 A track is a **mover** once more than ``min_agree`` raw velocities in a row agree and its
-estimate is at least ``min_speed`` m/s; speeds are capped at ``max_speed``. The agreement
-test is what keeps static obstacles out: the centre of a box or pillar jumps when the robot's
-viewpoint uncovers a corner or an occlusion edge moves, once, and then stands (a 0.8 m/s
-jump followed by zeros), while a pedestrian's displacements repeat.
+estimate is at least ``min_speed`` m/s (a coasting mover stays one, at its predicted place,
+with no beams); speeds are capped at ``max_speed``. The agreement test is what keeps static
+obstacles out: the centre of a box or pillar jumps when the robot's viewpoint uncovers a
+corner or an occlusion edge moves, once, and then stands (a 0.8 m/s jump followed by zeros),
+while a pedestrian's displacements repeat.
 
 The planner predicts each mover at constant velocity for up to ``horizon`` s
 (:func:`predicted_gap`): a trajectory point at time t must keep the robot's footprint
@@ -38,6 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -49,18 +58,24 @@ class MotionConfig:
     """Moving-obstacle tracking and prediction (see the module docstring; m, s, m/s).
 
     ``enabled``: off = every obstacle is static (the planner before issue 16's crowd work).
+    ``shape = "chord"``, ``gap = 0.2``, ``coast = 0`` and a large ``radius_jitter`` give the
+    first tracker (chord rule only; its arrays are reproduced exactly).
     ``period``: seconds between cycles when ``Planner.plan`` gets no time stamp. ``cost``: the
     selection cost's weight on ``mean_t max(0, 1 - gap_t / safe_distance)`` over the
     prediction, gap_t the footprint's distance to the nearest predicted mover disc.
     """
 
     enabled: bool = True
-    gap: float = setting(0.2, gt=0, le=10, unit="m")
+    gap: float = setting(0.1, gt=0, le=10, unit="m")
     max_extent: float = setting(1.0, gt=0, le=20, unit="m")
+    shape: Literal["circle", "chord"] = setting("circle", choices=("circle", "chord"))
+    max_radius: float = setting(0.6, gt=0, le=20, unit="m")
+    fit_tolerance: float = setting(0.01, gt=0, le=5, unit="m")
     min_points: int = setting(3, ge=1, le=10**5)
     min_radius: float = setting(0.15, ge=0, le=5, unit="m")
     gate: float = setting(0.5, gt=0, le=20, unit="m")
     jitter: float = setting(0.5, gt=0, le=50, unit="m/s")
+    radius_jitter: float = setting(0.05, gt=0, le=20, unit="m")
     window: int = setting(5, ge=1, le=1000)
     min_agree: int = setting(2, ge=1, le=1000)
     min_speed: float = setting(0.25, ge=0, le=20, unit="m/s")
@@ -71,6 +86,7 @@ class MotionConfig:
     cost: float = setting(1.0, ge=0, le=1e6)
     keep_hits: bool = True
     period: float = setting(0.1, gt=0, le=60, unit="s")
+    coast: int = setting(3, ge=0, le=1000)
 
     def __post_init__(self) -> None:
         check_settings(self)
@@ -99,6 +115,34 @@ class Movers:
         return Movers(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0))
 
 
+def fit_circles(p: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares circles (Kasa's algebraic fit, in each segment's centred coordinates)
+    through the points ``p`` [N, 2] grouped by ``seg`` [N] (sorted, contiguous labels
+    0..S-1): (centres [S, 2], radii [S], RMS radial residuals [S]); a degenerate segment
+    (collinear or fewer than 3 points) gets an infinite radius."""
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    n = np.diff(np.r_[starts, len(seg)]).astype(np.float64)
+
+    def total(x: np.ndarray) -> np.ndarray:
+        return np.add.reduceat(x, starts, axis=0)
+
+    mean = total(p) / n[:, None]
+    u, v = (p - mean[seg]).T
+    suu, svv, suv = total(u * u), total(v * v), total(u * v)
+    det = suu * svv - suv**2
+    bu = 0.5 * (total(u**3) + total(u * v * v))
+    bv = 0.5 * (total(v**3) + total(v * u * u))
+    good = (n >= 3) & (det > 1e-12 * np.maximum((suu + svv) ** 2, 1e-300))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uc = np.where(good, (bu * svv - bv * suv) / det, 0.0)
+        vc = np.where(good, (bv * suu - bu * suv) / det, 0.0)
+    radius = np.where(good, np.sqrt(uc**2 + vc**2 + (suu + svv) / n), np.inf)
+    centres = mean + np.column_stack([uc, vc])
+    resid = np.hypot(*(p - centres[seg]).T) - np.where(good, radius, 0.0)[seg]
+    rms = np.where(good, np.sqrt(total(resid**2) / n), np.inf)
+    return centres, radius, rms
+
+
 def blobs(points: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(centres [N, 2], radii [N], label [B]) of the scan's foreground blobs, in the frame of
     ``points`` [B, 2] (beam order, NaN = no return; the sensor at the origin); ``label`` is
@@ -107,34 +151,49 @@ def blobs(points: np.ndarray, config: MotionConfig) -> tuple[np.ndarray, np.ndar
     b = len(p)
     ok = np.isfinite(p).all(1)
     label = np.full(b, -1, np.int64)
+    empty = np.zeros((0, 2)), np.zeros(0), label
     if b == 0 or not ok.any():
-        return np.zeros((0, 2)), np.zeros(0), label
+        return empty
     rng = np.where(ok, np.hypot(p[:, 0], p[:, 1]), np.inf)
     step = np.full(b, np.inf)
     step[1:] = np.hypot(*(p[1:] - p[:-1]).T)
     brk = ~ok | ~(step <= config.gap)  # True where a new segment (or nothing) starts
-    seg = np.cumsum(brk) - 1
-    out_c, out_r = [], []
     idx = np.flatnonzero(ok)
-    for s in np.unique(seg[idx]):
-        members = idx[seg[idx] == s]
-        i, j = int(members[0]), int(members[-1])
-        if len(members) < config.min_points or i == 0 or j == b - 1:
-            continue  # too few hits, or clipped by the field of view
-        if not (rng[i - 1] > rng[i] and rng[j + 1] > rng[j]):
-            continue  # an end is hidden behind something nearer: not a whole body
-        half = 0.5 * math.hypot(*(p[j] - p[i]))
-        if 2.0 * half > config.max_extent:
-            continue
-        mean = p[members].mean(0)
-        d = math.hypot(*mean)
-        u = mean / d if d > 0 else np.zeros(2)
-        label[members] = len(out_c)
-        out_c.append(u * (float(rng[members].min()) + half))
-        out_r.append(max(half, config.min_radius))
-    if not out_c:
-        return np.zeros((0, 2)), np.zeros(0), label
-    return np.array(out_c), np.array(out_r), label
+    seg = (np.cumsum(brk) - 1)[idx]
+    seg = np.cumsum(np.r_[True, seg[1:] != seg[:-1]]) - 1  # 0..S-1 over the hits
+    starts = np.flatnonzero(np.r_[True, seg[1:] != seg[:-1]])
+    first, last = idx[starts], idx[np.r_[starts[1:], len(idx)] - 1]
+    count = np.diff(np.r_[starts, len(idx)])
+    # the chord rule: a whole body (both ends occlusion edges, inside the field of view)
+    inside = (first > 0) & (last < b - 1)
+    edge_lo = np.where(inside, rng[np.maximum(first - 1, 0)] > rng[first], False)
+    edge_hi = np.where(inside, rng[np.minimum(last + 1, b - 1)] > rng[last], False)
+    half = 0.5 * np.hypot(*(p[last] - p[first]).T)
+    whole = inside & edge_lo & edge_hi & (2.0 * half <= config.max_extent)
+    mean = np.add.reduceat(p[idx], starts, axis=0) / count[:, None]
+    near = np.minimum.reduceat(rng[idx], starts)
+    d = np.hypot(mean[:, 0], mean[:, 1])
+    u = mean / np.maximum(d, 1e-12)[:, None]
+    centre = u * (near + half)[:, None]
+    radius = np.maximum(half, config.min_radius)
+    keep = whole & (count >= config.min_points)
+    if config.shape == "circle":  # a disc fitted to the hits, seen whole or not
+        fc, fr, rms = fit_circles(p[idx], seg)
+        convex = np.hypot(fc[:, 0], fc[:, 1]) > near  # the centre lies beyond the hits
+        fit = (
+            (count >= config.min_points)
+            & (fr <= config.max_radius)
+            & (rms <= config.fit_tolerance)
+            & convex
+        )
+        centre = np.where(fit[:, None], fc, centre)
+        radius = np.where(fit, np.maximum(fr, config.min_radius), radius)
+        keep = keep | fit
+    if not keep.any():
+        return empty
+    new_id = np.cumsum(keep) - 1
+    label[idx] = np.where(keep[seg], new_id[seg], -1)
+    return centre[keep], radius[keep], label
 
 
 class MotionTracker:
@@ -146,40 +205,49 @@ class MotionTracker:
         self.reset()
 
     def reset(self) -> None:
-        self._t: float | None = None
-        self._c = np.zeros((0, 2))  # centres (world)
+        self._t: float | None = None  # time of the last scan
+        self._c = np.zeros((0, 2))  # each track's last seen centre (world)
+        self._seen = np.zeros(0)  # ... and when (s)
         self._v = np.zeros((0, 2))  # velocity estimates
-        self._raw = np.zeros((0, 2))  # the last displacement / dt
+        self._raw = np.zeros((0, 2))  # the last displacement / its time
         self._n = np.zeros(0, np.int64)  # displacements in a row that agree (0: new track)
+        self._miss = np.zeros(0, np.int64)  # scans in a row without a match
+        self._radius = np.zeros(0)  # each track's last blob radius (m)
 
     def update(self, points: np.ndarray, pose: tuple[float, float, float], t: float) -> Movers:
         """Feed one scan: ``points`` [B, 2] robot frame (beam order, NaN = no return) taken at
         ``pose`` (x, y, yaw; world) at time ``t`` (s). Returns this cycle's movers in the
-        robot frame."""
+        robot frame (coasting tracks included, with no beams)."""
         cfg = self.config
+        t = float(t)
         x, y, yaw = (float(v) for v in pose)
         c, s = math.cos(yaw), math.sin(yaw)
         centres_r, radii, label = blobs(points, cfg)
         cx, cy = centres_r[:, 0], centres_r[:, 1]
         cw = np.column_stack([x + c * cx - s * cy, y + s * cx + c * cy]).reshape(-1, 2)
-        dt = None if self._t is None else float(t) - self._t
-        n = len(cw)
+        n, m = len(cw), len(self._c)
         vel, raw = np.zeros((n, 2)), np.zeros((n, 2))
         count = np.zeros(n, np.int64)
-        if dt is not None and dt > 0 and len(self._c) and n:
-            pred = self._c + self._v * dt
+        matched = np.zeros(m, bool)
+        if self._t is not None and t > self._t and m and n:
+            age = t - self._seen  # > 0: every track was last seen at an earlier scan
+            pred = self._c + self._v * age[:, None]
             d = np.hypot(*(cw[:, None] - pred[None]).transpose(2, 0, 1))  # [n, tracks]
             order = np.argsort(d, axis=None, kind="stable")
-            used_b, used_t = np.zeros(n, bool), np.zeros(len(pred), bool)
+            used_b = np.zeros(n, bool)
             for flat in order:
-                i, k = divmod(int(flat), len(pred))
+                i, k = divmod(int(flat), m)
                 if d[i, k] > cfg.gate:
                     break
-                if used_b[i] or used_t[k]:
+                if used_b[i] or matched[k]:
                     continue
-                used_b[i] = used_t[k] = True
-                raw[i] = (cw[i] - self._c[k]) / dt
-                agree = self._n[k] > 0 and math.hypot(*(raw[i] - self._raw[k])) <= cfg.jitter
+                used_b[i] = matched[k] = True
+                raw[i] = (cw[i] - self._c[k]) / age[k]
+                agree = (
+                    self._n[k] > 0
+                    and math.hypot(*(raw[i] - self._raw[k])) <= cfg.jitter
+                    and abs(radii[i] - self._radius[k]) <= cfg.radius_jitter
+                )
                 if agree:  # running mean over the last ``window`` agreeing displacements
                     count[i] = self._n[k] + 1
                     vel[i] = self._v[k] + (raw[i] - self._v[k]) / min(count[i], cfg.window)
@@ -188,11 +256,31 @@ class MotionTracker:
         speed = np.hypot(vel[:, 0], vel[:, 1])
         cap = np.minimum(1.0, cfg.max_speed / np.maximum(speed, 1e-12))
         vel *= cap[:, None]
-        self._t, self._c, self._v, self._raw, self._n = float(t), cw, vel, raw, count
         moving = (count > cfg.min_agree) & (speed >= cfg.min_speed)
-        v_r = np.column_stack([c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]])
+        # tracks not seen this scan coast at their velocity for up to ``coast`` scans
+        keep = ~matched & (self._miss < cfg.coast)
+        if self._t is not None and not t > self._t:
+            keep[:] = False  # no time passed: start again from this scan
+        k_c, k_seen, k_v, k_n = self._c[keep], self._seen[keep], self._v[keep], self._n[keep]
+        k_r = self._radius[keep]
+        ghost = (k_n > cfg.min_agree) & (np.hypot(k_v[:, 0], k_v[:, 1]) >= cfg.min_speed)
+        self._c = np.concatenate([cw, k_c])
+        self._seen = np.concatenate([np.full(n, t), k_seen])
+        self._v = np.concatenate([vel, k_v])
+        self._raw = np.concatenate([raw, self._raw[keep]])
+        self._n = np.concatenate([count, k_n])
+        self._miss = np.concatenate([np.zeros(n, np.int64), self._miss[keep] + 1])
+        self._radius = np.concatenate([radii, k_r])
+        self._t = t
+        rel = k_c[ghost] + k_v[ghost] * (t - k_seen[ghost])[:, None] - [x, y]
+        ghost_r = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]])
+        v_w = np.concatenate([vel[moving], k_v[ghost]])
+        v_r = np.column_stack([c * v_w[:, 0] + s * v_w[:, 1], -s * v_w[:, 0] + c * v_w[:, 1]])
         beams = (label >= 0) & np.append(moving, False)[label]
-        return Movers(centres_r[moving], v_r.reshape(-1, 2)[moving], radii[moving], beams)
+        centres = np.concatenate([centres_r[moving], ghost_r.reshape(-1, 2)])
+        return Movers(
+            centres, v_r.reshape(-1, 2), np.concatenate([radii[moving], k_r[ghost]]), beams
+        )
 
 
 def predicted_gap(pos: np.ndarray, times: np.ndarray, movers: Movers, radius: float,
