@@ -27,13 +27,11 @@ from autopath_data.evaluate.records import episode_name
 from autopath_data.evaluate.runner import run_one
 from autopath_data.planner import planner as planner_module
 from autopath_data.planner.motion import blobs
+from autopath_data.planner.sampling import rotate
 
 
 def _to_world(p: np.ndarray, state) -> np.ndarray:
-    c, s = np.cos(state.yaw), np.sin(state.yaw)
-    p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
-    x, y = p[:, 0], p[:, 1]
-    return np.column_stack([state.x + c * x - s * y, state.y + s * x + c * y])
+    return rotate(np.asarray(p, dtype=np.float64).reshape(-1, 2), state.yaw) + [state.x, state.y]
 
 
 def main(argv: list[str] | None = None) -> int:

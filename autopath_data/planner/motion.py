@@ -272,15 +272,17 @@ class MotionTracker:
         self._miss = np.concatenate([np.zeros(n, np.int64), self._miss[keep] + 1])
         self._radius = np.concatenate([radii, k_r])
         self._t = t
-        rel = k_c[ghost] + k_v[ghost] * (t - k_seen[ghost])[:, None] - [x, y]
-        ghost_r = np.column_stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]])
-        v_w = np.concatenate([vel[moving], k_v[ghost]])
-        v_r = np.column_stack([c * v_w[:, 0] + s * v_w[:, 1], -s * v_w[:, 0] + c * v_w[:, 1]])
+        ghost_r = _to_robot(k_c[ghost] + k_v[ghost] * (t - k_seen[ghost])[:, None] - [x, y], c, s)
+        v_r = _to_robot(np.concatenate([vel[moving], k_v[ghost]]), c, s)
         beams = (label >= 0) & np.append(moving, False)[label]
-        centres = np.concatenate([centres_r[moving], ghost_r.reshape(-1, 2)])
-        return Movers(
-            centres, v_r.reshape(-1, 2), np.concatenate([radii[moving], k_r[ghost]]), beams
-        )
+        centres = np.concatenate([centres_r[moving], ghost_r])
+        return Movers(centres, v_r, np.concatenate([radii[moving], k_r[ghost]]), beams)
+
+
+def _to_robot(v: np.ndarray, c: float, s: float) -> np.ndarray:
+    """World-frame vectors [N, 2] in the robot frame of heading cos ``c``, sin ``s`` (inline:
+    ``planner.sampling.rotate`` would be a circular import)."""
+    return np.column_stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]]).reshape(-1, 2)
 
 
 def predicted_gap(pos: np.ndarray, times: np.ndarray, movers: Movers, radius: float,
