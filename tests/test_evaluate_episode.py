@@ -269,3 +269,28 @@ def test_a_robot_off_its_route_gets_a_new_route_from_where_it_is():
     off = load_suite_config("static-dense", method="oracle", overrides=never)
     res2 = run_episode(off, 0, _Veer(off), world, _spec([1.0, 1.0, 0.0], [8.0, 1.0]))
     assert res2.info["replans"] == [] and len(res2.arrays["routes"]) == 1
+
+
+def test_line_of_sight_local_goal_is_the_farthest_visible_route_point():
+    """A route bending round the corner (4, 3) of a 2 x 2 m box: the rho = 3 m point (4.5,
+    3.5) is hidden behind the corner for a 0.2 m disc at (3, 2). By hand, the segment from
+    (3, 2) to (3 + u, 3.5) passes the corner at 0.2 m when 0.96 u^2 - 3 u + 2.16 = 0, u =
+    1.125: the local goal is the route point nearest (4.125, 3.5) on the 5 cm grid."""
+    from autopath_data.evaluate.config import RouteConfig
+    from autopath_data.evaluate.route import Route, RoutePlanner
+
+    world = World((0.0, 0.0, 10.0, 6.0), boxes=[[5.0, 2.0, 2.0, 2.0, 0.0]])
+    planner = RoutePlanner(world, 0.2, RouteConfig())
+    pts = np.array([[3.0, 2.0], [3.0, 3.5], [7.0, 3.5], [7.0, 2.0]])
+    assert Route(pts).local_goal([3.0, 2.0], 3.0) == pytest.approx([4.5, 3.5])
+    goal = Route(pts).local_goal([3.0, 2.0], 3.0, planner.sees)
+    assert goal[1] == pytest.approx(3.5) and 4.075 <= goal[0] <= 4.175
+    u = goal[0] - 3.0
+    corner = abs(1.5 - u) / np.hypot(u, 1.5)  # the corner's distance to the segment
+    assert corner >= 0.2 - 0.01
+    # in the open, the rho point itself
+    open_pts = np.array([[1.0, 5.0], [9.0, 5.0]])
+    assert Route(open_pts).local_goal([1.0, 5.0], 3.0, planner.sees) == pytest.approx([4.0, 5.0])
+    # nothing visible (the robot inside the box's reach): the rho point
+    inside = np.array([[3.9, 2.0], [3.9, 0.0]])
+    assert Route(inside).local_goal([3.9, 2.0], 1.0, planner.sees) == pytest.approx([3.9, 1.0])

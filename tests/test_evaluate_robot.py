@@ -1,4 +1,5 @@
-"""The evaluation robot: exact unicycle arcs, chord sagitta, limits, pure pursuit."""
+"""The evaluation robot: exact unicycle arcs, chord sagitta, limits, pure pursuit, the
+command shield."""
 
 from __future__ import annotations
 
@@ -15,6 +16,7 @@ from autopath_data.evaluate.robot import (
     RobotState,
     Unicycle,
     arc_points,
+    braking_arc,
     chord_count,
     integrate,
 )
@@ -123,3 +125,55 @@ def test_trajectory_speed_is_read_speed_preview_ahead():
         v, w = tracker.follow_trajectory(state, t, pos, vel)
         assert v == pytest.approx(want, abs=1e-9) and w == pytest.approx(0.0, abs=1e-9)
     assert TrackerConfig().speed_preview == 0.5
+
+
+def test_braking_arc_is_one_period_then_the_stopping_distance():
+    """v = 0.4 m/s, acc_max 1 m/s^2, dt 0.1 s: 0.04 m + 0.4^2 / 2 = 0.12 m, on the circle of
+    radius v / omega through the start (textbook closed form at unit speed)."""
+    robot = RobotConfig()
+    s = RobotState(1.0, 2.0, 0.3)
+    arc = braking_arc(s, 0.4, 0.0, robot)
+    end = np.array([1.0 + 0.12 * math.cos(0.3), 2.0 + 0.12 * math.sin(0.3)])
+    assert arc[-1] == pytest.approx(end, abs=1e-12)
+    assert np.hypot(*np.diff(np.vstack([s.xy, arc]), axis=0).T).max() <= 0.02 + 1e-12
+    arc = braking_arc(s, 0.4, 1.0, robot)
+    x, y, _ = _circle(1.0, 2.0, 0.3, 1.0, 1.0 / 0.4, 0.12)
+    assert arc[-1] == pytest.approx([x, y], abs=1e-12)
+    assert len(braking_arc(s, 0.0, 1.5, robot)) == 0  # turning on the spot
+
+
+def _wall_ranges(distance: float, bearing: float = 0.0) -> np.ndarray:
+    """The default scan (robot frame) of an infinite wall ``distance`` m away, facing the
+    robot, its normal at ``bearing`` rad."""
+    from autopath_data.evaluate.sensor import CrowdLidar
+
+    a = CrowdLidar().angles - bearing
+    with np.errstate(divide="ignore"):
+        r = np.where(np.cos(a) > 1e-6, distance / np.cos(a), np.inf)
+    return np.where(r <= 30.0, r, np.inf).astype(np.float32)
+
+
+def test_shield_stops_a_command_into_a_wall_but_not_one_along_or_away_from_it():
+    from autopath_data.evaluate.methods import CommandShield
+    from autopath_data.evaluate.sensor import CrowdLidar
+
+    robot = RobotConfig()
+    shield = CommandShield(0.005, robot, CrowdLidar())
+    s = RobotState(0.0, 0.0, 0.0, v=0.1)
+    ahead = _wall_ranges(0.2 + 0.03)  # 3 cm ahead: braking from 0.2 m/s needs 4 cm
+    assert not shield.safe(s, 0.2, 0.0, ahead)
+    assert shield.safe(RobotState(0.0, 0.0, 0.0), 0.05, 0.0, ahead)  # 1 cm: stops short
+    assert shield.safe(s, 0.0, 2.0, ahead)  # turning on the spot
+    side = _wall_ranges(0.2 + 0.003, bearing=math.pi / 2)  # 3 mm to the left, inside 5 mm
+    assert shield.safe(s, 0.2, 0.0, side)  # along it: no closer than now
+    assert shield.safe(s, 0.2, -1.0, side)  # turning away from it
+    assert not shield.safe(s, 0.2, 1.0, side)  # turning into it
+    assert shield.safe(s, 0.5, 0.0, np.full_like(ahead, np.inf))  # nothing seen
+
+
+def test_turn_only_turns_towards_the_carrot():
+    pp = PurePursuit(TrackerConfig(), RobotConfig())
+    s = RobotState(0.0, 0.0, 0.0)
+    path = np.stack([np.linspace(0, 3, 31), np.full(31, 0.5)], 1)
+    v, w = pp.follow(s, path, 0.5, turn_only=True)
+    assert v == 0.0 and w > 0

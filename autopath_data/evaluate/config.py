@@ -147,9 +147,17 @@ class RouteConfig:
     (a local method that left the route for a shortcut, or a dead end), or when its progress
     along the route has grown by less than ``stall_distance`` m in ``replan_stall`` s; at most
     once every ``replan_period`` s. 0 switches a trigger off. Every method gets the same.
+
+    ``line_of_sight``: the local goal is the farthest route point within ``rho`` whose straight
+    segment from the robot the footprint can sweep on the static map (checked every
+    ``SIGHT_STEP`` m of route and of segment); the rho point itself when none is (the
+    paper's protocol is ``false``: the rho point always). Where the route bends round an
+    obstacle the rho point lies behind it, and a local planner steered straight at it
+    wanders in the pocket in front (docs/evaluation.md).
     """
 
     rho: float = setting(3.0, ge=0.1, le=50, unit="m")
+    line_of_sight: bool = True
     margin: float = setting(0.05, ge=0, le=1, unit="m")
     replan_offset: float = setting(0.5, ge=0, le=100, unit="m")
     replan_stall: float = setting(5.0, ge=0, le=1000, unit="s")
@@ -218,7 +226,16 @@ class TrackerConfig:
     speed one period (0.1 s) ahead is the robot's own, and pursuit's ``cos(alpha)`` then only
     lowers it: read there, the robot never sped up (static-dense mean speed 0.33 m/s against
     0.40 m/s with the 0.5 s preview, docs/evaluation.md); the robot's ``acc_max`` still bounds
-    the change per period."""
+    the change per period.
+
+    ``shield`` (m, planner methods; 0 = off): the command is checked against the scan before
+    it is sent. The robot's arc under it (after the robot's limits: one period at that speed,
+    then braking at ``acc_max`` to a stop, at the same curvature) must keep the footprint more
+    than ``shield`` m from every LiDAR point, or at least no closer than it is now; otherwise
+    the robot stops (within its acceleration) and turns towards the carrot instead. The
+    planned trajectory is holonomic near standstill (it may leave sideways); the unicycle
+    cannot, and pursuit's forward creep then pressed it into obstacles it was trying to
+    turn away from (docs/evaluation.md)."""
 
     speed_preview: float = setting(0.5, gt=0, le=10, unit="s")
     lookahead_time: float = setting(0.8, gt=0, le=10, unit="s")
@@ -226,6 +243,7 @@ class TrackerConfig:
     lookahead_max: float = 0.8  # in [lookahead_min, 10] m
     turn_in_place: float = setting(1.0, ge=0.05, le=3.2, unit="rad")
     k_turn: float = setting(2.5, gt=0, le=100)
+    shield: float = setting(0.005, ge=0, le=1, unit="m")
 
     def __post_init__(self) -> None:
         check_settings(self)

@@ -44,7 +44,9 @@ class EpisodeResult:
     """An episode's outcome: ``status`` (one of STATUSES), the spec, the recorded arrays
     (``t`` [N+1] s, ``pose`` [N+1, 3], ``cmd`` [N, 2], ``local_goal`` [N, 2],
     ``planner_ms`` [N], ``ped_xy`` [N+1, P, 2], ``routes`` (one per waypoint leg), ``plans``
-    [N, T, 2] NaN-padded, ``static_clearance`` [N+1], ``ped_gap`` [N]) and ``info``
+    [N, T, 2] NaN-padded, ``static_clearance`` [N+1], ``ped_gap`` [N], ``feasible`` [N]
+    and ``shield`` [N]: the policy's plan was feasible / its command was stopped by the
+    tracker's shield) and ``info``
     (route lengths, time limit, wall time, the pedestrians' goals)."""
 
     status: str
@@ -104,6 +106,7 @@ def run_episode(
     steps = min(int(math.ceil(limit / rb.dt - 1e-9)), MAX_STEPS)
     ts, poses, cmds, lgoals, pms, peds, plans, clear, gaps = [], [], [], [], [], [], [], [], []
     feasible: list[bool] = []
+    shielded: list[bool] = []
     ped_v0 = crowd.velocities.copy()
     ts.append(0.0)
     poses.append([state.x, state.y, state.yaw])
@@ -111,20 +114,21 @@ def run_episode(
     clear.append(checker.clearance(state.xy))
     status = "timeout"
     goal_tol = cfg.episode.goal_tol
+    sees = planner.sees if cfg.route.line_of_sight else None
     see = cfg.sensor.see_pedestrians
     for k in range(steps):
         t = k * rb.dt
         discs = crowd.discs() if (see and crowd.n) else None
         ranges = lidar.scan(world, [state.x, state.y, state.yaw], discs, sensor_rng)
         goal = wps[leg]
-        local = route.local_goal(state.xy, cfg.route.rho)
+        local = route.local_goal(state.xy, cfg.route.rho, sees)
         why = replanner.due(t, route)
         if why is not None:
             new_route = planner.route(state.xy, goal)
             if new_route.reachable or not route.reachable:
                 route = new_route
                 routes.append(route)
-                local = route.local_goal(state.xy, cfg.route.rho)
+                local = route.local_goal(state.xy, cfg.route.rho, sees)
             else:  # no way from here on the grid (e.g. closer to an obstacle than its cells)
                 why = f"{why}_kept"
             replans.append((t, why))
@@ -143,6 +147,7 @@ def run_episode(
         lgoals.append(local)
         pms.append(float(cmd.info.get("planner_ms", np.nan)))
         feasible.append(bool(cmd.info.get("feasible", True)))
+        shielded.append(bool(cmd.info.get("shield", False)))
         plans.append(None if cmd.plan is None else np.asarray(cmd.plan, dtype=np.float32))
         gaps.append(hit.ped_gap)
         if hit.kind is not None:
@@ -179,6 +184,7 @@ def run_episode(
         "local_goal": np.asarray(lgoals, dtype=np.float64).reshape(-1, 2),
         "planner_ms": np.asarray(pms, dtype=np.float64),
         "feasible": np.asarray(feasible, dtype=bool),
+        "shield": np.asarray(shielded, dtype=bool),
         "ped_xy": np.asarray(peds, dtype=np.float32).reshape(len(peds), crowd.n, 2),
         "plans": plan_arr,
         "static_clearance": np.asarray(clear, dtype=np.float64),

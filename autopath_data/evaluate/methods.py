@@ -28,14 +28,22 @@ from scipy.spatial import cKDTree
 
 from autopath_data.config import build
 from autopath_data.errors import AutoPathError
-from autopath_data.evaluate.config import EvalSuiteConfig
-from autopath_data.evaluate.robot import PurePursuit, RobotState, integrate, point_along
+from autopath_data.evaluate.config import EvalSuiteConfig, RobotConfig
+from autopath_data.evaluate.robot import (
+    PurePursuit,
+    RobotState,
+    Unicycle,
+    braking_arc,
+    integrate,
+    point_along,
+)
 from autopath_data.evaluate.route import Route
 from autopath_data.evaluate.sensor import CrowdLidar
 from autopath_data.geometry import wrap_angle
 from autopath_data.worlds.world import World
 
 CURVATURE_CHORD = 0.2  # m: the oracle measures the route's curvature over chords this long
+SURFACE_SAMPLING = 1e-4  # m: the shield's slack on "no closer than now"
 
 
 @dataclass
@@ -216,6 +224,36 @@ class OraclePolicy:
 
 
 # ----------------------------------------------------------------------- planner
+class CommandShield:
+    """The tracker's last check before a planner method's command is sent (see
+    ``TrackerConfig.shield``): the braking arc of the limited command against the scan."""
+
+    def __init__(self, margin: float, robot: RobotConfig, lidar: CrowdLidar):
+        self.margin = margin
+        self.robot = robot
+        self.unicycle = Unicycle(robot)
+        self.lidar = lidar
+
+    def safe(self, state: RobotState, v: float, omega: float, ranges: np.ndarray) -> bool:
+        """Whether the robot may drive (v, omega) now, seeing ``ranges``."""
+        v, omega = self.unicycle.limit(state, v, omega)
+        arc = braking_arc(state, v, omega, self.robot)
+        if not len(arc):
+            return True
+        pts = self.lidar.points_world(ranges, [state.x, state.y, state.yaw])
+        d0 = np.hypot(pts[:, 0] - state.x, pts[:, 1] - state.y)
+        reach = float(np.hypot(*(arc[-1] - state.xy))) + self.robot.radius + self.margin
+        pts, d0 = pts[d0 <= reach + 1e-6], d0[d0 <= reach + 1e-6]
+        if not len(pts):
+            return True
+        r = self.robot.radius
+        now = float(d0.min()) - r
+        along = float(np.hypot(arc[:, None, 0] - pts[None, :, 0],
+                               arc[:, None, 1] - pts[None, :, 1]).min()) - r  # fmt: skip
+        # 0.1 mm of slack: the beams sample the surface, the nearest hit is not its nearest point
+        return along > self.margin or along >= now - SURFACE_SAMPLING
+
+
 def planner_available() -> bool:
     """True when ``autopath_data.planner`` (the online planner) can be imported."""
     try:
@@ -252,6 +290,11 @@ class PlannerPolicy:
         else:
             self.planner = Planner.from_checkpoint(ckpt, config=pcfg, device=device)
         self.tracker = PurePursuit(cfg.tracker, cfg.robot)
+        self.shield = (
+            CommandShield(cfg.tracker.shield, cfg.robot, CrowdLidar(cfg.sensor.lidar))
+            if cfg.tracker.shield > 0
+            else None
+        )
         self.a_prev = None
 
     def reset(self, world: World, seed: int) -> None:
@@ -281,9 +324,11 @@ class PlannerPolicy:
                 info[f"ms_{k}"] = float(v)
         if len(pos) == 0:
             return Command(0.0, 0.0, None, info)
-        v, w = self.tracker.follow_trajectory(
-            st, np.asarray(res.times), pos, np.asarray(res.velocities)
-        )
+        traj = (st, np.asarray(res.times), pos, np.asarray(res.velocities))
+        v, w = self.tracker.follow_trajectory(*traj)
+        info["shield"] = self.shield is not None and not self.shield.safe(st, v, w, obs.ranges)
+        if info["shield"]:
+            v, w = self.tracker.follow_trajectory(*traj, turn_only=True)
         return Command(v, w, pos, info)
 
 

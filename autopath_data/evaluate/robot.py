@@ -107,6 +107,22 @@ class Unicycle:
         return new, pts, ts, sag
 
 
+def braking_arc(
+    state: RobotState, v: float, omega: float, config: RobotConfig, step: float = 0.02
+) -> np.ndarray:
+    """Centre points [K, 2] (world frame, m, every <= ``step`` m, the start excluded) of the
+    path the robot covers when it holds the (limited) command (v, omega) for one period and
+    then brakes at ``acc_max`` to a stop along the same curvature; empty when v <= 0 (a
+    turn on the spot keeps a disc where it is)."""
+    if not v > 0:
+        return np.zeros((0, 2))
+    length = v * config.dt + v * v / (2.0 * config.acc_max)
+    s = np.linspace(0.0, length, max(int(math.ceil(length / step)), 1) + 1)[1:]
+    # unit speed along arc length: curvature omega / v
+    xs, ys, _ = integrate(state.x, state.y, state.yaw, 1.0, omega / v, s)
+    return np.stack([xs, ys], 1)
+
+
 # ---------------------------------------------------------------------- tracking
 def _arc_length(path: np.ndarray) -> np.ndarray:
     d = np.hypot(*np.diff(path, axis=0).T) if len(path) > 1 else np.zeros(0)
@@ -133,11 +149,17 @@ class PurePursuit:
         self.robot = robot
 
     def follow(
-        self, state: RobotState, path: np.ndarray, speed: float, lookahead: float | None = None
+        self,
+        state: RobotState,
+        path: np.ndarray,
+        speed: float,
+        lookahead: float | None = None,
+        turn_only: bool = False,
     ) -> tuple[float, float]:
         """(v, omega) to follow ``path`` [M, 2] (world frame, starting near the robot) at
         ``speed`` m/s, the carrot ``lookahead`` m ahead (default: from the speed, see
-        :class:`TrackerConfig`); a stop when the path is empty."""
+        :class:`TrackerConfig`); a stop when the path is empty. ``turn_only``: v = 0, turning
+        towards the carrot."""
         c = self.config
         p = np.asarray(path, dtype=np.float64).reshape(-1, 2)
         if len(p) == 0 or not np.isfinite(p).all():
@@ -156,7 +178,7 @@ class PurePursuit:
         if dist < 1e-3:
             return 0.0, 0.0
         alpha = float(wrap_angle(math.atan2(dy, dx) - state.yaw))
-        if abs(alpha) > c.turn_in_place:
+        if turn_only or abs(alpha) > c.turn_in_place:
             return 0.0, c.k_turn * alpha
         v = max(speed, 0.0) * max(math.cos(alpha), 0.0)
         omega = 2.0 * v * math.sin(alpha) / max(dist, 1e-6)
@@ -165,11 +187,16 @@ class PurePursuit:
         return v, omega
 
     def follow_trajectory(
-        self, state: RobotState, times: np.ndarray, positions: np.ndarray, velocities: np.ndarray
+        self,
+        state: RobotState,
+        times: np.ndarray,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        turn_only: bool = False,
     ) -> tuple[float, float]:
         """(v, omega) to track a time-parametrised trajectory (times [T] s, positions and
         velocities [T, 2] world frame): the speed is the trajectory's ``speed_preview`` s ahead,
-        the geometry is pursued as a path."""
+        the geometry is pursued as a path (``turn_only``: see :meth:`follow`)."""
         t = np.asarray(times, dtype=np.float64).reshape(-1)
         vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
         if len(t) == 0 or len(vel) != len(t):
@@ -180,4 +207,4 @@ class PurePursuit:
         )
         if not math.isfinite(speed):
             speed = float(np.hypot(*vel[-1]))
-        return self.follow(state, positions, min(speed, self.robot.v_max))
+        return self.follow(state, positions, min(speed, self.robot.v_max), turn_only=turn_only)

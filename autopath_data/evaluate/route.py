@@ -7,8 +7,10 @@ reached at all the route is the straight segment and ``reachable`` is False (the
 methods then know there is no way; the learned planner still gets a local goal).
 
 The nominal local goal is the route point ``rho`` m of arc length beyond the robot's
-projection on the route. The projection only moves forward, and only within a window ahead
-of the last one, so a route that doubles back is not shortcut.
+projection on the route, or with ``line_of_sight`` the farthest route point within that
+distance that the robot's footprint could reach in a straight line on the static map. The
+projection only moves forward, and only within a window ahead of the last one, so a route
+that doubles back is not shortcut.
 
 :class:`Replanner` decides when the route is planned again from the robot's position (off the
 route, or no progress; see :class:`~autopath_data.evaluate.config.RouteConfig`).
@@ -28,6 +30,7 @@ from autopath_data.worlds.world import World
 
 SEARCH_BACK = 0.5  # m of route behind the last projection searched for the robot
 SEARCH_AHEAD = 2.0  # m ahead
+SIGHT_STEP = 0.05  # m: line-of-sight candidates along the route and samples along a segment
 
 
 @dataclass
@@ -82,9 +85,21 @@ class Route:
         self.progress = max(self.progress, float(s))
         return self.progress
 
-    def local_goal(self, xy: np.ndarray, rho: float) -> np.ndarray:
-        """The nominal local goal [2]: ``rho`` m of route beyond the robot's projection."""
-        return self.point_at(self.project(xy) + rho)
+    def local_goal(self, xy: np.ndarray, rho: float, sees=None) -> np.ndarray:
+        """The nominal local goal [2]: ``rho`` m of route beyond the robot's projection; with
+        ``sees`` (``sees(xy, points [K, 2]) -> bool [K]``), the farthest route point within
+        that distance which ``sees`` clears (the rho point when it clears none)."""
+        s0 = self.project(xy)
+        goal = self.point_at(s0 + rho)
+        if sees is None or bool(sees(xy, goal[None])[0]):
+            return goal
+        s_end = min(s0 + rho, self.length)
+        ss = np.arange(s_end, s0, -SIGHT_STEP)[1:]
+        if not len(ss):
+            return goal
+        cand = np.stack([np.interp(ss, self.cum, self.points[:, k]) for k in (0, 1)], 1)
+        ok = np.flatnonzero(sees(xy, cand))
+        return cand[ok[0]] if len(ok) else goal
 
     def remaining(self) -> np.ndarray:
         """The route [M', 2] from the last projection on (its first point on the route)."""
@@ -102,6 +117,18 @@ class RoutePlanner:
         self.config = config
         margins = [config.margin] + ([0.0] if config.margin > 0 else [])
         self._solvers = [FmmSolver(FmmConfig(margin=m)) for m in margins]
+
+    def sees(self, xy: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Bool [K]: the footprint swept along the straight segment from ``xy`` [2] to each of
+        ``points`` [K, 2] stays clear of the static map (SDF >= radius at samples every
+        ``SIGHT_STEP`` m; the start itself is not checked)."""
+        a = np.asarray(xy, dtype=np.float64).reshape(1, 2)
+        b = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        n = max(int(np.ceil(np.hypot(*(b - a).T).max(initial=0.0) / SIGHT_STEP)), 1)
+        u = np.linspace(0.0, 1.0, n + 1)[1:]
+        pts = a[:, None, :] + u[None, :, None] * (b - a)[:, None, :]  # [K, n, 2]
+        d = self.world.signed_distance(pts.reshape(-1, 2)).reshape(len(b), n)
+        return (d >= self.footprint.radius).all(1)
 
     def route(self, start: np.ndarray, goal: np.ndarray) -> Route:
         """The route from ``start`` [2] to ``goal`` [2] (see the module docstring)."""
