@@ -57,6 +57,8 @@ def test_straight_empty_corridor_is_a_success(method, ckpt):
     pose = res.arrays["pose"]
     t = res.arrays["t"][-1]
     assert t <= 3.5 / 0.5 + 8.0
+    shield = res.arrays["shield"]
+    assert shield.shape == res.arrays["feasible"].shape and not shield.any()  # nothing near
     if method in ("dwa", "oracle"):
         assert np.abs(pose[:, 1] - 1.0).max() < 0.1  # straight down the middle
         assert 3.5 / 0.5 <= t <= 3.5 / 0.5 + 3.0  # ~v_max after the acceleration
