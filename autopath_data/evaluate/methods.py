@@ -240,13 +240,13 @@ class CommandShield:
         arc = braking_arc(state, v, omega, self.robot)
         if not len(arc):
             return True
+        r = self.robot.radius
         pts = self.lidar.points_world(ranges, [state.x, state.y, state.yaw])
         d0 = np.hypot(pts[:, 0] - state.x, pts[:, 1] - state.y)
-        reach = float(np.hypot(*(arc[-1] - state.xy))) + self.robot.radius + self.margin
-        pts, d0 = pts[d0 <= reach + 1e-6], d0[d0 <= reach + 1e-6]
+        near = d0 <= float(np.hypot(*(arc[-1] - state.xy))) + r + self.margin + 1e-6
+        pts, d0 = pts[near], d0[near]
         if not len(pts):
             return True
-        r = self.robot.radius
         now = float(d0.min()) - r
         along = float(np.hypot(arc[:, None, 0] - pts[None, :, 0],
                                arc[:, None, 1] - pts[None, :, 1]).min()) - r  # fmt: skip

@@ -70,7 +70,7 @@ def episode_metrics(res: EpisodeResult, cfg: EvalSuiteConfig) -> dict[str, Any]:
         "cycles": n,
         "planner_ms": float(ms.mean()) if len(ms) else float("nan"),
         "feasible_fraction": float(np.mean(a["feasible"])) if n else float("nan"),
-        "shield_cycles": int(np.sum(a["shield"])) if "shield" in a else 0,
+        "shield_cycles": int(np.sum(a["shield"])),
         "min_static_clearance": float(np.min(a["static_clearance"])),
         "min_ped_gap": float(np.min(a["ped_gap"])) if len(a["ped_gap"]) else float("inf"),
         "route_length": res.info.get("route_length"),

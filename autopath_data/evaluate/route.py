@@ -58,11 +58,15 @@ class Route:
 
     def point_at(self, s: float) -> np.ndarray:
         """The point [2] at arc length ``s`` (clamped to the route)."""
-        s = float(np.clip(s, 0.0, self.length))
-        i = int(np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.points) - 2))
+        return self.points_at(np.array([s], dtype=np.float64))[0]
+
+    def points_at(self, s: np.ndarray) -> np.ndarray:
+        """The points [K, 2] at arc lengths ``s`` [K] (each clamped to the route)."""
+        s = np.clip(np.asarray(s, dtype=np.float64).reshape(-1), 0.0, self.length)
+        i = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.points) - 2)
         seg = self.cum[i + 1] - self.cum[i]
-        u = 0.0 if seg <= 0 else (s - self.cum[i]) / seg
-        return self.points[i] + u * (self.points[i + 1] - self.points[i])
+        u = np.where(seg > 0, (s - self.cum[i]) / np.where(seg > 0, seg, 1.0), 0.0)
+        return self.points[i] + u[:, None] * (self.points[i + 1] - self.points[i])
 
     def project(self, xy: np.ndarray) -> float:
         """Arc length of the route point nearest ``xy`` within the search window around the
@@ -97,7 +101,7 @@ class Route:
         ss = np.arange(s_end, s0, -SIGHT_STEP)[1:]
         if not len(ss):
             return goal
-        cand = np.stack([np.interp(ss, self.cum, self.points[:, k]) for k in (0, 1)], 1)
+        cand = self.points_at(ss)
         ok = np.flatnonzero(sees(xy, cand))
         return cand[ok[0]] if len(ok) else goal
 
