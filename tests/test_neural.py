@@ -9,8 +9,12 @@ import torch
 
 from autopath_data.config import build
 from autopath_data.errors import ConfigError
+from autopath_data.geometry import path_length, resample_by_spacing
 from autopath_data.solvers.base import SpeedModel
 from autopath_data.solvers.neural import NeuralConfig, NeuralTimeField, descend
+from autopath_data.solvers.neural.descent import paths_free, segments_free
+from autopath_data.solvers.neural.repair import shortcut
+from autopath_data.solvers.reference import Reference
 from autopath_data.worlds import Footprint, World
 
 TINY = {
@@ -100,7 +104,8 @@ def test_cache_hit_skips_training(tmp_path):
         {"planning": {"max_steps": 100}},
         {"planning": {"stall_steps": 5, "batch_queries": 7}},
         {"planning": {"slide_m": 0.3}},
-        {"repair": {"beam": 1, "vias": [3]}},
+        {"planning": {"follow_steps": 50}},
+        {"repair": {"beam": 1, "vias": [3], "shortcut": True}},
         {"repair": {"relax_iters": 0}},
         {"threads": 2, "device": "cpu", "cache": False},
     ],
@@ -470,6 +475,8 @@ def test_grid_and_obstacle_speed_keys():
         ({"network": {"grid_lr_factor": 0}}, "solver.neural.network.grid_lr_factor"),
         ({"training": {"obstacle_speed": 1.5}}, "solver.neural.training.obstacle_speed"),
         ({"planning": {"slide_m": -0.1}}, "solver.neural.planning.slide_m"),
+        ({"planning": {"follow_steps": -1}}, "solver.neural.planning.follow_steps"),
+        ({"repair": {"shortcut": "yes"}}, "solver.neural.repair.shortcut"),
     ],
 )
 def test_grid_config_validation_names_the_field(mapping, field):
@@ -491,3 +498,90 @@ def test_sliding_ends_never_step_further_into_the_band(tmp_path):
         for p in d.paths:
             clr = world.exact_signed_distance(p * fld.scale + fld.lo) - FP.radius
             assert lo < clr.min() < hi, (slide, clr.min())
+
+
+# A wall across the middle of a 2 m box with a gap above and below it: a barely trained
+# (straight-line) field presses both ends into it from either side.
+WALL = World((0.0, 0.0, 2.0, 2.0), boxes=[[1.0, 1.0, 0.2, 1.2, 0.0]])
+ACROSS = (np.array([[0.2, 0.9], [0.3, 1.2]]), np.array([[1.8, 1.1], [1.7, 0.8]]))
+FOLLOW = dict(
+    training={"steps": 2},
+    planning={"follow_steps": 100, "max_steps": 1500},
+    repair={"vias": [], "relax_iters": 0},
+)
+
+
+def _free(world, path) -> bool:
+    return bool((world.exact_signed_distance(path) - FP.radius).min() > 0)
+
+
+def test_boundary_following_gets_round_a_wall_that_stalls_the_descent(tmp_path):
+    starts, goals = ACROSS
+    off = dict(FOLLOW, planning={"max_steps": 1500})
+    d0, fld = _run_descent(_solver(tmp_path, **off), WALL, starts, goals)
+    assert not d0.met.any()  # pinned against the wall
+    assert (d0.first_side == 0).all()
+    d, fld = _run_descent(_solver(tmp_path, **FOLLOW), WALL, starts, goals)
+    assert d.met.all()
+    for i, p in enumerate(d.paths):
+        assert _free(WALL, fld.to_world(p, starts[i], goals[i]))
+    # Both ends followed the wall, in opposite senses (the same sense would chase round it).
+    assert (np.abs(d.first_side) == 1).all()
+    np.testing.assert_array_equal(d.first_side[:, 1], -d.first_side[:, 0])
+
+
+def test_the_first_follow_side_can_be_forced_and_is_reported(tmp_path):
+    # +1 is counter-clockwise round the obstacle: from the wall's left face that is down,
+    # under the wall; -1 over it. Both are free, and report the side they took.
+    starts, goals = ACROSS
+    solver = _solver(tmp_path, **FOLLOW)
+    fld = solver.field(WALL, FP)
+    for side, below in ((1, True), (-1, False)):
+        forced = np.full((2, 2), side, dtype=np.int8)
+        d = descend(fld, fld.to_unit(starts), fld.to_unit(goals), solver.config.planning,
+                    first_side=forced)  # fmt: skip
+        assert d.met.all()
+        np.testing.assert_array_equal(d.first_side[:, 0], side)  # the start ends followed
+        for i, p in enumerate(d.paths):
+            q = fld.to_world(p, starts[i], goals[i])
+            assert _free(WALL, q)
+            assert (q[:, 1].min() < 0.4) if below else (q[:, 1].max() > 1.6)
+
+
+def test_shortcut_cuts_detours_and_never_crosses_an_obstacle():
+    # An empty world: a zigzag becomes its straight chord.
+    empty = World((0.0, 0.0, 2.0, 2.0))
+    zig = np.array([[0.2, 0.2], [0.6, 1.5], [1.0, 0.3], [1.4, 1.6], [1.8, 1.8]])
+    cut = shortcut(empty, FP, zig)
+    np.testing.assert_allclose(cut, zig[[0, -1]])
+    # A U round the wall's top with a loop on the way: the loop goes, the U stays free.
+    u = np.array([[0.3, 1.0], [0.3, 1.8], [0.1, 1.9], [0.3, 1.8], [1.0, 1.8], [1.7, 1.8],
+                  [1.7, 1.0]])  # fmt: skip
+    cut = shortcut(WALL, FP, u)
+    assert _free(WALL, resample_by_spacing(cut, 0.005))
+    assert path_length(cut) < path_length(u) - 0.4  # the 0.45 m loop is gone
+    np.testing.assert_allclose(cut[[0, -1]], u[[0, -1]])
+
+
+def test_following_and_shortcut_plan_near_the_reference_optimum(tmp_path):
+    # The whole solver (alternative sides, shortcut, relaxation) on the wall world, scored by
+    # the 4x FMM reference (not the neural code).
+    starts, goals = ACROSS
+    over = dict(FOLLOW, repair={"vias": [], "shortcut": True})
+    b = _solver(tmp_path, **over).plan(WALL, starts, goals, FP)
+    assert b.ok.all(), b.reason
+    ratio = Reference(WALL, FP).ratio(b.paths, starts, goals)[0]
+    assert (ratio < 1.10).all(), ratio
+
+
+def test_segments_free_agrees_with_the_path_check():
+    # Random segments in a cluttered world: the vectorised test gives the per-path answers.
+    world = World((0.0, 0.0, 4.0, 4.0), circles=[[1.0, 1.0, 0.4], [2.8, 2.5, 0.5]],
+                  boxes=[[2.0, 0.6, 1.2, 0.2, 0.3]])  # fmt: skip
+    rng = np.random.default_rng(3)
+    a = rng.uniform(0.2, 3.8, (300, 2))
+    b = np.clip(a + rng.normal(0.0, 1.0, (300, 2)), 0.2, 3.8)
+    fast = segments_free(world, FP, a, b)
+    slow = paths_free(world, FP, [np.stack([x, y]) for x, y in zip(a, b, strict=True)])
+    np.testing.assert_array_equal(fast, slow)
+    assert 0.2 < fast.mean() < 0.9  # both answers occur

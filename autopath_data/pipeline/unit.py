@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 STAGES = ("worlds", "queries", "solve", "validate", "canonicalise", "write")
 # What a solver reports inside the solve stage (``solvers.base.ProgressCallback`` phases),
 # sent as stage codes after STAGES' own: one per phase and tenth done (``stage_label``).
-SOLVE_PHASES = ("train", "descend", "repair", "relax", "ompl", "fmm")
+SOLVE_PHASES = ("train", "descend", "alternatives", "repair", "relax", "ompl", "fmm")
 _DETAIL = len(STAGES) + 1  # the first solve-detail code
 MAX_STAGE_CODE = _DETAIL + 11 * len(SOLVE_PHASES) - 1  # fits the pool's int8 channel
 

@@ -121,7 +121,8 @@ class PlanningConfig:
     clearance of ``clamp_margin_m`` (0 = off); at most ``batch_queries`` queries descend in
     one batch (a memory bound: the descent holds every step of a batch); within ``slide_m``
     (m) of an obstacle a step's component into it is removed (0 = off), so ends slide along
-    faces instead of pinning against them."""
+    faces instead of pinning against them; ``follow_steps`` > 0: an end stuck pressing into
+    an obstacle follows its boundary for up to that many steps (0 = off; ``descent.FOLLOW_*``)."""
 
     max_step_m: float = setting(0.08, ge=1e-4, le=100, unit="m")
     max_steps: int = setting(500, ge=1, le=10**6)
@@ -129,6 +130,7 @@ class PlanningConfig:
     clamp_margin_m: float = setting(0.02, ge=0, le=10, unit="m")
     batch_queries: int = setting(8192, ge=1, le=2**20)
     slide_m: float = setting(0.0, ge=0, le=10, unit="m")
+    follow_steps: int = setting(0, ge=0, le=10**6)
 
     def __post_init__(self) -> None:
         check_settings(self)
@@ -140,13 +142,16 @@ class RepairConfig:
 
     Repair: rounds of ``vias[k]`` via points within ``repair.VIA_RADIUS * growth**k`` (unit)
     of the first collision (empty = no repair); ``depth`` levels of repair on the missing
-    halves of the ``beam`` best half-free splits. Relaxation: ``relax_iters`` Adam steps on
-    the travel time of each path resampled to ``relax_points`` points (0 = off)."""
+    halves of the ``beam`` best half-free splits. ``shortcut``: every accepted path's detours
+    cut by free straight segments where that lowers its cost (``repair.shortcut``), before the
+    relaxation: ``relax_iters`` Adam steps on the travel time of each path resampled to
+    ``relax_points`` points (0 = off)."""
 
     vias: tuple[int, ...] = setting((5, 10, 20, 40), ge=1, le=10**4)
     growth: float = setting(2.0, ge=1, le=100)
     depth: int = setting(2, ge=0, le=16)
     beam: int = setting(3, ge=1, le=64)
+    shortcut: bool = False
     relax_iters: int = setting(150, ge=0, le=10**5)
     relax_points: int = setting(96, ge=3, le=10**4)
 

@@ -34,16 +34,33 @@ MEET_STEPS = 2.0
 # Paths are checked on the SDF at this spacing (m): a tenth of the 0.2 m footprint radius of
 # the recipes; the chain re-checks every stored path with fcl.
 CHECK_SPACING_M = 0.02
+# Boundary following (``planning.follow_steps`` > 0): a query whose gap has not closed for
+# FOLLOW_AFTER steps puts each end that presses into an obstacle (the descent direction at
+# least FOLLOW_ENTER_COS into its face, clearance below the slide band or FOLLOW_HOLD_M) on
+# the obstacle's boundary, on the side whose FOLLOW_PROBE-step trace along it ends at the
+# lower field time to the other end; it follows the boundary at FOLLOW_HOLD_M (m) beyond the
+# footprint and leaves when the descent no longer presses in (cosine below FOLLOW_LEAVE_COS)
+# and the query's time is a step below its time at the start of the follow, or after
+# ``follow_steps`` steps; at most FOLLOW_TRIES follows per end.
+FOLLOW_AFTER = 5
+FOLLOW_ENTER_COS = 0.5
+FOLLOW_LEAVE_COS = 0.2
+FOLLOW_HOLD_M = 0.1
+FOLLOW_PROBE = 15
+FOLLOW_TRIES = 3
 
 
 class Descent(NamedTuple):
     """Descended paths: ``paths[i]`` ``[M_i, 2]`` (unit box, start end to goal end, the two
     ends' tracks joined where they met or stopped), ``met[i]`` (the ends met within
-    ``MEET_STEPS`` steps) and ``iterations[i]`` (steps until they met or stopped)."""
+    ``MEET_STEPS`` steps), ``iterations[i]`` (steps until they met or stopped) and
+    ``first_side[i]`` ``[2]`` (start end, goal end: the side, +1 counter-clockwise or -1, of
+    the end's first boundary follow, 0 if it never followed)."""
 
     paths: list[np.ndarray]
     met: np.ndarray
     iterations: np.ndarray
+    first_side: np.ndarray
 
 
 def descend(
@@ -52,21 +69,26 @@ def descend(
     goals_unit: np.ndarray,
     cfg: PlanningConfig,
     progress: ProgressCallback | None = None,
+    first_side: np.ndarray | None = None,
 ) -> Descent:
     """Descend from the unit-box ends ``starts_unit`` / ``goals_unit`` ``[N, 2]`` in batches of
     ``cfg.batch_queries``: a query stops when its ends are within ``MEET_STEPS`` steps, after
     ``cfg.max_steps`` steps, or when their gap has not closed by half a step for
-    ``cfg.stall_steps`` steps. ``progress`` hears ``("descend", queries stopped, N)``."""
+    ``cfg.stall_steps`` steps. ``first_side`` ``[N, 2]`` (+-1, 0 = the probe chooses): the
+    side of each end's first boundary follow (``cfg.follow_steps``), as
+    :attr:`Descent.first_side` reports it. ``progress`` hears ``("descend", queries stopped,
+    N)``."""
     dev = field.device
     step = min(STEP, cfg.max_step_m / field.scale)
     meet = MEET_STEPS * step
     margin = cfg.clamp_margin_m / field.scale
     slide = cfg.slide_m / field.scale
+    hold = FOLLOW_HOLD_M / field.scale
     report = reporter(progress)
     total = len(starts_unit)
     report("descend", 0, total)
     out_paths: list[np.ndarray] = []
-    met_all, it_all = [], []
+    met_all, it_all, side_all = [], [], []
     for s0 in range(0, total, cfg.batch_queries):
         sl = slice(s0, s0 + cfg.batch_queries)
         a = torch.as_tensor(starts_unit[sl], dtype=torch.float32, device=dev)
@@ -80,6 +102,16 @@ def descend(
         done0 = best < meet
         met_at[done0] = 0
         active &= ~done0
+        # Boundary following, per end (a ends, then b ends): side +-1 (0 = descending), the
+        # query's time when the follow began, steps followed, follows begun.
+        side = torch.zeros(2 * n, device=dev)
+        forced = torch.zeros(2 * n, device=dev)  # then the first side taken
+        if first_side is not None:
+            fs = np.asarray(first_side, dtype=np.float32)[sl]
+            forced = torch.as_tensor(np.concatenate([fs[:, 0], fs[:, 1]]), device=dev)
+        t_hit = torch.zeros(2 * n, device=dev)
+        f_steps = torch.zeros(2 * n, dtype=torch.long, device=dev)
+        tries = torch.zeros(2 * n, dtype=torch.long, device=dev)
         for k in range(1, cfg.max_steps + 1):
             if not bool(active.any()):
                 break
@@ -92,15 +124,17 @@ def descend(
                 t = field.model.time(xa, xb)
                 ga, gb = torch.autograd.grad(t.sum(), [xa, xb])
             # Both ends in one batch: the per-step cost is mostly op overhead.
-            nab = _move(
-                torch.cat([xa.detach(), xb.detach()]),
-                torch.cat([ga, gb]),
-                field,
-                step,
-                MIN_STEP_FRACTION,
-                margin,
-                slide,
-            )
+            x = torch.cat([xa.detach(), xb.detach()])
+            g = torch.cat([ga, gb])
+            nab = _move(x, g, field, step, MIN_STEP_FRACTION, margin, slide)
+            if cfg.follow_steps:
+                ends = torch.cat([idx, idx + n])
+                following = _follow(
+                    field, x, g, nab, t.detach().repeat(2), ends, since[idx].repeat(2),
+                    side, forced, t_hit, f_steps, tries, cfg.follow_steps, step, margin,
+                    max(slide, hold) + step, hold,
+                )  # fmt: skip
+                busy = following[: len(idx)] | following[len(idx) :]
             na, nb = nab[: len(idx)], nab[len(idx) :]
             a = a.index_put((idx,), na)
             b = b.index_put((idx,), nb)
@@ -110,13 +144,18 @@ def descend(
             now = gap < meet
             met_at[idx[now]] = k
             active[idx[now]] = False
-            if cfg.stall_steps:
+            if cfg.stall_steps or cfg.follow_steps:
                 # Ends whose gap has not shrunk by half a step for stall_steps steps are
-                # stuck in a dip of the field: stop them (repair takes over).
+                # stuck in a dip of the field: stop them (repair takes over); after
+                # FOLLOW_AFTER such steps they may follow a boundary, which may widen the
+                # gap: while a follow lasts the gap is the new best.
                 better = gap < best[idx] - 0.5 * step
+                if cfg.follow_steps:
+                    better |= busy
                 best[idx] = torch.where(better, gap, best[idx])
                 since[idx] = torch.where(better, torch.zeros_like(since[idx]), since[idx] + 1)
-                active &= since < cfg.stall_steps
+                if cfg.stall_steps:
+                    active &= since < cfg.stall_steps
         ha_np = torch.stack(ha).cpu().numpy().astype(np.float64)
         hb_np = torch.stack(hb).cpu().numpy().astype(np.float64)
         m = met_at.cpu().numpy()
@@ -126,10 +165,88 @@ def descend(
             out_paths.append(np.concatenate([ha_np[: k + 1, i], hb_np[k::-1, i]], 0))
         met_all.append(m >= 0)
         it_all.append(np.where(m >= 0, m, last))
+        taken = np.where(tries.cpu().numpy() > 0, forced.cpu().numpy(), 0).astype(np.int8)
+        side_all.append(np.stack([taken[:n], taken[n:]], 1))
         report("descend", s0 + n, total)
     if not out_paths:
-        return Descent([], np.zeros(0, dtype=bool), np.zeros(0, dtype=np.int64))
-    return Descent(out_paths, np.concatenate(met_all), np.concatenate(it_all))
+        z = np.zeros(0, dtype=np.int64)
+        return Descent([], z.astype(bool), z, np.zeros((0, 2), np.int8))
+    return Descent(
+        out_paths, np.concatenate(met_all), np.concatenate(it_all), np.concatenate(side_all)
+    )
+
+
+def _follow(field, x, g, nx, t_end, ends, since, side, forced, t_hit, f_steps, tries, budget,
+            step, margin, near, hold) -> torch.Tensor:  # fmt: skip
+    """Boundary following of one descent step, in place: ``x`` / ``g`` ``[E, 2]`` the ends
+    (unit box) and their time gradients, ``nx`` their descended positions (overwritten for
+    the ends that follow), ``t_end`` [E] their query's time, ``ends`` [E] their indices into
+    the per-end state ``side``, ``forced`` (the first follow's side: given, or set here),
+    ``t_hit``, ``f_steps``, ``tries``, ``since`` [E] their query's stall count (see the
+    FOLLOW_* constants). Returns [E] bool: following now."""
+    cg = field.clearance_grad(x)
+    c = cg[:, 0]
+    nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
+    d = (field.speed(x) ** 2)[:, None] * g  # the step is -d
+    press = (d * nrm).sum(-1) / _norm(d).clamp_min(1e-12)
+    s = side[ends]
+    done = (s != 0) & (
+        ((press < FOLLOW_LEAVE_COS) & (t_end < t_hit[ends] - step)) | (f_steps[ends] >= budget)
+    )
+    s = torch.where(done, torch.zeros_like(s), s)
+    half = len(x) // 2
+
+    def partner(v: torch.Tensor) -> torch.Tensor:  # each end's value at its query's other end
+        return torch.cat([v[half:], v[:half]])
+
+    enter = (
+        (s == 0) & (since >= FOLLOW_AFTER) & (c < near) & (press > FOLLOW_ENTER_COS)
+        & (tries[ends] < FOLLOW_TRIES)
+    )  # fmt: skip
+    if bool(enter.any()):
+        e = enter.nonzero()[:, 0]
+        other = partner(x)[e]
+        # Trace FOLLOW_PROBE steps along the boundary both ways; the side whose trace ends
+        # nearer the other end (by the field's time) wins.
+        both = torch.cat([x[e], x[e]])
+        sign = torch.cat(
+            [torch.ones(len(e), device=x.device), -torch.ones(len(e), device=x.device)]
+        )
+        for _ in range(FOLLOW_PROBE):
+            both = _boundary_step(field, both, sign, step, hold, margin)
+        with torch.no_grad():
+            tt = field.model.time(both, torch.cat([other, other]))
+        s[e] = torch.where(tt[: len(e)] <= tt[len(e) :], 1.0, -1.0)
+        # Both ends of a query following at once go round in opposite senses (in the same
+        # sense round one obstacle they would chase each other): a goal end entering with
+        # or after its start end takes the other sense.
+        s[half:] = torch.where(enter[half:] & (s[:half] != 0), -s[:half], s[half:])
+        first = tries[ends[e]] == 0
+        given = forced[ends[e]]
+        s[e] = torch.where(first & (given != 0), given, s[e])
+        forced[ends[e]] = torch.where(first, s[e], given)
+        t_hit[ends[e]] = t_end[e]
+        f_steps[ends[e]] = 0
+        tries[ends[e]] += 1
+    side[ends] = s
+    fol = s != 0
+    if bool(fol.any()):
+        f = fol.nonzero()[:, 0]
+        nx[f] = _boundary_step(field, x[f], s[f], step, hold, margin)
+        f_steps[ends[f]] += 1
+    return fol
+
+
+def _boundary_step(field, x, side, step, hold, margin) -> torch.Tensor:
+    """One step of ``step`` (unit) along the nearest obstacle's boundary, counter-clockwise
+    round it for ``side`` +1, drawn back towards a clearance of ``hold`` (unit)."""
+    cg = field.clearance_grad(x)
+    c = cg[:, 0]
+    nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
+    tan = torch.stack([-nrm[:, 1], nrm[:, 0]], 1) * side[:, None]
+    u = tan + (0.5 * ((hold - c) / step).clamp(-1, 1))[:, None] * nrm
+    u = u / _norm(u).clamp_min(1e-12)[:, None]
+    return _clamp(x + step * u, field, margin)
 
 
 def path_collision(
@@ -154,6 +271,30 @@ def paths_free(
     _, bad = _check_samples(world, footprint, np.concatenate([poses(p) for p in pts], 0))
     starts = np.cumsum([0] + [len(p) for p in pts[:-1]])
     return np.add.reduceat(bad.astype(np.int64), starts) == 0
+
+
+def segments_free(
+    world: World,
+    footprint: Footprint,
+    a: np.ndarray,
+    b: np.ndarray,
+    spacing: float = CHECK_SPACING_M,
+) -> np.ndarray:
+    """``[K]`` bool: the straight segments ``a[k] -> b[k]`` (m) are free, by the test of
+    :func:`paths_free` (samples at most ``spacing`` apart, ends included), all in one
+    clearance lookup and without a Python loop over the segments."""
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if not len(a):
+        return np.zeros(0, dtype=bool)
+    d = b - a
+    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64) + 1, 2)
+    seg = np.repeat(np.arange(len(a)), n)
+    start = np.cumsum(n) - n
+    t = (np.arange(n.sum()) - start[seg]) / (n[seg] - 1)
+    pts = a[seg] + t[:, None] * d[seg]
+    heading = np.arctan2(d[seg, 1], d[seg, 0])
+    _, bad = _check_samples(world, footprint, np.column_stack([pts, heading]))
+    return np.add.reduceat(bad.astype(np.int64), start) == 0
 
 
 def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
@@ -201,7 +342,12 @@ def _move(
         d = d - torch.where(near, into, torch.zeros_like(into))[:, None] * n
     ln = _norm(d)
     target = ln.clamp(min=floor, max=1.0) * step
-    nx = x - d * (target / ln.clamp_min(1e-12))[:, None]
+    return _clamp(x - d * (target / ln.clamp_min(1e-12))[:, None], field, margin)
+
+
+def _clamp(nx: torch.Tensor, field: TrainedField, margin: float) -> torch.Tensor:
+    """Points kept inside the bounds shrunk by the footprint radius and pushed out of
+    obstacles to a clearance of ``margin`` (unit; 0 = not pushed): see :func:`_move`."""
     nx = torch.maximum(torch.minimum(nx, field.box_hi), field.box_lo)
     if margin <= 0:
         return nx

@@ -10,15 +10,23 @@ frame, except where a name says *unit* (the field's unit box).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from autopath_data.geometry import path_length, resample_by_count
+from autopath_data.geometry import path_length, resample_by_count, resample_by_spacing
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, SpeedModel, Status, reporter
 from autopath_data.solvers.neural.config import NeuralConfig
-from autopath_data.solvers.neural.descent import descend, path_collision, paths_free, poses
+from autopath_data.solvers.neural.descent import (
+    CHECK_SPACING_M,
+    descend,
+    path_collision,
+    paths_free,
+    poses,
+    segments_free,
+)
 from autopath_data.solvers.neural.model import TrainedField
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -26,6 +34,10 @@ from autopath_data.worlds.world import World
 # The first via round's radius around the first collision (unit: a fraction of the world's
 # longer side L), times ``repair.growth`` each round: 0.1 L, tuned with the growth (docs).
 VIA_RADIUS = 0.1
+# The most boundary-following steps (planning.follow_steps) of the repair's via descents: the
+# via points are there to get round the obstacles, and following in every via descent made
+# the repair several times slower.
+REPAIR_FOLLOW_STEPS = 0
 # The relaxation's Adam learning rate (unit per step, Adam's step is about its lr): 0.002 L,
 # so ``repair.relax_iters`` = 150 steps move a point by at most about 0.3 L.
 RELAX_LR = 0.002
@@ -92,9 +104,12 @@ class _Repair:
         return self.cfg.speed.path_cost(self.world, self.footprint, path)
 
     def descend(self, a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
-        """Descended paths ``a[j] -> b[j]`` (m, exact ends)."""
+        """Descended paths ``a[j] -> b[j]`` (m, exact ends), boundary following capped at
+        ``REPAIR_FOLLOW_STEPS``."""
         f = self.fld
-        paths_u = descend(f, f.to_unit(a), f.to_unit(b), self.cfg.planning).paths
+        cap = min(self.cfg.planning.follow_steps, REPAIR_FOLLOW_STEPS)
+        plan = dataclasses.replace(self.cfg.planning, follow_steps=cap)
+        paths_u = descend(f, f.to_unit(a), f.to_unit(b), plan).paths
         return [f.to_world(p, a[j], b[j]) for j, p in enumerate(paths_u)]
 
     def stretch(self, path: np.ndarray) -> tuple[np.ndarray, float]:
@@ -261,6 +276,56 @@ def jump_points(
         deeper = level.found
     report("repair", total, total)
     return deeper
+
+
+# ------------------------------------------------------------------ shortcuts
+def shortcut(world: World, footprint: Footprint, path: np.ndarray) -> np.ndarray:
+    """``path`` (m) with its detours cut: from each kept point, the farthest of the points
+    ``2^k`` ahead (and the last) that a free straight segment reaches (the SDF check of
+    :func:`~.descent.path_collision`), pushed on by bisection towards the next candidate,
+    is the next; where none is, the next point. On the path resampled every
+    ``descent.CHECK_SPACING_M``; the ends are kept exactly."""
+    p = resample_by_spacing(path, CHECK_SPACING_M)
+    p[0], p[-1] = path[0], path[-1]
+    m = len(p)
+    keep, i = [0], 0
+    while i < m - 1:
+        ahead = i + 2 ** np.arange(int(np.log2(m - 1 - i)) + 1)
+        cand = np.unique(np.append(ahead[ahead < m - 1], m - 1))[::-1]  # farthest first
+        free = segments_free(world, footprint, np.repeat(p[i : i + 1], len(cand), 0), p[cand])
+        if not free.any():
+            i += 1
+        else:
+            k = int(np.argmax(free))
+            lo, hi = int(cand[k]), int(cand[k - 1]) if k > 0 else int(cand[k])
+            while hi - lo > 1:  # the farthest free point between two candidates
+                mid = (lo + hi) // 2
+                if segments_free(world, footprint, p[i : i + 1], p[mid : mid + 1])[0]:
+                    lo = mid
+                else:
+                    hi = mid
+            i = lo
+        keep.append(i)
+    return p[keep]
+
+
+def shortcut_accepted(
+    world: World, footprint: Footprint, out: PlanBatch, speed: SpeedModel
+) -> None:
+    """Replace each accepted path of ``out`` by its :func:`shortcut` where that is free and
+    cheaper under ``speed`` (exact cost)."""
+    for i in np.flatnonzero(out.status == Status.OK):
+        path = out.paths[i]
+        if len(path) < 3:
+            continue
+        cut = shortcut(world, footprint, path)
+        clr, first, _ = path_collision(world, footprint, cut)
+        if first >= 0:
+            continue
+        cost = speed.path_cost(world, footprint, cut)
+        if cost < out.cost[i]:
+            out.paths[i], out.cost[i] = cut, cost
+            out.length[i], out.min_clearance[i] = path_length(cut), clr
 
 
 # ------------------------------------------------------------------ relaxation

@@ -20,7 +20,13 @@ from autopath_data.solvers.base import PlanBatch, ProgressCallback, Status, repo
 from autopath_data.solvers.neural.config import NeuralConfig
 from autopath_data.solvers.neural.descent import descend, path_collision
 from autopath_data.solvers.neural.model import TrainedField
-from autopath_data.solvers.neural.repair import accept, jump_points, relax
+from autopath_data.solvers.neural.repair import (
+    accept,
+    jump_points,
+    relax,
+    shortcut,
+    shortcut_accepted,
+)
 from autopath_data.solvers.neural.train import cache_path, field_seed, trained_field
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
@@ -86,7 +92,8 @@ class NeuralTimeField:
     ) -> PlanBatch:
         """Plan N queries ``starts[N, 2]`` -> ``goals[N, 2]`` (m, world frame). ``progress``
         hears ``(phase, done, total)`` for the phases ``train`` (steps; only when the world is
-        trained now), ``descend`` (queries), ``repair`` (colliding queries) and ``relax``
+        trained now), ``descend`` (queries), ``alternatives`` (the queries that followed a
+        boundary, descended again with other sides), ``repair`` (colliding queries) and ``relax``
         (iterations); it never changes the result, and an exception it raises is ignored."""
         t0 = time.perf_counter()
         starts = np.asarray(starts, dtype=np.float64).reshape(-1, 2)
@@ -113,6 +120,21 @@ class NeuralTimeField:
         )
         return out
 
+    def _cheapest(self, world, footprint, paths: list[np.ndarray]) -> np.ndarray:
+        """Of paths (m) of one query, the cheapest free one (each shortcut first with
+        ``repair.shortcut``); the first when none is free."""
+        best, best_cost = paths[0], np.inf
+        for p in paths:
+            if path_collision(world, footprint, p)[1] >= 0:
+                continue
+            if self.config.repair.shortcut:
+                cut = shortcut(world, footprint, p)
+                p = cut if path_collision(world, footprint, cut)[1] < 0 else p
+            cost = self.config.speed.path_cost(world, footprint, p)
+            if cost < best_cost:
+                best, best_cost = p, cost
+        return best
+
     def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch, report) -> None:
         c = self.config
         pc = c.planning
@@ -120,6 +142,19 @@ class NeuralTimeField:
         bad_ends = (footprint.clearance(world, starts) < 0) | ~world.in_bounds(starts, rr)
         bad_ends |= (footprint.clearance(world, goals) < 0) | ~world.in_bounds(goals, rr)
         d = descend(fld, fld.to_unit(starts), fld.to_unit(goals), pc, report)
+        # Queries whose ends followed a boundary descend again with the first follow of one
+        # end, or of both, on the other side; the cheapest free path (shortcut first) wins.
+        other: dict[int, list[np.ndarray]] = {}
+        for flip_a, flip_b in ((-1, 1), (1, -1), (-1, -1)):
+            sides = d.first_side * np.array([flip_a, flip_b], dtype=np.int8)
+            # only where the flipped end followed (else the same descent again)
+            q = np.flatnonzero(((sides != d.first_side).any(1)) & ~bad_ends)
+            if len(q):
+                relabel = None if report is None else (lambda _, k, n: report("alternatives", k, n))
+                u = descend(fld, fld.to_unit(starts[q]), fld.to_unit(goals[q]), pc, relabel,
+                            sides[q])  # fmt: skip
+                for j, i in enumerate(q):
+                    other.setdefault(int(i), []).append(u.paths[j])
         failed: dict[int, np.ndarray] = {}  # colliding descended paths (m)
         for i in range(len(starts)):
             out.iterations[i] = d.iterations[i]
@@ -130,6 +165,9 @@ class NeuralTimeField:
                 )
                 continue
             path = fld.to_world(d.paths[i], starts[i], goals[i])
+            if i in other:
+                alt = [fld.to_world(p, starts[i], goals[i]) for p in other[i]]
+                path = self._cheapest(world, footprint, [path, *alt])
             clr, first, _ = path_collision(world, footprint, path)
             if first >= 0:
                 failed[i] = path
@@ -158,5 +196,7 @@ class NeuralTimeField:
                 clr, _, _ = path_collision(world, footprint, path)
                 accept(out, i, path, clr, world, footprint, c.speed)
                 out.reason[i] = f"repaired with {note}"
+        if c.repair.shortcut:
+            shortcut_accepted(world, footprint, out, c.speed)
         if c.repair.relax_iters:
             relax(world, footprint, fld, out, failed, c, report)
