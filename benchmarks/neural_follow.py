@@ -21,11 +21,11 @@ import time
 
 import numpy as np
 import torch
+from solvers import world_for  # benchmarks/solvers.py: the same held-out worlds
 
 from autopath_data.queries import QueryConfig, sample_queries
 from autopath_data.solvers.neural import descend, path_collision
 from autopath_data.solvers.registry import make_solver
-from autopath_data.worlds.families import make_world
 from autopath_data.worlds.footprint import Footprint
 
 # The paper-pcplanner recipe's network and planning (generators/paper-pcplanner.toml).
@@ -39,10 +39,6 @@ def solver_for(follow_steps: int, whole: bool = False):
     return make_solver(
         "neural", {"threads": 1, "network": NETWORK, "planning": planning, "repair": repair}
     )
-
-
-def world_for(family: str, i: int):
-    return make_world(family, {}, i if family == "barn" else 10_000 + i)
 
 
 def kinds(solver, world, fp, starts, goals) -> tuple[dict, float]:
@@ -108,7 +104,7 @@ def picture(path: str, world, fp, starts, goals, follow_steps: int) -> None:
         fontsize=11,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.93))
-    fig.savefig(path, dpi=80)
+    fig.savefig(path, dpi=80, bbox_inches="tight")
 
 
 def main(argv=None) -> int:

@@ -232,15 +232,16 @@ def _follow(field, x, g, nx, t_end, ends, since, side, forced, t_hit, f_steps, t
     fol = s != 0
     if bool(fol.any()):
         f = fol.nonzero()[:, 0]
-        nx[f] = _boundary_step(field, x[f], s[f], step, hold, margin)
+        nx[f] = _boundary_step(field, x[f], s[f], step, hold, margin, cg[f])
         f_steps[ends[f]] += 1
     return fol
 
 
-def _boundary_step(field, x, side, step, hold, margin) -> torch.Tensor:
+def _boundary_step(field, x, side, step, hold, margin, cg=None) -> torch.Tensor:
     """One step of ``step`` (unit) along the nearest obstacle's boundary, counter-clockwise
-    round it for ``side`` +1, drawn back towards a clearance of ``hold`` (unit)."""
-    cg = field.clearance_grad(x)
+    round it for ``side`` +1, drawn back towards a clearance of ``hold`` (unit); ``cg``: the
+    points' ``field.clearance_grad`` when already looked up."""
+    cg = field.clearance_grad(x) if cg is None else cg
     c = cg[:, 0]
     nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
     tan = torch.stack([-nrm[:, 1], nrm[:, 0]], 1) * side[:, None]

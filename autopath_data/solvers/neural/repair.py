@@ -34,10 +34,6 @@ from autopath_data.worlds.world import World
 # The first via round's radius around the first collision (unit: a fraction of the world's
 # longer side L), times ``repair.growth`` each round: 0.1 L, tuned with the growth (docs).
 VIA_RADIUS = 0.1
-# The most boundary-following steps (planning.follow_steps) of the repair's via descents: the
-# via points are there to get round the obstacles, and following in every via descent made
-# the repair several times slower.
-REPAIR_FOLLOW_STEPS = 0
 # The relaxation's Adam learning rate (unit per step, Adam's step is about its lr): 0.002 L,
 # so ``repair.relax_iters`` = 150 steps move a point by at most about 0.3 L.
 RELAX_LR = 0.002
@@ -104,11 +100,11 @@ class _Repair:
         return self.cfg.speed.path_cost(self.world, self.footprint, path)
 
     def descend(self, a: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
-        """Descended paths ``a[j] -> b[j]`` (m, exact ends), boundary following capped at
-        ``REPAIR_FOLLOW_STEPS``."""
+        """Descended paths ``a[j] -> b[j]`` (m, exact ends), without boundary following: the
+        via points are there to get round the obstacles, and following in every via descent
+        made the repair several times slower (docs/benchmarks.md)."""
         f = self.fld
-        cap = min(self.cfg.planning.follow_steps, REPAIR_FOLLOW_STEPS)
-        plan = dataclasses.replace(self.cfg.planning, follow_steps=cap)
+        plan = dataclasses.replace(self.cfg.planning, follow_steps=0)
         paths_u = descend(f, f.to_unit(a), f.to_unit(b), plan).paths
         return [f.to_world(p, a[j], b[j]) for j, p in enumerate(paths_u)]
 
