@@ -13,7 +13,7 @@ from autopath_data.geometry import path_length, resample_by_spacing
 from autopath_data.solvers.base import SpeedModel
 from autopath_data.solvers.neural import NeuralConfig, NeuralTimeField, descend
 from autopath_data.solvers.neural.descent import paths_free, segments_free
-from autopath_data.solvers.neural.repair import shortcut
+from autopath_data.solvers.neural.repair import shortcut, shortcuts
 from autopath_data.solvers.reference import Reference
 from autopath_data.worlds import Footprint, World
 
@@ -548,6 +548,23 @@ def test_the_first_follow_side_can_be_forced_and_is_reported(tmp_path):
             assert (q[:, 1].min() < 0.4) if below else (q[:, 1].max() > 1.6)
 
 
+def test_a_query_stopped_early_keeps_only_its_own_steps(tmp_path):
+    # Pinned against the wall (no following), the queries stall at different steps; each one's
+    # path is its own track, the one it gets alone, not padded to its batch's longest run.
+    starts = np.vstack([ACROSS[0], [[0.15, 0.3]]])
+    goals = np.vstack([ACROSS[1], [[1.85, 1.7]]])
+    solver = _solver(tmp_path, **dict(FOLLOW, planning={"max_steps": 1500}))
+    d, fld = _run_descent(solver, WALL, starts, goals)
+    assert not d.met.any()
+    assert len({len(p) for p in d.paths}) == len(starts)  # each stopped at its own step
+    for i in range(len(starts)):
+        one = slice(i, i + 1)
+        alone = descend(fld, fld.to_unit(starts[one]), fld.to_unit(goals[one]),
+                        solver.config.planning)  # fmt: skip
+        assert d.paths[i].shape == alone.paths[0].shape
+        np.testing.assert_allclose(d.paths[i], alone.paths[0], atol=1e-5)
+
+
 def test_shortcut_cuts_detours_and_never_crosses_an_obstacle():
     # An empty world: a zigzag becomes its straight chord.
     empty = World((0.0, 0.0, 2.0, 2.0))
@@ -561,6 +578,30 @@ def test_shortcut_cuts_detours_and_never_crosses_an_obstacle():
     assert _free(WALL, resample_by_spacing(cut, 0.005))
     assert path_length(cut) < path_length(u) - 0.4  # the 0.45 m loop is gone
     np.testing.assert_allclose(cut[[0, -1]], u[[0, -1]])
+
+
+def test_shortcuts_of_many_paths_are_each_paths_own():
+    # Lockstep over many paths (shared clearance lookups) gives each path the result it gets
+    # alone; every cut keeps its ends and stays free where its path was.
+    world = World((0.0, 0.0, 4.0, 4.0), circles=[[1.0, 1.0, 0.4], [2.8, 2.5, 0.5]],
+                  boxes=[[2.0, 0.6, 1.2, 0.2, 0.3]])  # fmt: skip
+    rng = np.random.default_rng(5)
+    paths = []
+    for _ in range(40):
+        a, b = rng.uniform(0.3, 3.7, (2, 2))
+        k = int(rng.integers(1, 6))
+        mids = a + (b - a) * np.sort(rng.random(k))[:, None] + rng.normal(0.0, 0.5, (k, 2))
+        paths.append(np.vstack([a, np.clip(mids, 0.3, 3.7), b]))
+    together = shortcuts(world, FP, paths)
+    for p, cut in zip(paths, together, strict=True):
+        np.testing.assert_array_equal(cut, shortcut(world, FP, p))
+        np.testing.assert_array_equal(cut[[0, -1]], p[[0, -1]])
+        if _free(world, resample_by_spacing(p, 0.02)):
+            assert path_length(cut) <= path_length(p) + 1e-9
+    cut_any = [
+        len(c) < len(resample_by_spacing(p, 0.02)) for p, c in zip(paths, together, strict=True)
+    ]
+    assert sum(cut_any) > 20
 
 
 def test_following_and_shortcut_plan_near_the_reference_optimum(tmp_path):

@@ -34,6 +34,8 @@ MEET_STEPS = 2.0
 # Paths are checked on the SDF at this spacing (m): a tenth of the 0.2 m footprint radius of
 # the recipes; the chain re-checks every stored path with fcl.
 CHECK_SPACING_M = 0.02
+# Poses per SDF lookup in the collision checks (a bound on the lookup's temporaries).
+CHECK_CHUNK = 65536
 # Boundary following (``planning.follow_steps`` > 0): a query whose gap has not closed for
 # FOLLOW_AFTER steps puts each end that presses into an obstacle (the descent direction at
 # least FOLLOW_ENTER_COS into its face, clearance below the slide band or FOLLOW_HOLD_M) on
@@ -94,7 +96,10 @@ def descend(
         a = torch.as_tensor(starts_unit[sl], dtype=torch.float32, device=dev)
         b = torch.as_tensor(goals_unit[sl], dtype=torch.float32, device=dev)
         n = len(a)
-        ha, hb = [a.clone()], [b.clone()]
+        a0, b0 = a.cpu().numpy().astype(np.float64), b.cpu().numpy().astype(np.float64)
+        # Each step's new positions of the active queries only (memory ~ the steps each query
+        # took, not the batch times the slowest one's).
+        rec_i, rec_a, rec_b = [], [], []
         active = torch.ones(n, dtype=torch.bool, device=dev)
         met_at = torch.full((n,), -1, dtype=torch.long, device=dev)
         best = _norm(a - b)
@@ -138,8 +143,9 @@ def descend(
             na, nb = nab[: len(idx)], nab[len(idx) :]
             a = a.index_put((idx,), na)
             b = b.index_put((idx,), nb)
-            ha.append(a.clone())
-            hb.append(b.clone())
+            rec_i.append(idx)
+            rec_a.append(na)
+            rec_b.append(nb)
             gap = _norm(na - nb)
             now = gap < meet
             met_at[idx[now]] = k
@@ -156,13 +162,23 @@ def descend(
                 since[idx] = torch.where(better, torch.zeros_like(since[idx]), since[idx] + 1)
                 if cfg.stall_steps:
                     active &= since < cfg.stall_steps
-        ha_np = torch.stack(ha).cpu().numpy().astype(np.float64)
-        hb_np = torch.stack(hb).cpu().numpy().astype(np.float64)
         m = met_at.cpu().numpy()
-        last = len(ha) - 1
+        last = len(rec_i)
+        if rec_i:
+            rows = torch.cat(rec_i).cpu().numpy()
+            order = np.argsort(rows, kind="stable")  # by query, each in step order
+            pa = torch.cat(rec_a).cpu().numpy().astype(np.float64)[order]
+            pb = torch.cat(rec_b).cpu().numpy().astype(np.float64)[order]
+            count = np.bincount(rows, minlength=n)
+        else:
+            pa = pb = np.zeros((0, 2))
+            count = np.zeros(n, dtype=np.int64)
+        first = np.cumsum(count) - count
         for i in range(n):
-            k = m[i] if m[i] >= 0 else last
-            out_paths.append(np.concatenate([ha_np[: k + 1, i], hb_np[k::-1, i]], 0))
+            # A query stops moving when it stops: its ends' positions after that are its last.
+            sa = pa[first[i] : first[i] + count[i]]
+            sb = pb[first[i] : first[i] + count[i]]
+            out_paths.append(np.concatenate([a0[i : i + 1], sa, sb[::-1], b0[i : i + 1]], 0))
         met_all.append(m >= 0)
         it_all.append(np.where(m >= 0, m, last))
         taken = np.where(tries.cpu().numpy() > 0, forced.cpu().numpy(), 0).astype(np.int8)
@@ -300,8 +316,15 @@ def segments_free(
 
 def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
     """(clearance [M] m, bad [M]) of poses ``[M, 3]``: bad = colliding or out of the bounds
-    shrunk by the footprint's circumscribed radius."""
-    clr = footprint.clearance(world, ps)
+    shrunk by the footprint's circumscribed radius. In chunks of ``CHECK_CHUNK`` poses, so the
+    SDF's temporaries stay small however many paths are checked at once."""
+    clr = np.concatenate(
+        [
+            footprint.clearance(world, ps[k : k + CHECK_CHUNK])
+            for k in range(0, len(ps), CHECK_CHUNK)
+        ]
+        or [np.zeros(0)]
+    )
     inside = world.in_bounds(ps[:, :2], margin=footprint.circumscribed_radius)
     return clr, (clr < 0) | ~inside
 

@@ -276,45 +276,78 @@ def jump_points(
 
 # ------------------------------------------------------------------ shortcuts
 def shortcut(world: World, footprint: Footprint, path: np.ndarray) -> np.ndarray:
-    """``path`` (m) with its detours cut: from each kept point, the farthest of the points
+    """``path`` (m) with its detours cut: :func:`shortcuts` of one path."""
+    return shortcuts(world, footprint, [path])[0]
+
+
+def shortcuts(world: World, footprint: Footprint, paths: list[np.ndarray]) -> list[np.ndarray]:
+    """Each path (m) with its detours cut: from each kept point, the farthest of the points
     ``2^k`` ahead (and the last) that a free straight segment reaches (the SDF check of
     :func:`~.descent.path_collision`), pushed on by bisection towards the next candidate,
     is the next; where none is, the next point. On the path resampled every
-    ``descent.CHECK_SPACING_M``; the ends are kept exactly."""
-    p = resample_by_spacing(path, CHECK_SPACING_M)
-    p[0], p[-1] = path[0], path[-1]
-    m = len(p)
-    keep, i = [0], 0
-    while i < m - 1:
-        ahead = i + 2 ** np.arange(int(np.log2(m - 1 - i)) + 1)
-        cand = np.unique(np.append(ahead[ahead < m - 1], m - 1))[::-1]  # farthest first
-        free = segments_free(world, footprint, np.repeat(p[i : i + 1], len(cand), 0), p[cand])
-        if not free.any():
-            i += 1
-        else:
-            k = int(np.argmax(free))
-            lo, hi = int(cand[k]), int(cand[k - 1]) if k > 0 else int(cand[k])
-            while hi - lo > 1:  # the farthest free point between two candidates
-                mid = (lo + hi) // 2
-                if segments_free(world, footprint, p[i : i + 1], p[mid : mid + 1])[0]:
-                    lo = mid
+    ``descent.CHECK_SPACING_M``; the ends are kept exactly. The paths advance in lockstep, so
+    each round's segments of all of them are checked in one clearance lookup; a path's result
+    does not depend on the others (every sample is checked on its own)."""
+    pts = []
+    for path in paths:
+        p = resample_by_spacing(path, CHECK_SPACING_M)
+        p[0], p[-1] = path[0], path[-1]
+        pts.append(p)
+    keep = [[0] for _ in pts]
+    at = [0] * len(pts)  # each path's last kept point
+    todo = [j for j, p in enumerate(pts) if len(p) > 1]  # paths looking for their next point
+    bisect: dict[int, list[int]] = {}  # path -> [lo (free), hi (not free)]
+
+    def advance(j: int, i: int) -> None:
+        at[j] = i
+        keep[j].append(i)
+        if i < len(pts[j]) - 1:
+            todo.append(j)
+
+    while todo or bisect:
+        if todo:
+            now = todo[:]
+            todo.clear()
+            cands, a, b = [], [], []
+            for j in now:
+                p, i, m = pts[j], at[j], len(pts[j])
+                ahead = i + 2 ** np.arange(int(np.log2(m - 1 - i)) + 1)
+                cand = np.unique(np.append(ahead[ahead < m - 1], m - 1))[::-1]  # farthest first
+                cands.append(cand)
+                a.append(np.repeat(p[i : i + 1], len(cand), 0))
+                b.append(p[cand])
+            free = segments_free(world, footprint, np.concatenate(a), np.concatenate(b))
+            parts = np.split(free, np.cumsum([len(c) for c in cands])[:-1])
+            for j, cand, f in zip(now, cands, parts, strict=True):
+                if not f.any():
+                    advance(j, at[j] + 1)
+                    continue
+                k = int(np.argmax(f))
+                lo, hi = int(cand[k]), int(cand[k - 1]) if k > 0 else int(cand[k])
+                if hi - lo > 1:
+                    bisect[j] = [lo, hi]
                 else:
-                    hi = mid
-            i = lo
-        keep.append(i)
-    return p[keep]
+                    advance(j, lo)
+        if bisect:  # one bisection step of every path between two candidates
+            now_b = list(bisect)
+            mids = [(bisect[j][0] + bisect[j][1]) // 2 for j in now_b]
+            a = np.stack([pts[j][at[j]] for j in now_b])
+            b = np.stack([pts[j][mid] for j, mid in zip(now_b, mids, strict=True)])
+            free = segments_free(world, footprint, a, b)
+            for j, mid, f in zip(now_b, mids, free, strict=True):
+                bisect[j][0 if f else 1] = mid
+                if bisect[j][1] - bisect[j][0] <= 1:
+                    advance(j, bisect.pop(j)[0])
+    return [p[k] for p, k in zip(pts, keep, strict=True)]
 
 
 def shortcut_accepted(
     world: World, footprint: Footprint, out: PlanBatch, speed: SpeedModel
 ) -> None:
-    """Replace each accepted path of ``out`` by its :func:`shortcut` where that is free and
+    """Replace each accepted path of ``out`` by its :func:`shortcuts` where that is free and
     cheaper under ``speed`` (exact cost)."""
-    for i in np.flatnonzero(out.status == Status.OK):
-        path = out.paths[i]
-        if len(path) < 3:
-            continue
-        cut = shortcut(world, footprint, path)
+    idx = [int(i) for i in np.flatnonzero(out.status == Status.OK) if len(out.paths[i]) >= 3]
+    for i, cut in zip(idx, shortcuts(world, footprint, [out.paths[i] for i in idx]), strict=True):
         clr, first, _ = path_collision(world, footprint, cut)
         if first >= 0:
             continue

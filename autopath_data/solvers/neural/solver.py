@@ -18,14 +18,14 @@ import torch
 from autopath_data.errors import ConfigError
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, Status, reporter
 from autopath_data.solvers.neural.config import NeuralConfig
-from autopath_data.solvers.neural.descent import descend, path_collision
+from autopath_data.solvers.neural.descent import descend, path_collision, paths_free
 from autopath_data.solvers.neural.model import TrainedField
 from autopath_data.solvers.neural.repair import (
     accept,
     jump_points,
     relax,
-    shortcut,
     shortcut_accepted,
+    shortcuts,
 )
 from autopath_data.solvers.neural.train import cache_path, field_seed, trained_field
 from autopath_data.worlds.footprint import Footprint
@@ -120,19 +120,26 @@ class NeuralTimeField:
         )
         return out
 
-    def _cheapest(self, world, footprint, paths: list[np.ndarray]) -> np.ndarray:
-        """Of paths (m) of one query, the cheapest free one (each shortcut first with
-        ``repair.shortcut``); the first when none is free."""
-        best, best_cost = paths[0], np.inf
-        for p in paths:
-            if path_collision(world, footprint, p)[1] >= 0:
-                continue
-            if self.config.repair.shortcut:
-                cut = shortcut(world, footprint, p)
-                p = cut if path_collision(world, footprint, cut)[1] < 0 else p
-            cost = self.config.speed.path_cost(world, footprint, p)
-            if cost < best_cost:
-                best, best_cost = p, cost
+    def _cheapest(self, world, footprint, groups: list[list[np.ndarray]]) -> list[np.ndarray]:
+        """Of each group of paths (m) of one query, the cheapest free one (each shortcut first
+        with ``repair.shortcut``); the first when none is free. All groups' collision checks
+        and shortcuts run in shared clearance lookups."""
+        flat = [p for g in groups for p in g]
+        free = paths_free(world, footprint, flat)
+        if self.config.repair.shortcut:
+            idx = np.flatnonzero(free)
+            cuts = shortcuts(world, footprint, [flat[k] for k in idx])
+            for k, cut, ok in zip(idx, cuts, paths_free(world, footprint, cuts), strict=True):
+                flat[k] = cut if ok else flat[k]
+        cost = np.array(
+            [self.config.speed.path_cost(world, footprint, p) if f else np.inf
+             for p, f in zip(flat, free, strict=True)]
+        )  # fmt: skip
+        best, k = [], 0
+        for g in groups:
+            c = cost[k : k + len(g)]
+            best.append(flat[k + int(np.argmin(c))] if np.isfinite(c).any() else g[0])
+            k += len(g)
         return best
 
     def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch, report) -> None:
@@ -155,6 +162,13 @@ class NeuralTimeField:
                             sides[q])  # fmt: skip
                 for j, i in enumerate(q):
                     other.setdefault(int(i), []).append(u.paths[j])
+        paths = [fld.to_world(d.paths[i], starts[i], goals[i]) for i in range(len(starts))]
+        alt = sorted(other)
+        groups = [
+            [paths[i], *(fld.to_world(p, starts[i], goals[i]) for p in other[i])] for i in alt
+        ]
+        for i, p in zip(alt, self._cheapest(world, footprint, groups), strict=True):
+            paths[i] = p
         failed: dict[int, np.ndarray] = {}  # colliding descended paths (m)
         for i in range(len(starts)):
             out.iterations[i] = d.iterations[i]
@@ -164,10 +178,7 @@ class NeuralTimeField:
                     "start or goal is not free for the footprint",
                 )
                 continue
-            path = fld.to_world(d.paths[i], starts[i], goals[i])
-            if i in other:
-                alt = [fld.to_world(p, starts[i], goals[i]) for p in other[i]]
-                path = self._cheapest(world, footprint, [path, *alt])
+            path = paths[i]
             clr, first, _ = path_collision(world, footprint, path)
             if first >= 0:
                 failed[i] = path
