@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import socket
+import threading
 import time
 from functools import partial
 
@@ -131,6 +133,53 @@ def test_an_unreadable_lock_still_locks(tmp_path):
     loc.put(st.LEASE_KEY, b"\x00not json")
     with pytest.raises(DatasetError, match="unreadable"):
         st.Lease.acquire(loc, run_id="f" * 32)
+
+
+def test_a_lease_being_filled_is_read_again_not_broken(tmp_path):
+    # A lease seen between its creation and its content (a filesystem without atomic
+    # creation) is read again: the live holder behind it is respected even with break_stale.
+    loc = Location(str(tmp_path / "filling"))
+    (tmp_path / "filling").mkdir()
+    (tmp_path / "filling" / st.LEASE_KEY).write_bytes(b"")
+    filler = threading.Timer(0.1, _fake_lease, (loc, "another-host", 12345, time.time()))
+    filler.start()
+    try:
+        with pytest.raises(DatasetError, match="in use by .*host another-host"):
+            st.Lease.acquire(loc, run_id="e" * 32, break_stale=True)
+    finally:
+        filler.join()
+
+
+def _race_for_lease(root: str, run_id: str, go, done, out) -> None:
+    go.wait()
+    try:
+        lease = st.Lease.acquire(Location(root), run_id=run_id)
+        out.put("won")
+        done.wait(60)  # held until every racer has looked
+        lease.release()
+    except DatasetError as e:
+        out.put(str(e))
+
+
+def test_runs_racing_for_a_fresh_store_see_one_holder(tmp_path):
+    # Processes released together on an empty store: one takes the lease, every other one is
+    # told it is in use (never that an empty, half-made lease looks stale).
+    ctx = multiprocessing.get_context("fork")
+    for attempt in range(3):
+        root = str(tmp_path / f"race{attempt}")
+        go, done, out = ctx.Event(), ctx.Event(), ctx.Queue()
+        procs = [ctx.Process(target=_race_for_lease, args=(root, f"{k:032d}", go, done, out))
+                 for k in range(6)]  # fmt: skip
+        for p in procs:
+            p.start()
+        go.set()
+        said = [out.get(timeout=60) for _ in procs]
+        done.set()
+        for p in procs:
+            p.join(timeout=60)
+        assert said.count("won") == 1, said
+        assert all("in use by" in m for m in said if m != "won"), said
+        assert [n for n in os.listdir(root) if n.endswith(".tmp")] == []
 
 
 def test_memory_url_lease_is_exclusive():

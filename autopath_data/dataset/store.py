@@ -21,9 +21,13 @@ Rules, the same for a plain path and for any fsspec URL (``local://``, ``memory:
 Workers check the lease (``verify_lease``) before they write a shard and again before its
 marker, so a run whose lease was broken stops writing instead of mixing two runs.
 
-Creating the lease is atomic on local disks (``O_CREAT | O_EXCL``) and on fsspec stores that
-support exclusive creation (mode ``"xb"``: local, memory); elsewhere it is written and read
-back, which narrows but cannot close the window between two writers starting together.
+Creating the lease is atomic on local disks (written whole to a temp file, then hard-linked
+into place, which fails when a lease exists; ``O_CREAT | O_EXCL`` where there are no hard
+links) and on fsspec stores that support exclusive creation (mode ``"xb"``: local, memory);
+elsewhere it is written and read back, which narrows but cannot close the window between two
+writers starting together. A lease found unreadable is read again for up to
+``LEASE_SETTLE_S`` before it is judged (a writer may be filling it), and an unreadable one
+is still a lock.
 """
 
 from __future__ import annotations
@@ -49,6 +53,9 @@ from autopath_data.fields import ATTR_KEY, check_version
 LEASE_KEY = "autopath.lock"
 HEARTBEAT_S = 5.0
 STALE_S = 60.0
+# How long a run looks again at an unreadable lease before judging it (s): longer than any
+# writer takes between creating a lease and filling it where creation is not atomic.
+LEASE_SETTLE_S = 1.0
 MANIFEST = "manifest"
 
 
@@ -95,7 +102,7 @@ class Location:
             return
         dst = Path(self.root, key)
         dst.parent.mkdir(parents=True, exist_ok=True)
-        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.tmp")
+        tmp = dst.with_name(f".{dst.name}.{os.getpid()}.{threading.get_ident()}.tmp")
         with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
@@ -218,6 +225,11 @@ def new_id() -> str:
     return uuid.uuid4().hex
 
 
+def is_lease_object(name: str) -> bool:
+    """The lease, or a lease being created (its temp file, see ``_create_exclusive``)."""
+    return name == LEASE_KEY or (name.startswith(f".{LEASE_KEY}.") and name.endswith(".tmp"))
+
+
 def store_state(loc: Location) -> StoreState:
     """What is at ``loc``."""
     if loc.remote:
@@ -231,7 +243,7 @@ def store_state(loc: Location) -> StoreState:
             return StoreState.ABSENT
         if not os.path.isdir(loc.root):
             return StoreState.FILE
-    names = [n for n in loc.list("") if n != LEASE_KEY]
+    names = [n for n in loc.list("") if not is_lease_object(n)]
     if not names:
         return StoreState.EMPTY
     raw = loc.get("zarr.json")
@@ -260,7 +272,7 @@ def clear_store(loc) -> None:
     # only our files; a later run refuses it rather than reading half a store.
     loc.delete("zarr.json")
     for name in loc.list(""):
-        if name == LEASE_KEY:
+        if is_lease_object(name):
             continue
         p = f"{loc.root}/{name}"
         if loc.remote:
@@ -332,6 +344,18 @@ def read_lease(loc) -> LeaseInfo | None:
         return LeaseInfo("unreadable", "?", "?", -1, 0.0, 0.0)
 
 
+def read_lease_settled(loc, wait: float = LEASE_SETTLE_S) -> LeaseInfo | None:
+    """:func:`read_lease`, looking again for up to ``wait`` s while the lease is unreadable: a
+    writer on a filesystem without atomic creation may be between creating and filling it.
+    Still unreadable after that, it is a lock nobody can vouch for (see ``read_lease``)."""
+    held = read_lease(loc)
+    end = time.monotonic() + wait
+    while held is not None and held.run_id == "unreadable" and time.monotonic() < end:
+        time.sleep(0.05)
+        held = read_lease(loc)
+    return held
+
+
 def in_use(loc, held: LeaseInfo) -> str:
     return f"{loc.url}: in use by {held.holder()}; one writer at a time (wait for it or stop it)"
 
@@ -340,15 +364,32 @@ def _create_exclusive(loc, data: bytes) -> bool:
     """Create the lease object only if absent; False if it exists."""
     if not loc.remote:
         Path(loc.root).mkdir(parents=True, exist_ok=True)
-        try:
-            fd = os.open(os.path.join(loc.root, LEASE_KEY), os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            return False
-        with os.fdopen(fd, "wb") as f:
+        dst = os.path.join(loc.root, LEASE_KEY)
+        # Written whole to a temp file, then hard-linked into place: the link fails when the
+        # lease exists, and a reader never sees it empty or half written (an O_EXCL create
+        # is visible before its content: a racing run read an empty lease as a stale one).
+        tmp = os.path.join(loc.root, f".{LEASE_KEY}.{os.getpid()}.{threading.get_ident()}.tmp")
+        with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        return True
+        try:
+            os.link(tmp, dst)
+            return True
+        except FileExistsError:
+            return False
+        except OSError:  # no hard links on this filesystem: exclusive create, then write
+            try:
+                fd = os.open(dst, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+            return True
+        finally:
+            os.remove(tmp)
     path = f"{loc.root}/{LEASE_KEY}"
     try:
         loc.fs.makedirs(loc.root, exist_ok=True)
@@ -398,7 +439,7 @@ class Lease:
                     return cls(loc, info)
             except OSError as e:
                 raise DatasetError(f"{loc.url}: cannot create the lease: {e}") from None
-            held = read_lease(loc)
+            held = read_lease_settled(loc)
             if held is None:
                 continue  # released between our two looks
             why = held.stale_reason(stale_after)
@@ -457,7 +498,7 @@ class LeaseLost(DatasetError):
 
 def verify_lease(loc, token: str) -> None:
     """Raise ``LeaseLost`` unless the store's lease still carries ``token``."""
-    held = read_lease(loc)
+    held = read_lease_settled(loc)
     if held is None or held.token != token:
         who = "nobody" if held is None else held.holder()
         raise LeaseLost(f"{loc.url}: this run's lease is gone (now held by {who}); stopping")
