@@ -56,6 +56,8 @@ STALE_S = 60.0
 # How long a run looks again at an unreadable lease before judging it (s): longer than any
 # writer takes between creating a lease and filling it where creation is not atomic.
 LEASE_SETTLE_S = 1.0
+# The run id read_lease gives a lease it cannot parse (real ids are 32 hex digits).
+UNREADABLE = "unreadable"
 MANIFEST = "manifest"
 
 
@@ -103,10 +105,7 @@ class Location:
         dst = Path(self.root, key)
         dst.parent.mkdir(parents=True, exist_ok=True)
         tmp = dst.with_name(f".{dst.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        _write_synced(tmp, data)
         os.replace(tmp, dst)
 
     def get(self, key: str) -> bytes | None:
@@ -225,6 +224,14 @@ def new_id() -> str:
     return uuid.uuid4().hex
 
 
+def _write_synced(path, data: bytes, mode: str = "wb") -> None:
+    """Write ``data`` to the local file ``path`` and fsync it (mode ``"xb"``: only if absent)."""
+    with open(path, mode) as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def is_lease_object(name: str) -> bool:
     """The lease, or a lease being created (its temp file, see ``_create_exclusive``)."""
     return name == LEASE_KEY or (name.startswith(f".{LEASE_KEY}.") and name.endswith(".tmp"))
@@ -341,7 +348,7 @@ def read_lease(loc) -> LeaseInfo | None:
         )
     except (ValueError, KeyError, TypeError):
         # An unreadable lock is still a lock: never assume nobody holds it.
-        return LeaseInfo("unreadable", "?", "?", -1, 0.0, 0.0)
+        return LeaseInfo(UNREADABLE, "?", "?", -1, 0.0, 0.0)
 
 
 def read_lease_settled(loc, wait: float = LEASE_SETTLE_S) -> LeaseInfo | None:
@@ -350,7 +357,7 @@ def read_lease_settled(loc, wait: float = LEASE_SETTLE_S) -> LeaseInfo | None:
     Still unreadable after that, it is a lock nobody can vouch for (see ``read_lease``)."""
     held = read_lease(loc)
     end = time.monotonic() + wait
-    while held is not None and held.run_id == "unreadable" and time.monotonic() < end:
+    while held is not None and held.run_id == UNREADABLE and time.monotonic() < end:
         time.sleep(0.05)
         held = read_lease(loc)
     return held
@@ -369,24 +376,17 @@ def _create_exclusive(loc, data: bytes) -> bool:
         # lease exists, and a reader never sees it empty or half written (an O_EXCL create
         # is visible before its content: a racing run read an empty lease as a stale one).
         tmp = os.path.join(loc.root, f".{LEASE_KEY}.{os.getpid()}.{threading.get_ident()}.tmp")
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        _write_synced(tmp, data)
         try:
             os.link(tmp, dst)
             return True
         except FileExistsError:
             return False
-        except OSError:  # no hard links on this filesystem: exclusive create, then write
+        except OSError:  # no hard links on this filesystem: exclusive create ("x"), then write
             try:
-                fd = os.open(dst, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+                _write_synced(dst, data, "xb")
             except FileExistsError:
                 return False
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
             return True
         finally:
             os.remove(tmp)
