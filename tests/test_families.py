@@ -86,6 +86,39 @@ def test_sdf_accuracy_random_primitives(seed, n_circles, n_boxes, res):
     _check_sdf_accuracy(w, rng, 1500)
 
 
+@settings(max_examples=20, deadline=None, derandomize=True)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n_circles=st.integers(0, 8),
+    n_boxes=st.integers(0, 8),
+    polygon=st.booleans(),
+    res=st.sampled_from([0.04, 0.05, 0.08]),
+)
+def test_sdf_lower_bound_is_below_the_exact_sdf_and_within_a_cell_diagonal(
+    seed, n_circles, n_boxes, polygon, res
+):
+    rng = np.random.default_rng(seed)
+    circles = np.c_[rng.uniform(0, 4, (n_circles, 2)), rng.uniform(0.05, 0.6, n_circles)]
+    boxes = np.c_[
+        rng.uniform(0, 4, (n_boxes, 2)),
+        rng.uniform(0.05, 1.5, (n_boxes, 2)),
+        rng.uniform(-3, 3, n_boxes),
+    ]  # overlapping primitives included
+    polys = [rng.uniform(0.5, 3.5, 2) + rng.uniform(-0.5, 0.5, (5, 2))] if polygon else []
+    w = World((0.0, 0.0, 4.0, 4.0), circles=circles, boxes=boxes, polygons=polys, resolution=res)
+    p = rng.uniform(-0.3, 4.3, (3000, 2))  # beyond the bounds too
+    lb = w.sdf_lower_bound(p)
+    # Below the exact SDF of the union and the labelled point query (float32 nodes: 1e-6).
+    assert (lb <= w.exact_signed_distance(p) + 1e-6).all()
+    assert (lb <= w.signed_distance(p) + 1e-6).all()
+    # And near it where it matters (inside the bounds, within the exact band): the nearest
+    # node is at most half a cell diagonal away, so the gap is at most a diagonal.
+    exact = w.exact_signed_distance(p)
+    near = (p >= 0).all(1) & (p <= 4).all(1) & (np.abs(exact) < w.exact_band - res)
+    if w.n_primitives:
+        assert (lb[near] >= exact[near] - res * np.sqrt(2) - 1e-6).all()
+
+
 def test_sdf_far_field_sees_sub_cell_primitives():
     rng = np.random.default_rng(25)
     circles = np.c_[rng.uniform(0, 4, (2, 2)), rng.uniform(0.05, 0.6, 2)]

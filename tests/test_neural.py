@@ -105,6 +105,7 @@ def test_cache_hit_skips_training(tmp_path):
         {"planning": {"stall_steps": 5, "batch_queries": 7}},
         {"planning": {"slide_m": 0.3}},
         {"planning": {"follow_steps": 50}},
+        {"planning": {"compile": True}},
         {"repair": {"beam": 1, "vias": [3], "shortcut": True}},
         {"repair": {"relax_iters": 0}},
         {"threads": 2, "device": "cpu", "cache": False},
@@ -530,6 +531,70 @@ def test_boundary_following_gets_round_a_wall_that_stalls_the_descent(tmp_path):
     np.testing.assert_array_equal(d.first_side[:, 1], -d.first_side[:, 0])
 
 
+@pytest.mark.parametrize("encoding", ["fourier", "grid"])
+def test_compiled_time_gradient_matches_autograd_and_finite_differences(encoding):
+    from autopath_data.solvers.neural.config import NetworkConfig
+    from autopath_data.solvers.neural.model import TimeFieldNet, time_and_grad
+
+    net = TimeFieldNet(NetworkConfig(encoding=encoding, width=32, layers=2, frequencies=16), 5)
+    net.requires_grad_(False)  # as a TrainedField holds it
+    gen = torch.Generator().manual_seed(4)
+    for n in (7, 1, 300):  # the batch size is dynamic; 1 is specialised by torch
+        us, ug = torch.rand(n, 2, generator=gen), torch.rand(n, 2, generator=gen)
+        t, gs, gg = time_and_grad(net, us, ug, compiled=True)
+        t0, gs0, gg0 = time_and_grad(net, us, ug, compiled=False)
+        torch.testing.assert_close(t, t0, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(gs, gs0, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(gg, gg0, rtol=1e-4, atol=1e-4)
+    # Against central differences of the time itself, in float64 (not autograd's).
+    net64 = net.double()
+    us, ug = us[:20].double(), ug[:20].double()
+    _, gs, gg = time_and_grad(net64, us, ug, compiled=True)
+    h = 1e-6
+    for k in range(2):
+        e = torch.zeros_like(us)
+        e[:, k] = h
+        fs = (net64.time(us + e, ug) - net64.time(us - e, ug)) / (2 * h)
+        fg = (net64.time(us, ug + e) - net64.time(us, ug - e)) / (2 * h)
+        torch.testing.assert_close(gs[:, k], fs, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(gg[:, k], fg, rtol=1e-5, atol=1e-6)
+
+
+def test_a_failed_compile_warns_and_plans_eagerly(monkeypatch):
+    from autopath_data.solvers.neural import model
+    from autopath_data.solvers.neural.config import NetworkConfig
+
+    def broken(fn, **kw):
+        def call(*a):
+            raise RuntimeError("no C++ compiler")
+
+        return call
+
+    monkeypatch.setattr(model._Compiled, "fn", None)
+    monkeypatch.setattr(model._Compiled, "failed", False)
+    monkeypatch.setattr(torch, "compile", broken)
+    net = model.TimeFieldNet(NetworkConfig(width=16, layers=1, frequencies=8), 1)
+    us, ug = torch.rand(5, 2), torch.rand(5, 2)
+    with pytest.warns(RuntimeWarning, match="no C.. compiler"):
+        got = model.time_and_grad(net, us, ug, compiled=True)
+    for a, b in zip(got, model.time_and_grad(net, us, ug), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert model._Compiled.failed  # and it is not tried again in this process
+
+
+def test_a_compiled_descent_gets_round_the_wall_like_the_eager_one(tmp_path):
+    starts, goals = ACROSS
+    eager, fld = _run_descent(_solver(tmp_path, **FOLLOW), WALL, starts, goals)
+    comp = dict(FOLLOW, planning={**FOLLOW["planning"], "compile": True})
+    d, fld = _run_descent(_solver(tmp_path, **comp), WALL, starts, goals)
+    assert d.met.all()
+    for i, p in enumerate(d.paths):
+        assert _free(WALL, fld.to_world(p, starts[i], goals[i]))
+        # The same route round the wall (float32 rounding apart): lengths within 1 %.
+        assert path_length(p) == pytest.approx(path_length(eager.paths[i]), rel=0.01)
+    np.testing.assert_array_equal(d.first_side, eager.first_side)
+
+
 def test_the_first_follow_side_can_be_forced_and_is_reported(tmp_path):
     # +1 is counter-clockwise round the obstacle: from the wall's left face that is down,
     # under the wall; -1 over it. Both are free, and report the side they took.
@@ -613,6 +678,22 @@ def test_following_and_shortcut_plan_near_the_reference_optimum(tmp_path):
     assert b.ok.all(), b.reason
     ratio = Reference(WALL, FP).ratio(b.paths, starts, goals)[0]
     assert (ratio < 1.10).all(), ratio
+
+
+@pytest.mark.parametrize(
+    "fp", [FP, Footprint(radius=0.2), Footprint(kind="box", length=0.5, width=0.3)]
+)
+def test_the_free_checks_skip_only_poses_proven_clear(fp):
+    # The lower-bound shortcut of paths_free / segments_free gives the exact test's answers.
+    from autopath_data.solvers.neural.descent import _bad_samples, _check_samples
+
+    world = World((0.0, 0.0, 4.0, 4.0), circles=[[1.0, 1.0, 0.4], [2.8, 2.5, 0.5]],
+                  boxes=[[2.0, 0.6, 1.2, 0.2, 0.3], [2.2, 0.7, 0.4, 0.9, 1.0]],
+                  polygons=[[[0.5, 3.0], [1.5, 3.2], [1.0, 3.7]]])  # fmt: skip
+    rng = np.random.default_rng(5)
+    ps = np.column_stack([rng.uniform(-0.2, 4.2, (20000, 2)), rng.uniform(-np.pi, np.pi, 20000)])
+    np.testing.assert_array_equal(_bad_samples(world, fp, ps), _check_samples(world, fp, ps)[1])
+    assert 0.2 < _bad_samples(world, fp, ps).mean() < 0.8
 
 
 def test_segments_free_agrees_with_the_path_check():

@@ -132,6 +132,12 @@ class World:
 
     # ------------------------------------------------------------------ grids
     @property
+    def _band_m(self) -> float:
+        """Nodes nearer than this (m) to a primitive hold the exact least distance over all
+        primitives (every primitive is evaluated that far around its bounding box)."""
+        return max(2.0 * self.resolution, self.exact_band)
+
+    @property
     def origin(self) -> tuple[float, float]:
         """World coordinates (x, y) of grid node [0, 0]."""
         return self.bounds[0], self.bounds[1]
@@ -208,7 +214,7 @@ class World:
         res = self.resolution
         near = np.full((self.ny, self.nx), np.inf)
         label = np.full((self.ny, self.nx), -1, dtype=np.int64)
-        margin = max(2.0 * res, self.exact_band)
+        margin = self._band_m
         x0, y0 = self.bounds[0], self.bounds[1]
         for k, (bx0, by0, bx1, by1) in enumerate(self._primitive_bboxes()):
             i0 = max(int(np.floor((bx0 - margin - x0) / res)), 0)
@@ -331,6 +337,22 @@ class World:
             kk = lab[j + dj, i + di]
             d = np.minimum(d, self._labelled_sdf(p, kk))
         return d
+
+    def sdf_lower_bound(self, points: np.ndarray) -> np.ndarray:
+        """A lower bound [N] (m) of the SDF at world points [N, 2] (the least signed distance
+        over the primitives, as :meth:`exact_signed_distance`, so also of
+        :meth:`signed_distance`): the nearest node's SDF, capped at the band where the grid is
+        exact, less the distance to that node. Within the band a node holds that least
+        distance exactly, beyond it every primitive is farther than the band, and the SDF is
+        1-Lipschitz. Cheap: no primitive is evaluated."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        ny, nx = self.shape
+        res = self.resolution
+        i = np.minimum(np.maximum(np.rint((p[:, 0] - self.origin[0]) / res), 0), nx - 1)
+        j = np.minimum(np.maximum(np.rint((p[:, 1] - self.origin[1]) / res), 0), ny - 1)
+        i, j = i.astype(np.int64), j.astype(np.int64)
+        near = np.minimum(self.sdf[j, i].astype(np.float64), self._band_m)
+        return near - np.hypot(p[:, 0] - self.xs[i], p[:, 1] - self.ys[j])
 
     def sdf_gradient(self, points: np.ndarray) -> np.ndarray:
         """Gradient [N, 2] of the bilinear SDF at world points [N, 2] (unitless, dx and dy)."""

@@ -122,7 +122,10 @@ class PlanningConfig:
     one batch (a memory bound: the descent holds every step of a batch); within ``slide_m``
     (m) of an obstacle a step's component into it is removed (0 = off), so ends slide along
     faces instead of pinning against them; ``follow_steps`` > 0: an end stuck pressing into
-    an obstacle follows its boundary for up to that many steps (0 = off; ``descent.FOLLOW_*``)."""
+    an obstacle follows its boundary for up to that many steps (0 = off; ``descent.FOLLOW_*``);
+    ``compile``: each step's field gradients through ``torch.compile`` (``model.time_and_grad``:
+    ~3x faster steps on CPU after a one-off compile per process; equal to float32 rounding,
+    not bit for bit)."""
 
     max_step_m: float = setting(0.08, ge=1e-4, le=100, unit="m")
     max_steps: int = setting(500, ge=1, le=10**6)
@@ -131,6 +134,7 @@ class PlanningConfig:
     batch_queries: int = setting(8192, ge=1, le=2**20)
     slide_m: float = setting(0.0, ge=0, le=10, unit="m")
     follow_steps: int = setting(0, ge=0, le=10**6)
+    compile: bool = False
 
     def __post_init__(self) -> None:
         check_settings(self)

@@ -16,7 +16,7 @@ import torch
 from autopath_data.geometry import resample_by_spacing
 from autopath_data.solvers.base import ProgressCallback, reporter
 from autopath_data.solvers.neural.config import PlanningConfig
-from autopath_data.solvers.neural.model import TrainedField
+from autopath_data.solvers.neural.model import TrainedField, time_and_grad
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -36,6 +36,10 @@ MEET_STEPS = 2.0
 CHECK_SPACING_M = 0.02
 # Poses per SDF lookup in the collision checks (a bound on the lookup's temporaries).
 CHECK_CHUNK = 65536
+# The free / colliding checks (paths_free, segments_free) skip the exact SDF of a pose whose
+# clearance World.sdf_lower_bound proves to exceed this (m): a float32 rounding guard for the
+# grid's node values, so the answers are those of the exact test.
+SURE_MARGIN_M = 1e-5
 # Boundary following (``planning.follow_steps`` > 0): a query whose gap has not closed for
 # FOLLOW_AFTER steps puts each end that presses into an obstacle (the descent direction at
 # least FOLLOW_ENTER_COS into its face, clearance below the slide band or FOLLOW_HOLD_M) on
@@ -123,13 +127,10 @@ def descend(
             if progress is not None and k % REPORT_STEPS == 0:
                 report("descend", s0 + n - int(active.sum()), total)
             idx = active.nonzero()[:, 0]
-            xa = a[idx].clone().requires_grad_(True)
-            xb = b[idx].clone().requires_grad_(True)
-            with torch.enable_grad():
-                t = field.model.time(xa, xb)
-                ga, gb = torch.autograd.grad(t.sum(), [xa, xb])
+            xa, xb = a[idx], b[idx]
+            t, ga, gb = time_and_grad(field.model, xa, xb, cfg.compile)
             # Both ends in one batch: the per-step cost is mostly op overhead.
-            x = torch.cat([xa.detach(), xb.detach()])
+            x = torch.cat([xa, xb])
             g = torch.cat([ga, gb])
             nab = _move(x, g, field, step, MIN_STEP_FRACTION, margin, slide)
             if cfg.follow_steps:
@@ -285,7 +286,7 @@ def paths_free(
     if not paths:
         return np.zeros(0, dtype=bool)
     pts = [resample_by_spacing(p, spacing) for p in paths]
-    _, bad = _check_samples(world, footprint, np.concatenate([poses(p) for p in pts], 0))
+    bad = _bad_samples(world, footprint, np.concatenate([poses(p) for p in pts], 0))
     starts = np.cumsum([0] + [len(p) for p in pts[:-1]])
     return np.add.reduceat(bad.astype(np.int64), starts) == 0
 
@@ -310,7 +311,7 @@ def segments_free(
     t = (np.arange(n.sum()) - start[seg]) / (n[seg] - 1)
     pts = a[seg] + t[:, None] * d[seg]
     heading = np.arctan2(d[seg, 1], d[seg, 0])
-    _, bad = _check_samples(world, footprint, np.column_stack([pts, heading]))
+    bad = _bad_samples(world, footprint, np.column_stack([pts, heading]))
     return np.add.reduceat(bad.astype(np.int64), start) == 0
 
 
@@ -327,6 +328,21 @@ def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
     )
     inside = world.in_bounds(ps[:, :2], margin=footprint.circumscribed_radius)
     return clr, (clr < 0) | ~inside
+
+
+def _bad_samples(world: World, footprint: Footprint, ps: np.ndarray) -> np.ndarray:
+    """``bad`` [M] of poses ``[M, 3]``, the same as :func:`_check_samples`'s: poses that
+    ``World.sdf_lower_bound`` at the centre, less the circumscribed radius, proves clear by
+    more than ``SURE_MARGIN_M`` skip the exact SDF (every footprint sample lies within that
+    radius of the centre, and the SDF is 1-Lipschitz)."""
+    bad = ~world.in_bounds(ps[:, :2], margin=footprint.circumscribed_radius)
+    rc = footprint.circumscribed_radius
+    for k in range(0, len(ps), CHECK_CHUNK):
+        c = ps[k : k + CHECK_CHUNK]
+        rest = np.flatnonzero(world.sdf_lower_bound(c[:, :2]) - rc <= SURE_MARGIN_M)
+        if len(rest):
+            bad[k + rest] |= footprint.clearance(world, c[rest]) < 0
+    return bad
 
 
 def poses(p: np.ndarray) -> np.ndarray:

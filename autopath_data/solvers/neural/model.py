@@ -13,6 +13,7 @@ features of the point. The smooth max/min make ``T`` symmetric in its two ends.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -149,6 +150,49 @@ class TimeFieldNet(nn.Module):
     def time(self, us: torch.Tensor, ug: torch.Tensor) -> torch.Tensor:
         """Travel time ``[B]`` in units of ``L / v_max``."""
         return dist(us, ug) / self.tau(us, ug)
+
+
+def _time_grad(model: TimeFieldNet, us: torch.Tensor, ug: torch.Tensor):
+    def total(a: torch.Tensor, b: torch.Tensor):
+        t = model.time(a, b)
+        return t.sum(), t
+
+    (gs, gg), (_, t) = torch.func.grad_and_value(total, argnums=(0, 1), has_aux=True)(us, ug)
+    return t, gs, gg
+
+
+class _Compiled:
+    """``torch.compile`` of :func:`_time_grad`, built on first use; after a compile that fails
+    (no C++ compiler, an unsupported device) it warns once and is eager from then on."""
+
+    fn = None
+    failed = False
+
+
+def time_and_grad(
+    model: TimeFieldNet, us: torch.Tensor, ug: torch.Tensor, compiled: bool = False
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(T [B], dT/dus [B, 2], dT/dug [B, 2])`` at the unit-box pairs ``us``, ``ug`` (the
+    model's parameters frozen, as :class:`TrainedField` holds them). ``compiled``: through
+    ``torch.compile`` (one graph per network shape and process, batch size dynamic; the first
+    call compiles, ~10-30 s on one CPU core; then ~3x faster steps on CPU, docs/benchmarks.md);
+    the same values up to float32 rounding, not bit for bit."""
+    if compiled and not _Compiled.failed:
+        if _Compiled.fn is None:
+            _Compiled.fn = torch.compile(_time_grad, dynamic=True)
+        try:
+            t, gs, gg = _Compiled.fn(model, us, ug)
+            return t, gs, gg
+        except Exception as exc:  # noqa: BLE001 - any compiler failure: fall back to eager
+            _Compiled.failed = True
+            warnings.warn(f"torch.compile of the time field failed, planning eagerly: {exc}",
+                          RuntimeWarning, stacklevel=2)  # fmt: skip
+    xa = us.detach().clone().requires_grad_(True)
+    xb = ug.detach().clone().requires_grad_(True)
+    with torch.enable_grad():
+        t = model.time(xa, xb)
+        gs, gg = torch.autograd.grad(t.sum(), [xa, xb])
+    return t.detach(), gs, gg
 
 
 def dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
