@@ -108,6 +108,8 @@ def test_cache_hit_skips_training(tmp_path):
         {"planning": {"compile": True}},
         {"repair": {"beam": 1, "vias": [3], "shortcut": True}},
         {"repair": {"relax_iters": 0}},
+        {"repair": {"stitch": True}},
+        {"planning": {"alternatives": False}},
         {"threads": 2, "device": "cpu", "cache": False},
     ],
 )
@@ -595,6 +597,20 @@ def test_a_compiled_descent_gets_round_the_wall_like_the_eager_one(tmp_path):
     np.testing.assert_array_equal(d.first_side, eager.first_side)
 
 
+def test_alternatives_can_be_switched_off(tmp_path):
+    starts, goals = ACROSS
+    for alt in (True, False):
+        phases: list[str] = []
+        over = dict(FOLLOW, planning={**FOLLOW["planning"], "alternatives": alt})
+        b = _solver(tmp_path, **over).plan(
+            WALL, starts, goals, FP, lambda p, k, n, seen=phases: seen.append(p)
+        )
+        assert ("alternatives" in phases) == alt
+        assert (b.status == "ok").all()
+        for p in b.paths:
+            assert _free(WALL, resample_by_spacing(p, 0.005))
+
+
 def test_the_first_follow_side_can_be_forced_and_is_reported(tmp_path):
     # +1 is counter-clockwise round the obstacle: from the wall's left face that is down,
     # under the wall; -1 over it. Both are free, and report the side they took.
@@ -694,6 +710,30 @@ def test_the_free_checks_skip_only_poses_proven_clear(fp):
     ps = np.column_stack([rng.uniform(-0.2, 4.2, (20000, 2)), rng.uniform(-np.pi, np.pi, 20000)])
     np.testing.assert_array_equal(_bad_samples(world, fp, ps), _check_samples(world, fp, ps)[1])
     assert 0.2 < _bad_samples(world, fp, ps).mean() < 0.8
+
+
+def test_stitching_routes_a_blocked_query_through_the_accepted_paths():
+    from autopath_data.solvers.base import PlanBatch, Status
+    from autopath_data.solvers.neural.repair import stitch
+
+    # Two accepted paths round the wall's ends (over the top, under the bottom) and a query
+    # straight across the wall.
+    over = np.array([[0.3, 1.0], [0.6, 1.8], [1.4, 1.8], [1.7, 1.0]])
+    under = np.array([[0.3, 0.9], [0.6, 0.2], [1.4, 0.2], [1.7, 0.9]])
+    out = PlanBatch.empty("neural", 3)
+    for i, p in enumerate([over, under]):
+        out.paths[i], out.status[i] = resample_by_spacing(p, 0.05), Status.OK
+    starts = np.array([[0.3, 1.0], [0.3, 0.9], [0.35, 1.4]])
+    goals = np.array([[1.7, 1.0], [1.7, 0.9], [1.65, 1.3]])
+    speed = SpeedModel()
+    assert not segments_free(WALL, FP, starts[2:], goals[2:])[0]
+    found = stitch(WALL, FP, out, [2], starts, goals, speed)
+    assert set(found) == {2}
+    path = found[2]
+    np.testing.assert_allclose(path[[0, -1]], [starts[2], goals[2]])
+    assert _free(WALL, resample_by_spacing(path, 0.005))
+    assert path[:, 1].max() > 1.6  # over the top, the nearer way round
+    assert stitch(WALL, FP, PlanBatch.empty("neural", 3), [2], starts, goals, speed) == {}
 
 
 def test_segments_free_agrees_with_the_path_check():

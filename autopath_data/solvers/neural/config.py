@@ -122,7 +122,9 @@ class PlanningConfig:
     one batch (a memory bound: the descent holds every step of a batch); within ``slide_m``
     (m) of an obstacle a step's component into it is removed (0 = off), so ends slide along
     faces instead of pinning against them; ``follow_steps`` > 0: an end stuck pressing into
-    an obstacle follows its boundary for up to that many steps (0 = off; ``descent.FOLLOW_*``);
+    an obstacle follows its boundary for up to that many steps (0 = off; ``descent.FOLLOW_*``),
+    and with ``alternatives`` every query that followed is descended again with its first
+    follows' sides flipped (the solver keeps the cheapest free path);
     ``compile``: each step's field gradients through ``torch.compile`` (``model.time_and_grad``:
     ~3x faster steps on CPU after a one-off compile per process; equal to float32 rounding,
     not bit for bit)."""
@@ -134,6 +136,7 @@ class PlanningConfig:
     batch_queries: int = setting(8192, ge=1, le=2**20)
     slide_m: float = setting(0.0, ge=0, le=10, unit="m")
     follow_steps: int = setting(0, ge=0, le=10**6)
+    alternatives: bool = True
     compile: bool = False
 
     def __post_init__(self) -> None:
@@ -146,7 +149,9 @@ class RepairConfig:
 
     Repair: rounds of ``vias[k]`` via points within ``repair.VIA_RADIUS * growth**k`` (unit)
     of the first collision (empty = no repair); ``depth`` levels of repair on the missing
-    halves of the ``beam`` best half-free splits. ``shortcut``: every accepted path's detours
+    halves of the ``beam`` best half-free splits. ``stitch``: a query still colliding is
+    routed through the points of the batch's accepted paths (``repair.stitch``).
+    ``shortcut``: every accepted path's detours
     cut by free straight segments where that lowers its cost (``repair.shortcut``), before the
     relaxation: ``relax_iters`` Adam steps on the travel time of each path resampled to
     ``relax_points`` points (0 = off)."""
@@ -156,6 +161,7 @@ class RepairConfig:
     depth: int = setting(2, ge=0, le=16)
     beam: int = setting(3, ge=1, le=64)
     shortcut: bool = False
+    stitch: bool = False
     relax_iters: int = setting(150, ge=0, le=10**5)
     relax_points: int = setting(96, ge=3, le=10**4)
 

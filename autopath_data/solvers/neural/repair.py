@@ -15,6 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from autopath_data.geometry import path_length, resample_by_count, resample_by_spacing
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, SpeedModel, Status, reporter
@@ -272,6 +275,66 @@ def jump_points(
         deeper = level.found
     report("repair", total, total)
     return deeper
+
+
+# ------------------------------------------------------------------ stitching
+# ``repair.stitch``: the accepted paths' points, one per STITCH_CELL_M square cell, are the
+# nodes of a graph whose edges are free straight segments at most STITCH_LINK_M long; a query
+# still colliding joins its ends to the nodes within STITCH_END_M (m) by free segments and
+# takes the graph's quickest route (edge time: length over the speed at its midpoint).
+STITCH_CELL_M = 0.2
+STITCH_LINK_M = 0.6
+STITCH_END_M = 1.5
+
+
+def stitch(
+    world: World,
+    footprint: Footprint,
+    out: PlanBatch,
+    todo: list[int],
+    starts: np.ndarray,
+    goals: np.ndarray,
+    speed: SpeedModel,
+) -> dict[int, np.ndarray]:
+    """Routes (m) for the queries ``todo`` (``starts[i] -> goals[i]``) through the points of
+    the batch's accepted paths (see STITCH_*): ``{i: path}`` for those the graph connects.
+    A query's route depends on the other queries' paths, so on its batch."""
+    ok = np.flatnonzero(out.status == Status.OK)
+    if not len(ok) or not todo:
+        return {}
+    pts = np.concatenate([resample_by_spacing(out.paths[i], 0.5 * STITCH_CELL_M) for i in ok])
+    cell = np.floor((pts - np.asarray(world.origin)) / STITCH_CELL_M).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    nodes = pts[np.sort(first)]
+    n, m = len(nodes), len(todo)
+    ends = np.concatenate([starts[todo], goals[todo]])
+    allp = np.concatenate([nodes, ends])
+    tree = cKDTree(nodes)
+    pairs = tree.query_pairs(STITCH_LINK_M, output_type="ndarray")
+    near = tree.query_ball_point(ends, STITCH_END_M)
+    a = np.concatenate([pairs[:, 0], np.repeat(np.arange(n, n + 2 * m), [len(x) for x in near])])
+    b = np.concatenate([pairs[:, 1], np.concatenate([np.asarray(x, dtype=np.int64) for x in near])])
+    a, b = a.astype(np.int64), b.astype(np.int64)
+    free = segments_free(world, footprint, allp[a], allp[b])
+    a, b = a[free], b[free]
+    length = np.linalg.norm(allp[a] - allp[b], axis=1)
+    t = length / speed.speed(world, footprint, 0.5 * (allp[a] + allp[b])) + 1e-9
+    graph = coo_matrix((t, (a, b)), shape=(n + 2 * m, n + 2 * m)).tocsr()
+    dist, pred = dijkstra(
+        graph, directed=False, indices=np.arange(n, n + m), return_predecessors=True
+    )
+    found: dict[int, np.ndarray] = {}
+    for k, q in enumerate(todo):
+        v = n + m + k  # the query's goal node
+        if not np.isfinite(dist[k, v]):
+            continue
+        route = [v]
+        while route[-1] != n + k:
+            route.append(int(pred[k, route[-1]]))
+        path = allp[route[::-1]].copy()
+        path[0], path[-1] = starts[q], goals[q]
+        found[int(q)] = path
+    return found
 
 
 # ------------------------------------------------------------------ shortcuts

@@ -26,6 +26,7 @@ from autopath_data.solvers.neural.repair import (
     relax,
     shortcut_accepted,
     shortcuts,
+    stitch,
 )
 from autopath_data.solvers.neural.train import cache_path, field_seed, trained_field
 from autopath_data.worlds.footprint import Footprint
@@ -152,7 +153,7 @@ class NeuralTimeField:
         # Queries whose ends followed a boundary descend again with the first follow of one
         # end, or of both, on the other side; the cheapest free path (shortcut first) wins.
         other: dict[int, list[np.ndarray]] = {}
-        for flip_a, flip_b in ((-1, 1), (1, -1), (-1, -1)):
+        for flip_a, flip_b in ((-1, 1), (1, -1), (-1, -1)) if pc.alternatives else ():
             sides = d.first_side * np.array([flip_a, flip_b], dtype=np.int8)
             # only where the flipped end followed (else the same descent again)
             q = np.flatnonzero(((sides != d.first_side).any(1)) & ~bad_ends)
@@ -207,6 +208,13 @@ class NeuralTimeField:
                 clr, _, _ = path_collision(world, footprint, path)
                 accept(out, i, path, clr, world, footprint, c.speed)
                 out.reason[i] = f"repaired with {note}"
+        if c.repair.stitch:
+            todo = [i for i in failed if out.status[i] != Status.OK]
+            for i, path in stitch(world, footprint, out, todo, starts, goals, c.speed).items():
+                clr, first, _ = path_collision(world, footprint, path)
+                if first < 0:
+                    accept(out, i, path, clr, world, footprint, c.speed)
+                    out.reason[i] = "stitched through the accepted paths' points"
         if c.repair.shortcut:
             shortcut_accepted(world, footprint, out, c.speed)
         if c.repair.relax_iters:
