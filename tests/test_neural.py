@@ -108,7 +108,7 @@ def test_cache_hit_skips_training(tmp_path):
         {"planning": {"compile": True}},
         {"repair": {"beam": 1, "vias": [3], "shortcut": True}},
         {"repair": {"relax_iters": 0}},
-        {"repair": {"stitch": True}},
+        {"repair": {"stitch": True, "stitch_all": True}},
         {"planning": {"alternatives": False}},
         {"threads": 2, "device": "cpu", "cache": False},
     ],
@@ -734,6 +734,26 @@ def test_stitching_routes_a_blocked_query_through_the_accepted_paths():
     assert _free(WALL, resample_by_spacing(path, 0.005))
     assert path[:, 1].max() > 1.6  # over the top, the nearer way round
     assert stitch(WALL, FP, PlanBatch.empty("neural", 3), [2], starts, goals, speed) == {}
+
+
+def test_stitch_all_never_makes_an_accepted_path_dearer(tmp_path):
+    # The whole solver on the wall world, with and without every query's stitched route as an
+    # alternative: the same queries succeed, each path free, none dearer with the option.
+    rng = np.random.default_rng(8)
+    starts = np.column_stack([rng.uniform(0.15, 0.6, 12), rng.uniform(0.15, 1.85, 12)])
+    goals = np.column_stack([rng.uniform(1.4, 1.85, 12), rng.uniform(0.15, 1.85, 12)])
+    base = dict(FOLLOW, repair={"vias": [], "relax_iters": 0, "stitch": True})
+    a = _solver(tmp_path, **base).plan(WALL, starts, goals, FP)
+    b = _solver(tmp_path, **dict(base, repair={**base["repair"], "stitch_all": True})).plan(
+        WALL, starts, goals, FP
+    )
+    np.testing.assert_array_equal(a.status == "ok", b.status == "ok")
+    ok = a.status == "ok"
+    assert ok.sum() >= 10
+    assert (b.cost[ok] <= a.cost[ok] + 1e-9).all()
+    assert any("cheaper than its descended path" in r for r in b.reason)  # it does act
+    for p in b.paths:
+        assert _free(WALL, resample_by_spacing(p, 0.005))
 
 
 def test_segments_free_agrees_with_the_path_check():

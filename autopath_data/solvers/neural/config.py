@@ -150,7 +150,9 @@ class RepairConfig:
     Repair: rounds of ``vias[k]`` via points within ``repair.VIA_RADIUS * growth**k`` (unit)
     of the first collision (empty = no repair); ``depth`` levels of repair on the missing
     halves of the ``beam`` best half-free splits. ``stitch``: a query still colliding is
-    routed through the points of the batch's accepted paths (``repair.stitch``).
+    routed through the points of the batch's accepted paths (``repair.stitch``);
+    ``stitch_all`` (with ``stitch``): every accepted query's stitched route too, kept where
+    cheaper than its own path.
     ``shortcut``: every accepted path's detours
     cut by free straight segments where that lowers its cost (``repair.shortcut``), before the
     relaxation: ``relax_iters`` Adam steps on the travel time of each path resampled to
@@ -162,6 +164,7 @@ class RepairConfig:
     beam: int = setting(3, ge=1, le=64)
     shortcut: bool = False
     stitch: bool = False
+    stitch_all: bool = False
     relax_iters: int = setting(150, ge=0, le=10**5)
     relax_points: int = setting(96, ge=3, le=10**4)
 

@@ -215,6 +215,19 @@ class NeuralTimeField:
                 if first < 0:
                     accept(out, i, path, clr, world, footprint, c.speed)
                     out.reason[i] = "stitched through the accepted paths' points"
+            if c.repair.stitch_all:
+                # Every other accepted query: its stitched route, when that (shortcut) is
+                # cheaper than its own path (a route round the other side of a cluster).
+                skip = set(todo)
+                own = [int(i) for i in np.flatnonzero(out.status == Status.OK) if i not in skip]
+                routes = stitch(world, footprint, out, own, starts, goals, c.speed)
+                alt = sorted(routes)
+                best = self._cheapest(world, footprint, [[routes[i]] for i in alt])
+                for i, path in zip(alt, best, strict=True):
+                    clr, first, _ = path_collision(world, footprint, path)
+                    if first < 0 and c.speed.path_cost(world, footprint, path) < out.cost[i]:
+                        accept(out, i, path, clr, world, footprint, c.speed)
+                        out.reason[i] = "stitched: cheaper than its descended path"
         if c.repair.shortcut:
             shortcut_accepted(world, footprint, out, c.speed)
         if c.repair.relax_iters:
