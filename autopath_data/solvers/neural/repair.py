@@ -1,9 +1,12 @@
-"""Fixing and improving descended paths: PC-Planner's jump-point repair and a relaxation.
+"""Fixing and improving descended paths: PC-Planner's jump-point repair, stitching,
+shortcuts and a relaxation.
 
 Jump points (:func:`jump_points`): a colliding path's query is split at via points near its
 first collision; both halves are descended and the cheapest free join wins. Where no via
 frees both halves, the best half-free splits are kept and their missing halves are repaired
-the same way, one level deeper, ``repair.depth`` levels in all. Relaxation (:func:`relax`):
+the same way, one level deeper, ``repair.depth`` levels in all. Stitching (:func:`stitch`):
+a query routed through the points of the batch's accepted paths. Shortcuts
+(:func:`shortcuts`): detours cut by free straight segments. Relaxation (:func:`relax`):
 gradient steps on the travel time of every path (not in PC-Planner). Units: metres, world
 frame, except where a name says *unit* (the field's unit box).
 """
