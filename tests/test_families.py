@@ -67,6 +67,17 @@ def test_sdf_matches_exact_distance(family):
     _check_sdf_accuracy(make_world(family, {}, 1), np.random.default_rng(0), 4000)
 
 
+def _random_primitives(rng: np.random.Generator, n_circles: int, n_boxes: int):
+    """(circles, boxes) arrays scattered over a 4 x 4 m world, overlaps allowed."""
+    circles = np.c_[rng.uniform(0, 4, (n_circles, 2)), rng.uniform(0.05, 0.6, n_circles)]
+    boxes = np.c_[
+        rng.uniform(0, 4, (n_boxes, 2)),
+        rng.uniform(0.05, 1.5, (n_boxes, 2)),
+        rng.uniform(-3, 3, n_boxes),
+    ]
+    return circles, boxes
+
+
 @settings(max_examples=15, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
@@ -76,12 +87,7 @@ def test_sdf_matches_exact_distance(family):
 )
 def test_sdf_accuracy_random_primitives(seed, n_circles, n_boxes, res):
     rng = np.random.default_rng(seed)
-    circles = np.c_[rng.uniform(0, 4, (n_circles, 2)), rng.uniform(0.05, 0.6, n_circles)]
-    boxes = np.c_[
-        rng.uniform(0, 4, (n_boxes, 2)),
-        rng.uniform(0.05, 1.5, (n_boxes, 2)),
-        rng.uniform(-3, 3, n_boxes),
-    ]
+    circles, boxes = _random_primitives(rng, n_circles, n_boxes)
     w = World((0.0, 0.0, 4.0, 4.0), circles=circles, boxes=boxes, resolution=res)
     _check_sdf_accuracy(w, rng, 1500)
 
@@ -98,22 +104,16 @@ def test_sdf_lower_bound_is_below_the_exact_sdf_and_within_a_cell_diagonal(
     seed, n_circles, n_boxes, polygon, res
 ):
     rng = np.random.default_rng(seed)
-    circles = np.c_[rng.uniform(0, 4, (n_circles, 2)), rng.uniform(0.05, 0.6, n_circles)]
-    boxes = np.c_[
-        rng.uniform(0, 4, (n_boxes, 2)),
-        rng.uniform(0.05, 1.5, (n_boxes, 2)),
-        rng.uniform(-3, 3, n_boxes),
-    ]  # overlapping primitives included
+    circles, boxes = _random_primitives(rng, n_circles, n_boxes)  # overlaps included
     polys = [rng.uniform(0.5, 3.5, 2) + rng.uniform(-0.5, 0.5, (5, 2))] if polygon else []
     w = World((0.0, 0.0, 4.0, 4.0), circles=circles, boxes=boxes, polygons=polys, resolution=res)
     p = rng.uniform(-0.3, 4.3, (3000, 2))  # beyond the bounds too
-    lb = w.sdf_lower_bound(p)
+    lb, exact = w.sdf_lower_bound(p), w.exact_signed_distance(p)
     # Below the exact SDF of the union and the labelled point query (float32 nodes: 1e-6).
-    assert (lb <= w.exact_signed_distance(p) + 1e-6).all()
+    assert (lb <= exact + 1e-6).all()
     assert (lb <= w.signed_distance(p) + 1e-6).all()
     # And near it where it matters (inside the bounds, within the exact band): the nearest
     # node is at most half a cell diagonal away, so the gap is at most a diagonal.
-    exact = w.exact_signed_distance(p)
     near = (p >= 0).all(1) & (p <= 4).all(1) & (np.abs(exact) < w.exact_band - res)
     if w.n_primitives:
         assert (lb[near] >= exact[near] - res * np.sqrt(2) - 1e-6).all()

@@ -346,11 +346,8 @@ class World:
         distance exactly, beyond it every primitive is farther than the band, and the SDF is
         1-Lipschitz. Cheap: no primitive is evaluated."""
         p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        ny, nx = self.shape
-        res = self.resolution
-        i = np.minimum(np.maximum(np.rint((p[:, 0] - self.origin[0]) / res), 0), nx - 1)
-        j = np.minimum(np.maximum(np.rint((p[:, 1] - self.origin[1]) / res), 0), ny - 1)
-        i, j = i.astype(np.int64), j.astype(np.int64)
+        i, j, tx, ty = self._cell(p)
+        i, j = i + (tx >= 0.5), j + (ty >= 0.5)  # the cell's node nearest the point
         near = np.minimum(self.sdf[j, i].astype(np.float64), self._band_m)
         return near - np.hypot(p[:, 0] - self.xs[i], p[:, 1] - self.ys[j])
 

@@ -335,8 +335,8 @@ def _bad_samples(world: World, footprint: Footprint, ps: np.ndarray) -> np.ndarr
     ``World.sdf_lower_bound`` at the centre, less the circumscribed radius, proves clear by
     more than ``SURE_MARGIN_M`` skip the exact SDF (every footprint sample lies within that
     radius of the centre, and the SDF is 1-Lipschitz)."""
-    bad = ~world.in_bounds(ps[:, :2], margin=footprint.circumscribed_radius)
     rc = footprint.circumscribed_radius
+    bad = ~world.in_bounds(ps[:, :2], margin=rc)
     for k in range(0, len(ps), CHECK_CHUNK):
         c = ps[k : k + CHECK_CHUNK]
         rest = np.flatnonzero(world.sdf_lower_bound(c[:, :2]) - rc <= SURE_MARGIN_M)
