@@ -572,8 +572,8 @@ def test_a_failed_compile_warns_and_plans_eagerly(monkeypatch):
 
         return call
 
-    monkeypatch.setattr(model._Compiled, "fn", None)
-    monkeypatch.setattr(model._Compiled, "failed", False)
+    monkeypatch.setattr(model.TIME_GRAD, "compiled", None)
+    monkeypatch.setattr(model.TIME_GRAD, "failed", False)
     monkeypatch.setattr(torch, "compile", broken)
     net = model.TimeFieldNet(NetworkConfig(width=16, layers=1, frequencies=8), 1)
     us, ug = torch.rand(5, 2), torch.rand(5, 2)
@@ -581,7 +581,7 @@ def test_a_failed_compile_warns_and_plans_eagerly(monkeypatch):
         got = model.time_and_grad(net, us, ug, compiled=True)
     for a, b in zip(got, model.time_and_grad(net, us, ug), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
-    assert model._Compiled.failed  # and it is not tried again in this process
+    assert model.TIME_GRAD.failed  # and it is not tried again in this process
 
 
 def test_a_compiled_descent_gets_round_the_wall_like_the_eager_one(tmp_path):
@@ -767,3 +767,73 @@ def test_segments_free_agrees_with_the_path_check():
     slow = paths_free(world, FP, [np.stack([x, y]) for x, y in zip(a, b, strict=True)])
     np.testing.assert_array_equal(fast, slow)
     assert 0.2 < fast.mean() < 0.9  # both answers occur
+
+
+def test_many_path_checks_and_costs_equal_the_single_path_ones():
+    from autopath_data.solvers.neural.descent import path_collision, paths_collision
+    from autopath_data.solvers.neural.repair import path_costs
+
+    world = World((0.0, 0.0, 4.0, 4.0), circles=[[1.0, 1.0, 0.4], [2.8, 2.5, 0.5]],
+                  boxes=[[2.0, 0.6, 1.2, 0.2, 0.3]])  # fmt: skip
+    rng = np.random.default_rng(11)
+    paths = [rng.uniform(0.2, 3.8, (int(rng.integers(1, 6)), 2)) for _ in range(200)]
+    clr, first = paths_collision(world, FP, paths)
+    speed = SpeedModel()
+    free = first < 0
+    cost = path_costs(world, FP, speed, paths, free)
+    for p, c, f, t, ok in zip(paths, clr, first, cost, free, strict=True):
+        c1, f1, _ = path_collision(world, FP, p)
+        assert (c, f) == (c1, f1)
+        assert t == (speed.path_cost(world, FP, p) if ok else np.inf)
+    assert 0.1 < free.mean() < 0.9 and (first > 0).any()  # free, colliding, and late hits
+
+
+def test_stitching_serves_queries_to_one_goal_alike():
+    # Queries sharing a goal share its Dijkstra: each gets its own route, as when stitched
+    # alone.
+    from autopath_data.solvers.base import PlanBatch, Status
+    from autopath_data.solvers.neural.repair import stitch
+
+    over = np.array([[0.3, 1.0], [0.6, 1.8], [1.4, 1.8], [1.7, 1.0]])
+    under = np.array([[0.3, 0.9], [0.6, 0.2], [1.4, 0.2], [1.7, 0.9]])
+    out = PlanBatch.empty("neural", 5)
+    for i, p in enumerate([over, under]):
+        out.paths[i], out.status[i] = resample_by_spacing(p, 0.05), Status.OK
+    starts = np.array([[0.3, 1.0], [0.3, 0.9], [0.35, 1.4], [0.35, 0.5], [0.4, 1.0]])
+    goals = np.array([[1.7, 1.0], [1.7, 0.9], [1.65, 1.3], [1.65, 1.3], [1.65, 1.3]])
+    speed = SpeedModel()
+    together = stitch(WALL, FP, out, [2, 3, 4], starts, goals, speed)
+    assert set(together) == {2, 3, 4}
+    for q in (2, 3, 4):
+        alone = stitch(WALL, FP, out, [q], starts, goals, speed)[q]
+        np.testing.assert_allclose(together[q][[0, -1]], [starts[q], goals[q]])
+        assert speed.path_cost(WALL, FP, together[q]) == pytest.approx(
+            speed.path_cost(WALL, FP, alone), rel=1e-6
+        )
+    assert together[3][:, 1].min() < 0.4  # from low down: under the wall
+
+
+def test_the_relaxation_lets_converged_paths_go(tmp_path, monkeypatch):
+    # Freezing converged paths (RELAX_TOL) costs next to nothing against relaxing every path
+    # to the end.
+    from autopath_data.solvers.neural import repair
+
+    world = World((0.0, 0.0, 2.0, 2.0), circles=[[1.0, 1.0, 0.3]])
+    rng = np.random.default_rng(2)
+    starts = np.column_stack([rng.uniform(0.15, 0.5, 8), rng.uniform(0.15, 1.85, 8)])
+    goals = np.column_stack([rng.uniform(1.5, 1.85, 8), rng.uniform(0.15, 1.85, 8)])
+    kw = {"training": {"steps": 150}, "repair": {"relax_iters": 150}}
+    calls = []
+    real = repair._relax_grad
+
+    def counting(x, *a):
+        calls.append(len(x))
+        return real(x, *a)
+
+    monkeypatch.setattr(repair, "_relax_grad", counting)
+    frozen = _solver(tmp_path, **kw).plan(world, starts, goals, FP)
+    assert min(calls) < max(calls)  # some paths left before the end
+    monkeypatch.setattr(repair, "RELAX_TOL", -np.inf)  # nothing ever converges
+    full = _solver(tmp_path, **kw).plan(world, starts, goals, FP)
+    assert frozen.ok.all() and full.ok.all()
+    assert frozen.cost.sum() <= full.cost.sum() * 1.005

@@ -54,6 +54,8 @@ FOLLOW_LEAVE_COS = 0.2
 FOLLOW_HOLD_M = 0.1
 FOLLOW_PROBE = 15
 FOLLOW_TRIES = 3
+# Newton steps of the push out of obstacles after each move.
+CLAMP_NEWTON = 3
 
 
 class Descent(NamedTuple):
@@ -90,6 +92,7 @@ def descend(
     margin = cfg.clamp_margin_m / field.scale
     slide = cfg.slide_m / field.scale
     hold = FOLLOW_HOLD_M / field.scale
+    kern = _Kernels(field, step, margin, slide, hold)
     report = reporter(progress)
     total = len(starts_unit)
     report("descend", 0, total)
@@ -132,13 +135,13 @@ def descend(
             # Both ends in one batch: the per-step cost is mostly op overhead.
             x = torch.cat([xa, xb])
             g = torch.cat([ga, gb])
-            nab = _move(x, g, field, step, MIN_STEP_FRACTION, margin, slide)
+            nab, cg, sp = kern.move(x, g)
             if cfg.follow_steps:
                 ends = torch.cat([idx, idx + n])
                 following = _follow(
-                    field, x, g, nab, t.detach().repeat(2), ends, since[idx].repeat(2),
-                    side, forced, t_hit, f_steps, tries, cfg.follow_steps, step, margin,
-                    max(slide, hold) + step, hold,
+                    field, kern, x, g, cg, sp, nab, t.detach().repeat(2), ends,
+                    since[idx].repeat(2), side, forced, t_hit, f_steps, tries, cfg.follow_steps,
+                    step, max(slide, hold) + step,
                 )  # fmt: skip
                 busy = following[: len(idx)] | following[len(idx) :]
             na, nb = nab[: len(idx)], nab[len(idx) :]
@@ -193,18 +196,18 @@ def descend(
     )
 
 
-def _follow(field, x, g, nx, t_end, ends, since, side, forced, t_hit, f_steps, tries, budget,
-            step, margin, near, hold) -> torch.Tensor:  # fmt: skip
+def _follow(field, kern, x, g, cg, sp, nx, t_end, ends, since, side, forced, t_hit, f_steps,
+            tries, budget, step, near) -> torch.Tensor:  # fmt: skip
     """Boundary following of one descent step, in place: ``x`` / ``g`` ``[E, 2]`` the ends
-    (unit box) and their time gradients, ``nx`` their descended positions (overwritten for
+    (unit box) and their time gradients, ``cg`` / ``sp`` the clearance lookup and speed there
+    (``_Kernels.move``), ``nx`` their descended positions (overwritten for
     the ends that follow), ``t_end`` [E] their query's time, ``ends`` [E] their indices into
     the per-end state ``side``, ``forced`` (the first follow's side: given, or set here),
     ``t_hit``, ``f_steps``, ``tries``, ``since`` [E] their query's stall count (see the
     FOLLOW_* constants). Returns [E] bool: following now."""
-    cg = field.clearance_grad(x)
     c = cg[:, 0]
     nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
-    d = (field.speed(x) ** 2)[:, None] * g  # the step is -d
+    d = (sp**2)[:, None] * g  # the step is -d
     press = (d * nrm).sum(-1) / _norm(d).clamp_min(1e-12)
     s = side[ends]
     done = (s != 0) & (
@@ -229,8 +232,7 @@ def _follow(field, x, g, nx, t_end, ends, since, side, forced, t_hit, f_steps, t
         sign = torch.cat(
             [torch.ones(len(e), device=x.device), -torch.ones(len(e), device=x.device)]
         )
-        for _ in range(FOLLOW_PROBE):
-            both = _boundary_step(field, both, sign, step, hold, margin)
+        both = kern.probe(both, sign)
         with torch.no_grad():
             tt = field.model.time(both, torch.cat([other, other]))
         s[e] = torch.where(tt[: len(e)] <= tt[len(e) :], 1.0, -1.0)
@@ -249,22 +251,9 @@ def _follow(field, x, g, nx, t_end, ends, since, side, forced, t_hit, f_steps, t
     fol = s != 0
     if bool(fol.any()):
         f = fol.nonzero()[:, 0]
-        nx[f] = _boundary_step(field, x[f], s[f], step, hold, margin, cg[f])
+        nx[f] = kern.boundary(x[f], s[f], cg[f])
         f_steps[ends[f]] += 1
     return fol
-
-
-def _boundary_step(field, x, side, step, hold, margin, cg=None) -> torch.Tensor:
-    """One step of ``step`` (unit) along the nearest obstacle's boundary, counter-clockwise
-    round it for ``side`` +1, drawn back towards a clearance of ``hold`` (unit); ``cg``: the
-    points' ``field.clearance_grad`` when already looked up."""
-    cg = field.clearance_grad(x) if cg is None else cg
-    c = cg[:, 0]
-    nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
-    tan = torch.stack([-nrm[:, 1], nrm[:, 0]], 1) * side[:, None]
-    u = tan + (0.5 * ((hold - c) / step).clamp(-1, 1))[:, None] * nrm
-    u = u / _norm(u).clamp_min(1e-12)[:, None]
-    return _clamp(x + step * u, field, margin)
 
 
 def path_collision(
@@ -276,6 +265,27 @@ def path_collision(
     clr, bad = _check_samples(world, footprint, poses(p))
     first = np.nonzero(bad)[0]
     return float(clr.min()), int(first[0]) if len(first) else -1, p
+
+
+def paths_collision(
+    world: World, footprint: Footprint, paths: list[np.ndarray], spacing: float = CHECK_SPACING_M
+) -> tuple[np.ndarray, np.ndarray]:
+    """(minimum clearance [N] m, first colliding sample [N] or -1) of :func:`path_collision`
+    for many paths (m) in one clearance lookup: the same samples and values."""
+    if not paths:
+        return np.zeros(0), np.zeros(0, dtype=np.int64)
+    pts = [resample_by_spacing(p, spacing) for p in paths]
+    clr, bad = _check_samples(world, footprint, np.concatenate([poses(p) for p in pts], 0))
+    count = np.array([len(p) for p in pts])
+    starts = np.cumsum(count) - count
+    low = np.minimum.reduceat(clr, starts)
+    hit = np.flatnonzero(bad)
+    owner = np.searchsorted(starts, hit, side="right") - 1
+    first = np.full(len(paths), -1, dtype=np.int64)
+    # the first bad sample of each path: hits are in order, so the first of each owner
+    u, at = np.unique(owner, return_index=True)
+    first[u] = hit[at] - starts[u]
+    return low, first
 
 
 def paths_free(
@@ -299,20 +309,42 @@ def segments_free(
     spacing: float = CHECK_SPACING_M,
 ) -> np.ndarray:
     """``[K]`` bool: the straight segments ``a[k] -> b[k]`` (m) are free, by the test of
-    :func:`paths_free` (samples at most ``spacing`` apart, ends included), all in one
-    clearance lookup and without a Python loop over the segments."""
+    :func:`paths_free` (samples at most ``spacing`` apart, ends included), all segments at
+    once and without a Python loop over them. The samples are visited in order, sphere
+    tracing style: a sample whose clearance ``World.sdf_lower_bound`` proves to exceed the
+    footprint's circumscribed radius by ``r`` > ``SURE_MARGIN_M`` also proves every sample
+    within ``r - SURE_MARGIN_M`` after it (the SDF is 1-Lipschitz), which is skipped; the
+    others get the exact test. So the same answers with a fraction of the lookups."""
     a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    if not len(a):
+    k_all = len(a)
+    if not k_all:
         return np.zeros(0, dtype=bool)
     d = b - a
-    n = np.maximum(np.ceil(np.hypot(d[:, 0], d[:, 1]) / spacing).astype(np.int64) + 1, 2)
-    seg = np.repeat(np.arange(len(a)), n)
-    start = np.cumsum(n) - n
-    t = (np.arange(n.sum()) - start[seg]) / (n[seg] - 1)
-    pts = a[seg] + t[:, None] * d[seg]
-    heading = np.arctan2(d[seg, 1], d[seg, 0])
-    bad = _bad_samples(world, footprint, np.column_stack([pts, heading]))
-    return np.add.reduceat(bad.astype(np.int64), start) == 0
+    length = np.hypot(d[:, 0], d[:, 1])
+    last = np.maximum(np.ceil(length / spacing).astype(np.int64), 1)  # samples 0..last
+    gap = np.maximum(length / last, 1e-12)  # between samples (m)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    rc = footprint.circumscribed_radius
+    # The bounds shrunk by rc are convex: both ends inside puts every sample inside.
+    free = world.in_bounds(a, margin=rc) & world.in_bounds(b, margin=rc)
+    cur = np.zeros(k_all, dtype=np.int64)  # each segment's next sample to visit
+    act = np.flatnonzero(free)
+    while len(act):
+        p = a[act] + (cur[act] / last[act])[:, None] * d[act]
+        room = world.sdf_lower_bound(p) - rc - SURE_MARGIN_M
+        sure = room > 0
+        bad = np.zeros(len(act), dtype=bool)
+        rest = np.flatnonzero(~sure)
+        if len(rest):
+            ps = np.column_stack([p[rest], heading[act[rest]]])
+            bad[rest] = footprint.clearance(world, ps) < 0
+        free[act[bad]] = False
+        # samples j gaps past a proven one, j * gap < room, are proven too: skipped
+        skip = np.where(sure, np.ceil(room / gap[act]) - 1, 0.0)
+        nxt = cur[act] + 1 + np.minimum(skip, last[act]).astype(np.int64)
+        cur[act] = nxt
+        act = act[~bad & (nxt <= last[act])]
+    return free
 
 
 def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
@@ -355,50 +387,99 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((x**2).sum(-1))
 
 
-def _move(
-    x: torch.Tensor,
-    g: torch.Tensor,
-    field: TrainedField,
-    step: float,
-    floor: float,
-    margin: float,
-    slide: float = 0.0,
-) -> torch.Tensor:
-    """One descent step ``x - step * S^2 grad T``, its length clipped to [floor*step, step];
-    where the clearance is below ``slide`` (unit, 0 = off) the step's component into the
-    obstacle (against the clearance gradient) is removed first, so an end slides along the
-    obstacle's face instead of pressing into it;
-    kept inside the bounds shrunk by the footprint radius and pushed out of obstacles to a
-    clearance of ``margin`` (unit) along the clearance gradient (bilinear on the node
-    gradients of the grid), up to 3 Newton steps."""
-    s = field.speed(x)
-    d = (s * s)[:, None] * g
-    if slide > 0:
-        cg = field.clearance_grad(x)
-        n = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
-        # The step is -d: it goes into the obstacle where d . n > 0.
-        into = (d * n).sum(-1)
-        near = (cg[:, 0] < slide) & (into > 0)
-        d = d - torch.where(near, into, torch.zeros_like(into))[:, None] * n
-    ln = _norm(d)
-    target = ln.clamp(min=floor, max=1.0) * step
-    return _clamp(x - d * (target / ln.clamp_min(1e-12))[:, None], field, margin)
+def _lookup(grid: torch.Tensor, axy: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """``GridSpeed``'s bilinear lookup ``[B, C]`` of ``grid`` ``[1, C, ny, nx]`` at unit
+    points ``u`` ``[B, 2]``, ``axy`` its unit -> [-1, 1] factors."""
+    g = torch.stack([u[:, 0] * axy[0] - 1.0, u[:, 1] * axy[1] - 1.0], -1)
+    return torch.nn.functional.grid_sample(
+        grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
+    )[0, :, 0].T
 
 
-def _clamp(nx: torch.Tensor, field: TrainedField, margin: float) -> torch.Tensor:
-    """Points kept inside the bounds shrunk by the footprint radius and pushed out of
-    obstacles to a clearance of ``margin`` (unit; 0 = not pushed): see :func:`_move`."""
-    nx = torch.maximum(torch.minimum(nx, field.box_hi), field.box_lo)
-    if margin <= 0:
+def _clamp(nx, cgrid, axy, lo, hi, k) -> torch.Tensor:
+    """Points kept inside the box ``lo`` / ``hi`` and, where ``k[2]`` (margin, unit) > 0,
+    pushed out of obstacles to that clearance along the clearance gradient (bilinear on the
+    node gradients ``cgrid``), up to CLAMP_NEWTON Newton steps."""
+    nx = torch.maximum(torch.minimum(nx, hi), lo)
+    if not bool(k[2] > 0):
         return nx
-    for _ in range(3):
-        cg = field.clearance_grad(nx)
+    for _ in range(CLAMP_NEWTON):
+        cg = _lookup(cgrid, axy, nx)
         c, grad = cg[:, 0], cg[:, 1:]
-        low = c < margin
+        low = c < k[2]
         if not bool(low.any()):
             break
         gn = _norm(grad).clamp_min(0.5)
-        push = torch.where(low, (margin - c) / (gn * gn), torch.zeros_like(c))
+        push = torch.where(low, (k[2] - c) / (gn * gn), torch.zeros_like(c))
         nx = nx + push[:, None] * grad
-        nx = torch.maximum(torch.minimum(nx, field.box_hi), field.box_lo)
+        nx = torch.maximum(torch.minimum(nx, hi), lo)
     return nx
+
+
+def _move(x, g, cgrid, sgrid, axy, lo, hi, k):
+    """One descent step ``x - step * S^2 grad T`` (``k`` = step, floor, margin, slide, hold;
+    unit), its length clipped to [floor*step, step]; where the clearance is below ``slide``
+    (0 = off) the step's component into the obstacle (against the clearance gradient) is
+    removed first, so an end slides along the obstacle's face instead of pressing into it;
+    then :func:`_clamp`. Returns (new points, the clearance lookup ``[B, 3]`` and the speed
+    ``[B]`` at ``x``)."""
+    cg = _lookup(cgrid, axy, x)
+    sp = _lookup(sgrid, axy, x)[:, 0]
+    d = (sp * sp)[:, None] * g
+    n = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
+    # The step is -d: it goes into the obstacle where d . n > 0.
+    into = (d * n).sum(-1)
+    near = (cg[:, 0] < k[3]) & (into > 0) & (k[3] > 0)
+    d = d - torch.where(near, into, torch.zeros_like(into))[:, None] * n
+    ln = _norm(d)
+    target = torch.minimum(torch.maximum(ln, k[1]), torch.ones_like(ln)) * k[0]
+    nx = _clamp(x - d * (target / ln.clamp_min(1e-12))[:, None], cgrid, axy, lo, hi, k)
+    return nx, cg, sp
+
+
+def _boundary(x, side, cg, cgrid, axy, lo, hi, k) -> torch.Tensor:
+    """One step of ``k[0]`` (unit) along the nearest obstacle's boundary, counter-clockwise
+    round it for ``side`` +1, drawn back towards a clearance of ``k[4]`` (unit); ``cg``: the
+    points' clearance lookup."""
+    c = cg[:, 0]
+    nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
+    tan = torch.stack([-nrm[:, 1], nrm[:, 0]], 1) * side[:, None]
+    u = tan + (0.5 * ((k[4] - c) / k[0]).clamp(-1, 1))[:, None] * nrm
+    u = u / _norm(u).clamp_min(1e-12)[:, None]
+    return _clamp(x + k[0] * u, cgrid, axy, lo, hi, k)
+
+
+def _probe(x, side, cgrid, axy, lo, hi, k) -> torch.Tensor:
+    """FOLLOW_PROBE :func:`_boundary` steps from ``x``."""
+    for _ in range(FOLLOW_PROBE):
+        x = _boundary(x, side, _lookup(cgrid, axy, x), cgrid, axy, lo, hi, k)
+    return x
+
+
+class _Kernels:
+    """The descent's geometric steps for one field (:func:`_move`, :func:`_boundary`,
+    :func:`_probe`), with the field's grids and the step's lengths (unit) as tensors. Eager:
+    compiled (tried) they saved ~0.4 s of a 1,000-query plan's ~6.5 s, and the probe's graph
+    took minutes to compile."""
+
+    def __init__(self, field: TrainedField, step, margin, slide, hold):
+        if field.speed.channels or field.clearance_grad.channels != 3:
+            raise ValueError("the field's speed grid must have one channel, its clearance three")
+        self.geo = (
+            field.clearance_grad.grid,
+            torch.tensor([field.speed.ax, field.speed.ay], device=field.device),
+            field.box_lo,
+            field.box_hi,
+            torch.tensor([step, MIN_STEP_FRACTION, margin, slide, hold], device=field.device),
+        )
+        self.sgrid = field.speed.grid
+
+    def move(self, x, g):
+        cgrid, axy, lo, hi, k = self.geo
+        return _move(x, g, cgrid, self.sgrid, axy, lo, hi, k)
+
+    def boundary(self, x, side, cg):
+        return _boundary(x, side, cg, *self.geo)
+
+    def probe(self, x, side):
+        return _probe(x, side, *self.geo)

@@ -161,12 +161,33 @@ def _time_grad(model: TimeFieldNet, us: torch.Tensor, ug: torch.Tensor):
     return t, gs, gg
 
 
-class _Compiled:
-    """``torch.compile`` of :func:`_time_grad`, built on first use; after a compile that fails
-    (no C++ compiler, an unsupported device) it warns once and is eager from then on."""
+class LazyCompile:
+    """``torch.compile(fn, dynamic=True)``, built on first use and shared by every caller in
+    the process. After a compile or compiled call that fails (no C++ compiler, an
+    unsupported device) it warns once and returns None from then on: the caller runs
+    ``fn``'s eager equivalent."""
 
-    fn = None
-    failed = False
+    def __init__(self, fn, what: str) -> None:
+        self.fn = fn
+        self.what = what
+        self.compiled = None
+        self.failed = False
+
+    def __call__(self, *args):
+        if self.failed:
+            return None
+        if self.compiled is None:
+            self.compiled = torch.compile(self.fn, dynamic=True)
+        try:
+            return self.compiled(*args)
+        except Exception as exc:  # noqa: BLE001 - any compiler failure: fall back to eager
+            self.failed = True
+            warnings.warn(f"torch.compile of {self.what} failed, running eagerly: {exc}",
+                          RuntimeWarning, stacklevel=3)  # fmt: skip
+            return None
+
+
+TIME_GRAD = LazyCompile(_time_grad, "the time field")
 
 
 def time_and_grad(
@@ -174,19 +195,13 @@ def time_and_grad(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(T [B], dT/dus [B, 2], dT/dug [B, 2])`` at the unit-box pairs ``us``, ``ug`` (the
     model's parameters frozen, as :class:`TrainedField` holds them). ``compiled``: through
-    ``torch.compile`` (one graph per network shape and process, batch size dynamic; the first
-    call compiles, ~10-30 s on one CPU core; then ~3x faster steps on CPU, docs/benchmarks.md);
-    the same values up to float32 rounding, not bit for bit."""
-    if compiled and not _Compiled.failed:
-        if _Compiled.fn is None:
-            _Compiled.fn = torch.compile(_time_grad, dynamic=True)
-        try:
-            t, gs, gg = _Compiled.fn(model, us, ug)
-            return t, gs, gg
-        except Exception as exc:  # noqa: BLE001 - any compiler failure: fall back to eager
-            _Compiled.failed = True
-            warnings.warn(f"torch.compile of the time field failed, planning eagerly: {exc}",
-                          RuntimeWarning, stacklevel=2)  # fmt: skip
+    ``torch.compile`` (:data:`TIME_GRAD`: one graph per network shape and process, batch size
+    dynamic; the first call compiles, ~10-30 s on one CPU core; then ~3x faster steps on CPU,
+    docs/benchmarks.md); the same values up to float32 rounding, not bit for bit."""
+    if compiled:
+        got = TIME_GRAD(model, us, ug)
+        if got is not None:
+            return got
     xa = us.detach().clone().requires_grad_(True)
     xb = ug.detach().clone().requires_grad_(True)
     with torch.enable_grad():

@@ -14,6 +14,7 @@ frame, except where a name says *unit* (the field's unit box).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,7 +24,14 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from autopath_data.geometry import path_length, resample_by_count, resample_by_spacing
-from autopath_data.solvers.base import PlanBatch, ProgressCallback, SpeedModel, Status, reporter
+from autopath_data.solvers.base import (
+    PlanBatch,
+    ProgressCallback,
+    SpeedModel,
+    Status,
+    path_metrics,
+    reporter,
+)
 from autopath_data.solvers.neural.config import NeuralConfig
 from autopath_data.solvers.neural.descent import (
     CHECK_SPACING_M,
@@ -43,6 +51,15 @@ VIA_RADIUS = 0.1
 # The relaxation's Adam learning rate (unit per step, Adam's step is about its lr): 0.002 L,
 # so ``repair.relax_iters`` = 150 steps move a point by at most about 0.3 L.
 RELAX_LR = 0.002
+# Adam's other settings (torch's defaults), and when the relaxation lets a path go: checked
+# every RELAX_CHECK iterations from RELAX_FREEZE_AFTER on, a path whose objective fell by
+# less than RELAX_TOL of itself since the last check (98 % of the 150 iterations' gain is
+# made by then on the recipe's shard; ~40 % fewer path-iterations).
+RELAX_BETAS = (0.9, 0.999)
+RELAX_EPS = 1e-8
+RELAX_CHECK = 25
+RELAX_FREEZE_AFTER = 50
+RELAX_TOL = 1e-3
 
 
 def accept(
@@ -53,13 +70,30 @@ def accept(
     world: World,
     footprint: Footprint,
     speed: SpeedModel,
+    cost: float | None = None,
 ) -> None:
-    """Store ``path`` as query ``i``'s result (status OK, cost under ``speed``)."""
+    """Store ``path`` as query ``i``'s result (status OK, ``cost`` under ``speed``: computed
+    when None; ``clearance`` m, NaN where the solver fills it in at the end)."""
     out.paths[i] = path
     out.status[i], out.reason[i] = Status.OK, ""
-    out.cost[i] = speed.path_cost(world, footprint, path)
+    out.cost[i] = speed.path_cost(world, footprint, path) if cost is None else cost
     out.length[i] = path_length(path)
     out.min_clearance[i] = clearance
+
+
+def path_costs(
+    world: World, footprint: Footprint, speed: SpeedModel, paths: list[np.ndarray],
+    which: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """``speed.path_cost`` [N] (s) of the paths where ``which`` [N] (bool), in one pass (the
+    same values); inf elsewhere."""
+    cost = np.full(len(paths), np.inf)
+    k = np.flatnonzero(which)
+    if len(k):
+        sel = [paths[j] for j in k]
+        c = path_metrics(world, footprint, speed, sel, clearance=False)[0]
+        cost[k] = np.where([len(p) < 2 for p in sel], 0.0, c)
+    return cost
 
 
 # ------------------------------------------------------------------ jump points
@@ -310,31 +344,35 @@ def stitch(
     _, first = np.unique(cell, axis=0, return_index=True)
     nodes = pts[np.sort(first)]
     n, m = len(nodes), len(todo)
-    ends = np.concatenate([starts[todo], goals[todo]])
+    # One end node per start and per distinct goal (a recipe's queries share their goals), so
+    # that one Dijkstra per goal serves all its queries.
+    ug, inv = np.unique(goals[todo], axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    ends = np.concatenate([starts[todo], ug])
     allp = np.concatenate([nodes, ends])
     tree = cKDTree(nodes)
     pairs = tree.query_pairs(STITCH_LINK_M, output_type="ndarray")
     near = tree.query_ball_point(ends, STITCH_END_M)
-    a = np.concatenate([pairs[:, 0], np.repeat(np.arange(n, n + 2 * m), [len(x) for x in near])])
+    a = np.concatenate([pairs[:, 0], np.repeat(np.arange(n, len(allp)), [len(x) for x in near])])
     b = np.concatenate([pairs[:, 1], np.concatenate([np.asarray(x, dtype=np.int64) for x in near])])
     a, b = a.astype(np.int64), b.astype(np.int64)
     free = segments_free(world, footprint, allp[a], allp[b])
     a, b = a[free], b[free]
     length = np.linalg.norm(allp[a] - allp[b], axis=1)
     t = length / speed.speed(world, footprint, 0.5 * (allp[a] + allp[b])) + 1e-9
-    graph = coo_matrix((t, (a, b)), shape=(n + 2 * m, n + 2 * m)).tocsr()
+    graph = coo_matrix((t, (a, b)), shape=(len(allp), len(allp))).tocsr()
     dist, pred = dijkstra(
-        graph, directed=False, indices=np.arange(n, n + m), return_predecessors=True
+        graph, directed=False, indices=np.arange(n + m, len(allp)), return_predecessors=True
     )
     found: dict[int, np.ndarray] = {}
     for k, q in enumerate(todo):
-        v = n + m + k  # the query's goal node
-        if not np.isfinite(dist[k, v]):
+        j, v = inv[k], n + k  # the query's goal (a Dijkstra source) and its start node
+        if not np.isfinite(dist[j, v]):
             continue
         route = [v]
-        while route[-1] != n + k:
-            route.append(int(pred[k, route[-1]]))
-        path = allp[route[::-1]].copy()
+        while route[-1] != n + m + j:
+            route.append(int(pred[j, route[-1]]))
+        path = allp[route].copy()
         path[0], path[-1] = starts[q], goals[q]
         found[int(q)] = path
     return found
@@ -413,17 +451,54 @@ def shortcut_accepted(
     """Replace each accepted path of ``out`` by its :func:`shortcuts` where that is free and
     cheaper under ``speed`` (exact cost)."""
     idx = [int(i) for i in np.flatnonzero(out.status == Status.OK) if len(out.paths[i]) >= 3]
-    for i, cut in zip(idx, shortcuts(world, footprint, [out.paths[i] for i in idx]), strict=True):
-        clr, first, _ = path_collision(world, footprint, cut)
-        if first >= 0:
-            continue
-        cost = speed.path_cost(world, footprint, cut)
+    cuts = shortcuts(world, footprint, [out.paths[i] for i in idx])
+    costs = path_costs(world, footprint, speed, cuts, paths_free(world, footprint, cuts))
+    for i, cut, cost in zip(idx, cuts, costs, strict=True):
         if cost < out.cost[i]:
             out.paths[i], out.cost[i] = cut, cost
-            out.length[i], out.min_clearance[i] = path_length(cut), clr
+            out.length[i], out.min_clearance[i] = path_length(cut), np.nan
 
 
 # ------------------------------------------------------------------ relaxation
+# Where a segment's slowness is sampled (fractions of it; the mean is taken): its midpoint.
+# Three samples (1/6, 1/2, 5/6) gave the same stored ratios on the recipe's shard for 2.6x
+# the relaxation's time.
+RELAX_SAMPLES = (0.5,)
+
+
+def relax_objective(
+    x: torch.Tensor, first: torch.Tensor, last: torch.Tensor, grids: torch.Tensor,
+    consts: torch.Tensor,
+) -> torch.Tensor:  # fmt: skip
+    """The relaxation's objective ``[N]`` per path for interior points ``x`` ``[N, K-2, 2]`` (unit)
+    between the fixed ends ``first`` / ``last`` ``[N, 1, 2]``: each path's travel time
+    ``sum |dq| / S`` (``S`` the speed channel of ``grids`` ``[1, 2, ny, nx]``, bilinear; the
+    other channel the clearance, unit) plus ``consts[2]`` extra slowness per unit of
+    penetration below the clearance ``consts[3]``, and an even-spacing term; ``consts[:2]``
+    the grids' unit -> [-1, 1] factors (``GridSpeed.ax``, ``ay``)."""
+    q = torch.cat([first, x, last], 1)
+    d = q[:, 1:] - q[:, :-1]
+    ln = torch.sqrt((d**2).sum(-1) + 1e-12)
+    w = torch.tensor(RELAX_SAMPLES, dtype=x.dtype, device=x.device)
+    smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
+    g = torch.stack([smp[:, 0] * consts[0] - 1.0, smp[:, 1] * consts[1] - 1.0], -1)
+    look = torch.nn.functional.grid_sample(
+        grids, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
+    )[0, :, 0]
+    slow = 1 / look[0] + consts[2] * torch.relu(consts[3] - look[1])
+    cost = (ln * slow.reshape(d.shape[0], d.shape[1], len(RELAX_SAMPLES)).mean(-1)).sum(1)
+    spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (q.shape[1] / ln.sum(1).detach())
+    return cost + spread
+
+
+def _relax_total(x, first, last, grids, consts) -> torch.Tensor:
+    return relax_objective(x, first, last, grids, consts).sum()
+
+
+# Eager: with one sample per segment, torch.compile of it (tried) was no faster on CPU.
+_relax_grad = torch.func.grad(_relax_total)
+
+
 def relax(
     world: World,
     footprint: Footprint,
@@ -453,40 +528,58 @@ def relax(
     src = [out.paths[i] if ok[i] else failed[i] for i in idx]
     pts = np.stack([resample_by_count(p, k) for p in src])
     q0 = torch.as_tensor(fld.to_unit(pts), dtype=torch.float32, device=fld.device)
-    x = q0[:, 1:-1].clone().requires_grad_(True)
-    opt = torch.optim.Adam([x], lr=RELAX_LR)
-    w = torch.tensor([1 / 6, 1 / 2, 5 / 6], device=fld.device)
-    n = len(idx)
-    m_u = cfg.planning.clamp_margin_m / fld.scale
-    pen = 100.0 * fld.scale / sm.d_max  # extra slowness per unit of penetration
-    with torch.enable_grad():
-        for it in range(rep.relax_iters):
-            q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1)
-            d = q[:, 1:] - q[:, :-1]
-            ln = torch.sqrt((d**2).sum(-1) + 1e-12)
-            smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
-            slow = 1 / fld.speed(smp) + pen * torch.relu(m_u - fld.clearance(smp))
-            cost = (ln / 3 * slow.reshape(n, k - 1, 3).sum(-1)).sum(1)
-            spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (k / ln.sum(1).detach())
-            opt.zero_grad(set_to_none=True)
-            (cost + spread).sum().backward()
-            opt.step()
+    x = q0[:, 1:-1].clone()
+    # The speed and clearance grids as two channels of one lookup (the same node values).
+    grids = torch.cat([fld.speed.grid, fld.clearance.grid], 1)
+    consts = torch.tensor(
+        [fld.speed.ax, fld.speed.ay, 100.0 * fld.scale / sm.d_max,  # extra slowness per unit
+         cfg.planning.clamp_margin_m / fld.scale],  # of penetration below this clearance
+        device=fld.device,
+    )  # fmt: skip
+    # Adam (torch's, by hand so that converged paths can leave the batch): every
+    # RELAX_CHECK iterations from RELAX_FREEZE_AFTER on, a path whose objective fell by less
+    # than RELAX_TOL (relative) since the last check is frozen where it is.
+    act = torch.arange(len(x), device=x.device)
+    xa, first, last = x, q0[:, :1], q0[:, -1:]
+    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
+    b1, b2 = RELAX_BETAS
+    before = None
+    for it in range(rep.relax_iters):
+        g = _relax_grad(xa, first, last, grids, consts)
+        m1.mul_(b1).add_(g, alpha=1 - b1)
+        m2.mul_(b2).addcmul_(g, g, value=1 - b2)
+        t = it + 1
+        den = (m2.sqrt() / math.sqrt(1 - b2**t)).add_(RELAX_EPS)
+        xa = xa.addcdiv(m1, den, value=-RELAX_LR / (1 - b1**t))
+        xa = torch.maximum(torch.minimum(xa, fld.box_hi), fld.box_lo)
+        if t % RELAX_CHECK == 0 and t < rep.relax_iters:
             with torch.no_grad():
-                x.copy_(torch.maximum(torch.minimum(x, fld.box_hi), fld.box_lo))
-            if (it + 1) % every == 0:
-                report("relax", it + 1, rep.relax_iters)
-    q = torch.cat([q0[:, :1], x.detach(), q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
-    for j, i in enumerate(idx):
-        path = fld.to_world(q[j], src[j][0], src[j][-1])
-        clr, first, _ = path_collision(world, footprint, path)
-        if first >= 0:
+                now = relax_objective(xa, first, last, grids, consts)
+            if before is not None and t >= RELAX_FREEZE_AFTER:
+                keep = (before - now) > RELAX_TOL * now
+                if not bool(keep.all()):
+                    x[act] = xa
+                    act, xa, first, last = act[keep], xa[keep], first[keep], last[keep]
+                    m1, m2, now = m1[keep], m2[keep], now[keep]
+                    if not len(act):
+                        break
+            before = now
+        if t % every == 0:
+            report("relax", t, rep.relax_iters)
+    x[act] = xa
+    report("relax", rep.relax_iters, rep.relax_iters)
+    q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
+    paths = [fld.to_world(q[j], src[j][0], src[j][-1]) for j in range(len(idx))]
+    free = paths_free(world, footprint, paths)
+    costs = path_costs(world, footprint, sm, paths, free)
+    for i, path, ok_i, cost in zip(idx, paths, free, costs, strict=True):
+        if not ok_i:
             continue
-        cost = sm.path_cost(world, footprint, path)
         if out.status[i] != Status.OK:
-            accept(out, i, path, clr, world, footprint, sm)
+            accept(out, i, path, np.nan, world, footprint, sm, cost)
             out.reason[i] = "repaired by relaxing the colliding path"
         elif cost < out.cost[i]:
             out.paths[i] = path
             out.cost[i] = cost
             out.length[i] = path_length(path)
-            out.min_clearance[i] = clr
+            out.min_clearance[i] = np.nan

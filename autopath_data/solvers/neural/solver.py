@@ -18,11 +18,17 @@ import torch
 from autopath_data.errors import ConfigError
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, Status, reporter
 from autopath_data.solvers.neural.config import NeuralConfig
-from autopath_data.solvers.neural.descent import descend, path_collision, paths_free
+from autopath_data.solvers.neural.descent import (
+    descend,
+    path_collision,
+    paths_collision,
+    paths_free,
+)
 from autopath_data.solvers.neural.model import TrainedField
 from autopath_data.solvers.neural.repair import (
     accept,
     jump_points,
+    path_costs,
     relax,
     shortcut_accepted,
     shortcuts,
@@ -132,10 +138,7 @@ class NeuralTimeField:
             cuts = shortcuts(world, footprint, [flat[k] for k in idx])
             for k, cut, ok in zip(idx, cuts, paths_free(world, footprint, cuts), strict=True):
                 flat[k] = cut if ok else flat[k]
-        cost = np.array(
-            [self.config.speed.path_cost(world, footprint, p) if f else np.inf
-             for p, f in zip(flat, free, strict=True)]
-        )  # fmt: skip
+        cost = path_costs(world, footprint, self.config.speed, flat, free)
         best, k = [], 0
         for g in groups:
             c = cost[k : k + len(g)]
@@ -171,6 +174,8 @@ class NeuralTimeField:
         for i, p in zip(alt, self._cheapest(world, footprint, groups), strict=True):
             paths[i] = p
         failed: dict[int, np.ndarray] = {}  # colliding descended paths (m)
+        free = paths_free(world, footprint, paths)
+        costs = path_costs(world, footprint, c.speed, paths, free & ~bad_ends)
         for i in range(len(starts)):
             out.iterations[i] = d.iterations[i]
             if bad_ends[i]:
@@ -180,8 +185,7 @@ class NeuralTimeField:
                 )
                 continue
             path = paths[i]
-            clr, first, _ = path_collision(world, footprint, path)
-            if first >= 0:
+            if not free[i]:
                 failed[i] = path
                 if d.met[i]:
                     out.status[i] = Status.COLLISION
@@ -197,7 +201,7 @@ class NeuralTimeField:
                     )
                     out.reason[i] = f"the two ends {why} and jump-point repair found no free path"
                 continue
-            accept(out, i, path, clr, world, footprint, c.speed)
+            accept(out, i, path, np.nan, world, footprint, c.speed, costs[i])
             if not d.met[i]:
                 # Stalled ends that see each other: the straight join is free, keep it.
                 out.reason[i] = "the stalled ends are joined by a free straight segment"
@@ -223,12 +227,16 @@ class NeuralTimeField:
                 routes = stitch(world, footprint, out, own, starts, goals, c.speed)
                 alt = sorted(routes)
                 best = self._cheapest(world, footprint, [[routes[i]] for i in alt])
-                for i, path in zip(alt, best, strict=True):
-                    clr, first, _ = path_collision(world, footprint, path)
-                    if first < 0 and c.speed.path_cost(world, footprint, path) < out.cost[i]:
-                        accept(out, i, path, clr, world, footprint, c.speed)
+                costs = path_costs(world, footprint, c.speed, best,
+                                   paths_free(world, footprint, best))  # fmt: skip
+                for i, path, cost in zip(alt, best, costs, strict=True):
+                    if cost < out.cost[i]:
+                        accept(out, i, path, np.nan, world, footprint, c.speed, cost)
                         out.reason[i] = "stitched: cheaper than its descended path"
         if c.repair.shortcut:
             shortcut_accepted(world, footprint, out, c.speed)
         if c.repair.relax_iters:
             relax(world, footprint, fld, out, failed, c, report)
+        # The accepted paths' minimum clearance on the SDF, once for the final paths.
+        ok = np.flatnonzero(out.status == Status.OK)
+        out.min_clearance[ok] = paths_collision(world, footprint, [out.paths[i] for i in ok])[0]
