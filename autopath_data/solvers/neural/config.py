@@ -151,8 +151,8 @@ class RepairConfig:
     of the first collision (empty = no repair); ``depth`` levels of repair on the missing
     halves of the ``beam`` best half-free splits. ``stitch``: a query still colliding is
     routed through the points of the batch's accepted paths (``repair.stitch``);
-    ``stitch_all`` (with ``stitch``): every accepted query's stitched route too, kept where
-    cheaper than its own path.
+    ``stitch_all`` (with ``stitch``): every accepted query's stitched route too (through the
+    relaxed paths, relaxed in turn), kept where cheaper than its own relaxed path.
     ``shortcut``: every accepted path's detours
     cut by free straight segments where that lowers its cost (``repair.shortcut``), before the
     relaxation: ``relax_iters`` Adam steps on the travel time of each path resampled to
