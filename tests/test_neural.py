@@ -712,17 +712,25 @@ def test_the_free_checks_skip_only_poses_proven_clear(fp):
     assert 0.2 < _bad_samples(world, fp, ps).mean() < 0.8
 
 
-def test_stitching_routes_a_blocked_query_through_the_accepted_paths():
+def _round_the_wall(n: int):
+    """A PlanBatch of ``n`` queries whose first two are accepted paths round WALL's ends
+    (over the top, under the bottom)."""
     from autopath_data.solvers.base import PlanBatch, Status
-    from autopath_data.solvers.neural.repair import stitch
 
-    # Two accepted paths round the wall's ends (over the top, under the bottom) and a query
-    # straight across the wall.
     over = np.array([[0.3, 1.0], [0.6, 1.8], [1.4, 1.8], [1.7, 1.0]])
     under = np.array([[0.3, 0.9], [0.6, 0.2], [1.4, 0.2], [1.7, 0.9]])
-    out = PlanBatch.empty("neural", 3)
+    out = PlanBatch.empty("neural", n)
     for i, p in enumerate([over, under]):
         out.paths[i], out.status[i] = resample_by_spacing(p, 0.05), Status.OK
+    return out
+
+
+def test_stitching_routes_a_blocked_query_through_the_accepted_paths():
+    from autopath_data.solvers.base import PlanBatch
+    from autopath_data.solvers.neural.repair import stitch
+
+    # Two accepted paths round the wall's ends and a query straight across the wall.
+    out = _round_the_wall(3)
     starts = np.array([[0.3, 1.0], [0.3, 0.9], [0.35, 1.4]])
     goals = np.array([[1.7, 1.0], [1.7, 0.9], [1.65, 1.3]])
     speed = SpeedModel()
@@ -791,14 +799,9 @@ def test_many_path_checks_and_costs_equal_the_single_path_ones():
 def test_stitching_serves_queries_to_one_goal_alike():
     # Queries sharing a goal share its Dijkstra: each gets its own route, as when stitched
     # alone.
-    from autopath_data.solvers.base import PlanBatch, Status
     from autopath_data.solvers.neural.repair import stitch
 
-    over = np.array([[0.3, 1.0], [0.6, 1.8], [1.4, 1.8], [1.7, 1.0]])
-    under = np.array([[0.3, 0.9], [0.6, 0.2], [1.4, 0.2], [1.7, 0.9]])
-    out = PlanBatch.empty("neural", 5)
-    for i, p in enumerate([over, under]):
-        out.paths[i], out.status[i] = resample_by_spacing(p, 0.05), Status.OK
+    out = _round_the_wall(5)
     starts = np.array([[0.3, 1.0], [0.3, 0.9], [0.35, 1.4], [0.35, 0.5], [0.4, 1.0]])
     goals = np.array([[1.7, 1.0], [1.7, 0.9], [1.65, 1.3], [1.65, 1.3], [1.65, 1.3]])
     speed = SpeedModel()

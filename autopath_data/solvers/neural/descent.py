@@ -16,7 +16,7 @@ import torch
 from autopath_data.geometry import resample_by_spacing
 from autopath_data.solvers.base import ProgressCallback, reporter
 from autopath_data.solvers.neural.config import PlanningConfig
-from autopath_data.solvers.neural.model import TrainedField, time_and_grad
+from autopath_data.solvers.neural.model import TrainedField, grid_lookup, time_and_grad
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -92,7 +92,7 @@ def descend(
     margin = cfg.clamp_margin_m / field.scale
     slide = cfg.slide_m / field.scale
     hold = FOLLOW_HOLD_M / field.scale
-    kern = _Kernels(field, step, margin, slide, hold)
+    kern = _Steps(field, step, margin, slide, hold)
     report = reporter(progress)
     total = len(starts_unit)
     report("descend", 0, total)
@@ -200,7 +200,7 @@ def _follow(field, kern, x, g, cg, sp, nx, t_end, ends, since, side, forced, t_h
             tries, budget, step, near) -> torch.Tensor:  # fmt: skip
     """Boundary following of one descent step, in place: ``x`` / ``g`` ``[E, 2]`` the ends
     (unit box) and their time gradients, ``cg`` / ``sp`` the clearance lookup and speed there
-    (``_Kernels.move``), ``nx`` their descended positions (overwritten for
+    (``_Steps.move``), ``nx`` their descended positions (overwritten for
     the ends that follow), ``t_end`` [E] their query's time, ``ends`` [E] their indices into
     the per-end state ``side``, ``forced`` (the first follow's side: given, or set here),
     ``t_hit``, ``f_steps``, ``tries``, ``since`` [E] their query's stall count (see the
@@ -387,15 +387,6 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((x**2).sum(-1))
 
 
-def _lookup(grid: torch.Tensor, axy: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-    """``GridSpeed``'s bilinear lookup ``[B, C]`` of ``grid`` ``[1, C, ny, nx]`` at unit
-    points ``u`` ``[B, 2]``, ``axy`` its unit -> [-1, 1] factors."""
-    g = torch.stack([u[:, 0] * axy[0] - 1.0, u[:, 1] * axy[1] - 1.0], -1)
-    return torch.nn.functional.grid_sample(
-        grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
-    )[0, :, 0].T
-
-
 def _clamp(nx, cgrid, axy, lo, hi, k) -> torch.Tensor:
     """Points kept inside the box ``lo`` / ``hi`` and, where ``k[2]`` (margin, unit) > 0,
     pushed out of obstacles to that clearance along the clearance gradient (bilinear on the
@@ -404,7 +395,7 @@ def _clamp(nx, cgrid, axy, lo, hi, k) -> torch.Tensor:
     if not bool(k[2] > 0):
         return nx
     for _ in range(CLAMP_NEWTON):
-        cg = _lookup(cgrid, axy, nx)
+        cg = grid_lookup(cgrid, axy, nx)
         c, grad = cg[:, 0], cg[:, 1:]
         low = c < k[2]
         if not bool(low.any()):
@@ -423,8 +414,8 @@ def _move(x, g, cgrid, sgrid, axy, lo, hi, k):
     removed first, so an end slides along the obstacle's face instead of pressing into it;
     then :func:`_clamp`. Returns (new points, the clearance lookup ``[B, 3]`` and the speed
     ``[B]`` at ``x``)."""
-    cg = _lookup(cgrid, axy, x)
-    sp = _lookup(sgrid, axy, x)[:, 0]
+    cg = grid_lookup(cgrid, axy, x)
+    sp = grid_lookup(sgrid, axy, x)[:, 0]
     d = (sp * sp)[:, None] * g
     n = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
     # The step is -d: it goes into the obstacle where d . n > 0.
@@ -452,11 +443,11 @@ def _boundary(x, side, cg, cgrid, axy, lo, hi, k) -> torch.Tensor:
 def _probe(x, side, cgrid, axy, lo, hi, k) -> torch.Tensor:
     """FOLLOW_PROBE :func:`_boundary` steps from ``x``."""
     for _ in range(FOLLOW_PROBE):
-        x = _boundary(x, side, _lookup(cgrid, axy, x), cgrid, axy, lo, hi, k)
+        x = _boundary(x, side, grid_lookup(cgrid, axy, x), cgrid, axy, lo, hi, k)
     return x
 
 
-class _Kernels:
+class _Steps:
     """The descent's geometric steps for one field (:func:`_move`, :func:`_boundary`,
     :func:`_probe`), with the field's grids and the step's lengths (unit) as tensors. Eager:
     compiled (tried) they saved ~0.4 s of a 1,000-query plan's ~6.5 s, and the probe's graph
@@ -467,7 +458,7 @@ class _Kernels:
             raise ValueError("the field's speed grid must have one channel, its clearance three")
         self.geo = (
             field.clearance_grad.grid,
-            torch.tensor([field.speed.ax, field.speed.ay], device=field.device),
+            field.speed.axy,
             field.box_lo,
             field.box_hi,
             torch.tensor([step, MIN_STEP_FRACTION, margin, slide, hold], device=field.device),

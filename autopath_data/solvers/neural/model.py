@@ -215,6 +215,15 @@ def dist(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(((a - b) ** 2).sum(-1) + 1e-12)
 
 
+def grid_lookup(grid: torch.Tensor, axy: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Bilinear lookup ``[B, C]`` of a node grid ``[1, C, ny, nx]`` at unit-box points ``u``
+    ``[B, 2]``; ``axy`` ``[2]``: the unit -> grid_sample's [-1, 1] factors (border padding)."""
+    g = torch.stack([u[:, 0] * axy[0] - 1.0, u[:, 1] * axy[1] - 1.0], -1)
+    return nn.functional.grid_sample(
+        grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
+    )[0, :, 0].T
+
+
 class GridSpeed:
     """Bilinear lookup of a node grid ``[ny, nx]`` (-> ``[B]``) or of ``C`` stacked grids
     ``[C, ny, nx]`` (-> ``[B, C]``, one lookup for all) at unit-box points, on a torch device."""
@@ -235,14 +244,12 @@ class GridSpeed:
         # unit -> grid_sample's [-1, 1] over node centres (align_corners=True).
         self.ax = scale / (res * (nx - 1)) * 2.0
         self.ay = scale / (res * (ny - 1)) * 2.0
+        self.axy = torch.tensor([self.ax, self.ay], device=device)
         self.origin = origin
 
     def __call__(self, u: torch.Tensor) -> torch.Tensor:
-        g = torch.stack([u[:, 0] * self.ax - 1.0, u[:, 1] * self.ay - 1.0], -1)
-        out = nn.functional.grid_sample(
-            self.grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
-        )[0, :, 0]
-        return out[0] if self.channels == 0 else out.T
+        out = grid_lookup(self.grid, self.axy, u)
+        return out[:, 0] if self.channels == 0 else out
 
 
 class Sampler:

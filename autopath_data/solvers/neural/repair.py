@@ -41,7 +41,7 @@ from autopath_data.solvers.neural.descent import (
     poses,
     segments_free,
 )
-from autopath_data.solvers.neural.model import TrainedField
+from autopath_data.solvers.neural.model import TrainedField, grid_lookup
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -53,8 +53,9 @@ VIA_RADIUS = 0.1
 RELAX_LR = 0.002
 # Adam's other settings (torch's defaults), and when the relaxation lets a path go: checked
 # every RELAX_CHECK iterations from RELAX_FREEZE_AFTER on, a path whose objective fell by
-# less than RELAX_TOL of itself since the last check (98 % of the 150 iterations' gain is
-# made by then on the recipe's shard; ~40 % fewer path-iterations).
+# less than RELAX_TOL of itself since the last check (on the recipe's shard the median path
+# has made 99 % of its 150 iterations' gain by step 50, the 90th percentile 97 %; 25 % fewer
+# path-iterations).
 RELAX_BETAS = (0.9, 0.999)
 RELAX_EPS = 1e-8
 RELAX_CHECK = 25
@@ -79,6 +80,13 @@ def accept(
     out.cost[i] = speed.path_cost(world, footprint, path) if cost is None else cost
     out.length[i] = path_length(path)
     out.min_clearance[i] = clearance
+
+
+def improve(out: PlanBatch, i: int, path: np.ndarray, cost: float) -> None:
+    """Replace accepted query ``i``'s path by a cheaper free ``path`` of ``cost`` (s); its
+    status and reason stay, its clearance is left to the solver's final pass (NaN)."""
+    out.paths[i], out.cost[i] = path, cost
+    out.length[i], out.min_clearance[i] = path_length(path), np.nan
 
 
 def path_costs(
@@ -455,8 +463,7 @@ def shortcut_accepted(
     costs = path_costs(world, footprint, speed, cuts, paths_free(world, footprint, cuts))
     for i, cut, cost in zip(idx, cuts, costs, strict=True):
         if cost < out.cost[i]:
-            out.paths[i], out.cost[i] = cut, cost
-            out.length[i], out.min_clearance[i] = path_length(cut), np.nan
+            improve(out, i, cut, cost)
 
 
 # ------------------------------------------------------------------ relaxation
@@ -481,11 +488,8 @@ def relax_objective(
     ln = torch.sqrt((d**2).sum(-1) + 1e-12)
     w = torch.tensor(RELAX_SAMPLES, dtype=x.dtype, device=x.device)
     smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
-    g = torch.stack([smp[:, 0] * consts[0] - 1.0, smp[:, 1] * consts[1] - 1.0], -1)
-    look = torch.nn.functional.grid_sample(
-        grids, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
-    )[0, :, 0]
-    slow = 1 / look[0] + consts[2] * torch.relu(consts[3] - look[1])
+    look = grid_lookup(grids, consts[:2], smp)
+    slow = 1 / look[:, 0] + consts[2] * torch.relu(consts[3] - look[:, 1])
     cost = (ln * slow.reshape(d.shape[0], d.shape[1], len(RELAX_SAMPLES)).mean(-1)).sum(1)
     spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (q.shape[1] / ln.sum(1).detach())
     return cost + spread
@@ -579,7 +583,4 @@ def relax(
             accept(out, i, path, np.nan, world, footprint, sm, cost)
             out.reason[i] = "repaired by relaxing the colliding path"
         elif cost < out.cost[i]:
-            out.paths[i] = path
-            out.cost[i] = cost
-            out.length[i] = path_length(path)
-            out.min_clearance[i] = np.nan
+            improve(out, i, path, cost)

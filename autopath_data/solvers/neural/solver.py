@@ -18,12 +18,7 @@ import torch
 from autopath_data.errors import ConfigError
 from autopath_data.solvers.base import PlanBatch, ProgressCallback, Status, reporter
 from autopath_data.solvers.neural.config import NeuralConfig
-from autopath_data.solvers.neural.descent import (
-    descend,
-    path_collision,
-    paths_collision,
-    paths_free,
-)
+from autopath_data.solvers.neural.descent import descend, paths_collision, paths_free
 from autopath_data.solvers.neural.model import TrainedField
 from autopath_data.solvers.neural.repair import (
     accept,
@@ -209,15 +204,16 @@ class NeuralTimeField:
             rng = np.random.default_rng(field_seed(c, world, footprint) + REPAIR_SEED_OFFSET)
             found = jump_points(world, footprint, fld, starts, goals, failed, c, rng, report)
             for i, (path, note) in found.items():
-                clr, _, _ = path_collision(world, footprint, path)
-                accept(out, i, path, clr, world, footprint, c.speed)
+                accept(out, i, path, np.nan, world, footprint, c.speed)
                 out.reason[i] = f"repaired with {note}"
         if c.repair.stitch:
             todo = [i for i in failed if out.status[i] != Status.OK]
-            for i, path in stitch(world, footprint, out, todo, starts, goals, c.speed).items():
-                clr, first, _ = path_collision(world, footprint, path)
-                if first < 0:
-                    accept(out, i, path, clr, world, footprint, c.speed)
+            routes = stitch(world, footprint, out, todo, starts, goals, c.speed)
+            for (i, path), ok in zip(
+                routes.items(), paths_free(world, footprint, list(routes.values())), strict=True
+            ):
+                if ok:
+                    accept(out, i, path, np.nan, world, footprint, c.speed)
                     out.reason[i] = "stitched through the accepted paths' points"
         if c.repair.shortcut:
             shortcut_accepted(world, footprint, out, c.speed)
