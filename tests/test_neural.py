@@ -826,17 +826,95 @@ def test_the_relaxation_lets_converged_paths_go(tmp_path, monkeypatch):
     starts = np.column_stack([rng.uniform(0.15, 0.5, 8), rng.uniform(0.15, 1.85, 8)])
     goals = np.column_stack([rng.uniform(1.5, 1.85, 8), rng.uniform(0.15, 1.85, 8)])
     kw = {"training": {"steps": 150}, "repair": {"relax_iters": 150}}
-    calls = []
-    real = repair._relax_grad
+    ran = []
+    real = repair._relax_paths
 
-    def counting(x, *a):
-        calls.append(len(x))
-        return real(x, *a)
+    def counting(*a):
+        ran.append(real(*a))
+        return ran[-1]
 
-    monkeypatch.setattr(repair, "_relax_grad", counting)
+    monkeypatch.setattr(repair, "_relax_paths", counting)
     frozen = _solver(tmp_path, **kw).plan(world, starts, goals, FP)
-    assert min(calls) < max(calls)  # some paths left before the end
+    left = np.concatenate(ran)
+    assert left.min() < left.max() <= 150 and left.min() >= repair.RELAX_FREEZE_AFTER
+    ran.clear()
     monkeypatch.setattr(repair, "RELAX_TOL", -np.inf)  # nothing ever converges
     full = _solver(tmp_path, **kw).plan(world, starts, goals, FP)
+    assert (np.concatenate(ran) == 150).all()
     assert frozen.ok.all() and full.ok.all()
     assert frozen.cost.sum() <= full.cost.sum() * 1.005
+
+
+def _relax_reference(q, grid, consts, samples):
+    """The relaxation's objective per path written with torch's grid_sample (float64), for
+    autograd to differentiate: an independent statement of what _relax_pass computes."""
+    d = q[:, 1:] - q[:, :-1]
+    ln = torch.sqrt((d**2).sum(-1) + 1e-12)
+    w = torch.tensor(samples, dtype=q.dtype)
+    smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
+    g = torch.stack([smp[:, 0] * consts[0] - 1.0, smp[:, 1] * consts[1] - 1.0], -1)
+    look = torch.nn.functional.grid_sample(
+        grid[None], g[None, None], mode="bilinear", padding_mode="border", align_corners=True
+    )[0, :, 0].T
+    slow = 1 / look[:, 0] + consts[2] * torch.relu(consts[3] - look[:, 1])
+    cost = (ln * slow.reshape(d.shape[0], d.shape[1], len(samples)).mean(-1)).sum(1)
+    spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (q.shape[1] / ln.sum(1).detach())
+    return cost + spread
+
+
+@pytest.mark.parametrize("samples", [(0.5,), (1 / 6, 0.5, 5 / 6)])
+def test_the_relaxation_gradient_matches_autograd(samples):
+    from autopath_data.solvers.neural.repair import _relax_pass
+
+    rng = np.random.default_rng(5)
+    grid = np.stack([rng.uniform(0.1, 1.0, (30, 25)), rng.uniform(-0.1, 0.3, (30, 25))])
+    consts = np.array([2.0, 1.7, 30.0, 0.05])
+    q = rng.uniform(-0.05, 1.1, (20, 12, 2))  # some samples beyond the border
+    qt = torch.tensor(q, requires_grad=True)
+    ref = _relax_reference(qt, torch.tensor(grid), torch.tensor(consts), samples)
+    ref.sum().backward()
+    g, ln = np.empty((12, 2)), np.empty(11)
+    for i in range(len(q)):
+        f = _relax_pass(q[i], grid, consts, np.array(samples), g, ln)
+        assert f == pytest.approx(float(ref[i].detach()), rel=1e-12)
+        np.testing.assert_allclose(g, qt.grad[i].numpy(), rtol=1e-9, atol=1e-9)
+
+
+def _ramp_grid():
+    """The descent's node grid over the unit box at 0.1 (11 x 11 nodes): an obstacle filling
+    x < 0.5 (clearance x - 0.5, gradient (1, 0)), speed 1; and its geometry vector (step
+    0.02, floor 0.25, margin 0.02, slide 0.1, hold 0.1, box [0, 1])."""
+    x = np.linspace(0.0, 1.0, 11)[None].repeat(11, 0)
+    grid = np.stack([x - 0.5, np.ones_like(x), np.zeros_like(x), np.ones_like(x)])
+    return grid, np.array([10.0, 10.0, 0.02, 0.25, 0.02, 0.1, 0.1, 0.0, 0.0, 1.0, 1.0])
+
+
+def test_descent_steps_by_hand():
+    # Hand-computed steps of the descent's geometry next to a straight obstacle face.
+    from autopath_data.solvers.neural.descent import _boundary, _clamp, _move, _probe
+
+    grid, geo = _ramp_grid()
+    x = np.array([[0.8, 0.5], [0.55, 0.5], [0.8, 0.5]])
+    g = np.array([[-2.0, 0.0], [2.0, 1.0], [-0.1, 0.0]])
+    nx, cg, sp = np.empty((3, 2)), np.empty((3, 3)), np.empty(3)
+    _move(x, g, grid, geo, nx, cg, sp)
+    np.testing.assert_allclose(cg, [[0.3, 1, 0], [0.05, 1, 0], [0.3, 1, 0]], atol=1e-12)
+    np.testing.assert_allclose(sp, 1.0)
+    # a full step down the gradient; pressing into the face within the slide band: only the
+    # component along it is left; a shallow gradient: the floor of a quarter step
+    np.testing.assert_allclose(nx, [[0.82, 0.5], [0.55, 0.48], [0.805, 0.5]], atol=1e-12)
+    # inside the obstacle: one Newton step to the margin (the clearance is linear)
+    np.testing.assert_allclose(_clamp(0.45, 0.5, grid, geo), (0.52, 0.5), atol=1e-12)
+    np.testing.assert_allclose(_clamp(1.3, -0.2, grid, geo), (1.0, 0.0), atol=1e-12)
+    # along the face, counter-clockwise round the obstacle (+y on its +x side), at the hold;
+    # from nearer, drawn out by half a step
+    out = np.empty((2, 2))
+    _boundary(np.array([[0.6, 0.5], [0.55, 0.5]]), np.array([1.0, -1.0]),
+              np.array([[0.1, 1, 0], [0.05, 1, 0]]), grid, geo, out)  # fmt: skip
+    u = np.array([0.5, -1.0]) / np.hypot(0.5, 1.0)
+    np.testing.assert_allclose(out, [[0.6, 0.52], [0.55 + 0.02 * u[0], 0.5 + 0.02 * u[1]]],
+                               atol=1e-12)  # fmt: skip
+    _probe(np.array([[0.6, 0.5]]), np.array([1.0]), grid, geo, out[:1])
+    from autopath_data.solvers.neural.descent import FOLLOW_PROBE
+
+    np.testing.assert_allclose(out[0], [0.6, 0.5 + 0.02 * FOLLOW_PROBE], atol=1e-9)

@@ -8,15 +8,17 @@ metres for :func:`path_collision`.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 import torch
 
 from autopath_data.geometry import resample_by_spacing
 from autopath_data.solvers.base import ProgressCallback, reporter
 from autopath_data.solvers.neural.config import PlanningConfig
-from autopath_data.solvers.neural.model import TrainedField, grid_lookup, time_and_grad
+from autopath_data.solvers.neural.model import TrainedField, node_cell, time_and_grad
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -387,90 +389,147 @@ def _norm(x: torch.Tensor) -> torch.Tensor:
     return torch.sqrt((x**2).sum(-1))
 
 
-def _clamp(nx, cgrid, axy, lo, hi, k) -> torch.Tensor:
-    """Points kept inside the box ``lo`` / ``hi`` and, where ``k[2]`` (margin, unit) > 0,
-    pushed out of obstacles to that clearance along the clearance gradient (bilinear on the
-    node gradients ``cgrid``), up to CLAMP_NEWTON Newton steps."""
-    nx = torch.maximum(torch.minimum(nx, hi), lo)
-    if not bool(k[2] > 0):
-        return nx
+@nb.njit(cache=True, fastmath=True)
+def _look(grid, x0, x1, sx, sy):
+    """Bilinear ``(clearance, its gradient x, y, speed)`` of the descent's node grid ``[4, ny,
+    nx]`` at the unit-box point ``(x0, x1)`` (``sx``, ``sy``: unit -> node coordinates),
+    clamped to the border like grid_sample's border padding (align_corners=True)."""
+    ix, iy, fx, fy, _, _ = node_cell(grid.shape[1], grid.shape[2], x0 * sx, x1 * sy)
+    w00, w10, w01, w11 = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    return (
+        w00 * grid[0, iy, ix] + w10 * grid[0, iy, ix + 1]
+        + w01 * grid[0, iy + 1, ix] + w11 * grid[0, iy + 1, ix + 1],
+        w00 * grid[1, iy, ix] + w10 * grid[1, iy, ix + 1]
+        + w01 * grid[1, iy + 1, ix] + w11 * grid[1, iy + 1, ix + 1],
+        w00 * grid[2, iy, ix] + w10 * grid[2, iy, ix + 1]
+        + w01 * grid[2, iy + 1, ix] + w11 * grid[2, iy + 1, ix + 1],
+        w00 * grid[3, iy, ix] + w10 * grid[3, iy, ix + 1]
+        + w01 * grid[3, iy + 1, ix] + w11 * grid[3, iy + 1, ix + 1],
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, fastmath=True)
+def _clamp(x0, x1, grid, geo):
+    """A point kept inside the box (``geo[7:9]`` low, ``geo[9:11]`` high) and, where the
+    margin ``geo[4]`` (unit) > 0, pushed out of obstacles to that clearance along the
+    clearance gradient, up to CLAMP_NEWTON Newton steps."""
+    x0 = min(max(x0, geo[7]), geo[9])
+    x1 = min(max(x1, geo[8]), geo[10])
+    margin = geo[4]
+    if margin <= 0:
+        return x0, x1
     for _ in range(CLAMP_NEWTON):
-        cg = grid_lookup(cgrid, axy, nx)
-        c, grad = cg[:, 0], cg[:, 1:]
-        low = c < k[2]
-        if not bool(low.any()):
+        c, gx, gy, _sp = _look(grid, x0, x1, geo[0], geo[1])
+        if c >= margin:
             break
-        gn = _norm(grad).clamp_min(0.5)
-        push = torch.where(low, (k[2] - c) / (gn * gn), torch.zeros_like(c))
-        nx = nx + push[:, None] * grad
-        nx = torch.maximum(torch.minimum(nx, hi), lo)
-    return nx
+        gn = max(math.sqrt(gx * gx + gy * gy), 0.5)
+        push = (margin - c) / (gn * gn)
+        x0 = min(max(x0 + push * gx, geo[7]), geo[9])
+        x1 = min(max(x1 + push * gy, geo[8]), geo[10])
+    return x0, x1
 
 
-def _move(x, g, cgrid, sgrid, axy, lo, hi, k):
-    """One descent step ``x - step * S^2 grad T`` (``k`` = step, floor, margin, slide, hold;
-    unit), its length clipped to [floor*step, step]; where the clearance is below ``slide``
-    (0 = off) the step's component into the obstacle (against the clearance gradient) is
-    removed first, so an end slides along the obstacle's face instead of pressing into it;
-    then :func:`_clamp`. Returns (new points, the clearance lookup ``[B, 3]`` and the speed
-    ``[B]`` at ``x``)."""
-    cg = grid_lookup(cgrid, axy, x)
-    sp = grid_lookup(sgrid, axy, x)[:, 0]
-    d = (sp * sp)[:, None] * g
-    n = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
-    # The step is -d: it goes into the obstacle where d . n > 0.
-    into = (d * n).sum(-1)
-    near = (cg[:, 0] < k[3]) & (into > 0) & (k[3] > 0)
-    d = d - torch.where(near, into, torch.zeros_like(into))[:, None] * n
-    ln = _norm(d)
-    target = torch.minimum(torch.maximum(ln, k[1]), torch.ones_like(ln)) * k[0]
-    nx = _clamp(x - d * (target / ln.clamp_min(1e-12))[:, None], cgrid, axy, lo, hi, k)
-    return nx, cg, sp
+@nb.njit(cache=True, fastmath=True)
+def _boundary_step(x0, x1, side, c, gx, gy, grid, geo):
+    """One step of ``geo[2]`` (unit) along the nearest obstacle's boundary, counter-clockwise
+    round it for ``side`` +1, drawn back towards a clearance of ``geo[6]`` (unit); ``c``,
+    ``gx``, ``gy``: the clearance and its gradient at the point."""
+    step = geo[2]
+    gn = max(math.sqrt(gx * gx + gy * gy), 1e-9)
+    n0, n1 = gx / gn, gy / gn
+    pull = 0.5 * min(max((geo[6] - c) / step, -1.0), 1.0)
+    u0, u1 = -n1 * side + pull * n0, n0 * side + pull * n1
+    un = max(math.sqrt(u0 * u0 + u1 * u1), 1e-12)
+    return _clamp(x0 + step * u0 / un, x1 + step * u1 / un, grid, geo)
 
 
-def _boundary(x, side, cg, cgrid, axy, lo, hi, k) -> torch.Tensor:
-    """One step of ``k[0]`` (unit) along the nearest obstacle's boundary, counter-clockwise
-    round it for ``side`` +1, drawn back towards a clearance of ``k[4]`` (unit); ``cg``: the
-    points' clearance lookup."""
-    c = cg[:, 0]
-    nrm = cg[:, 1:] / _norm(cg[:, 1:]).clamp_min(1e-9)[:, None]
-    tan = torch.stack([-nrm[:, 1], nrm[:, 0]], 1) * side[:, None]
-    u = tan + (0.5 * ((k[4] - c) / k[0]).clamp(-1, 1))[:, None] * nrm
-    u = u / _norm(u).clamp_min(1e-12)[:, None]
-    return _clamp(x + k[0] * u, cgrid, axy, lo, hi, k)
+@nb.njit(cache=True, fastmath=True)
+def _move(x, g, grid, geo, nx, cg, sp):
+    """One descent step ``x - step * S^2 grad T`` of the points ``x`` ``[B, 2]`` (unit; ``g``
+    their time gradients; ``geo`` = sx, sy, step, floor, margin, slide, hold, box), its
+    length clipped to [floor*step, step]; where the clearance is below ``slide`` (0 = off)
+    the step's component into the obstacle (against the clearance gradient) is removed
+    first, so an end slides along the obstacle's face instead of pressing into it; then
+    :func:`_clamp`. Writes the new points into ``nx``, the clearance lookup at ``x`` into
+    ``cg`` ``[B, 3]`` and the speed into ``sp`` ``[B]``."""
+    step, floor, slide = geo[2], geo[3], geo[5]
+    for i in range(len(x)):
+        c, gx, gy, s = _look(grid, x[i, 0], x[i, 1], geo[0], geo[1])
+        cg[i, 0], cg[i, 1], cg[i, 2], sp[i] = c, gx, gy, s
+        d0, d1 = s * s * g[i, 0], s * s * g[i, 1]
+        gn = max(math.sqrt(gx * gx + gy * gy), 1e-9)
+        n0, n1 = gx / gn, gy / gn
+        into = d0 * n0 + d1 * n1  # the step is -d: it goes into the obstacle where > 0
+        if slide > 0 and c < slide and into > 0:
+            d0, d1 = d0 - into * n0, d1 - into * n1
+        ln = math.sqrt(d0 * d0 + d1 * d1)
+        f = min(max(ln, floor), 1.0) * step / max(ln, 1e-12)
+        nx[i, 0], nx[i, 1] = _clamp(x[i, 0] - d0 * f, x[i, 1] - d1 * f, grid, geo)
 
 
-def _probe(x, side, cgrid, axy, lo, hi, k) -> torch.Tensor:
-    """FOLLOW_PROBE :func:`_boundary` steps from ``x``."""
-    for _ in range(FOLLOW_PROBE):
-        x = _boundary(x, side, grid_lookup(cgrid, axy, x), cgrid, axy, lo, hi, k)
-    return x
+@nb.njit(cache=True, fastmath=True)
+def _boundary(x, side, cg, grid, geo, out):
+    """:func:`_boundary_step` of every point ``x`` ``[B, 2]`` (``side`` [B], ``cg`` [B, 3]
+    their clearance lookup) into ``out``."""
+    for i in range(len(x)):
+        out[i, 0], out[i, 1] = _boundary_step(
+            x[i, 0], x[i, 1], side[i], cg[i, 0], cg[i, 1], cg[i, 2], grid, geo
+        )
+
+
+@nb.njit(cache=True, fastmath=True)
+def _probe(x, side, grid, geo, out):
+    """FOLLOW_PROBE :func:`_boundary_step` steps from each point ``x`` ``[B, 2]`` into
+    ``out``."""
+    for i in range(len(x)):
+        x0, x1 = x[i, 0], x[i, 1]
+        for _ in range(FOLLOW_PROBE):
+            c, gx, gy, _sp = _look(grid, x0, x1, geo[0], geo[1])
+            x0, x1 = _boundary_step(x0, x1, side[i], c, gx, gy, grid, geo)
+        out[i, 0], out[i, 1] = x0, x1
 
 
 class _Steps:
     """The descent's geometric steps for one field (:func:`_move`, :func:`_boundary`,
-    :func:`_probe`), with the field's grids and the step's lengths (unit) as tensors. Eager:
-    compiled (tried) they saved ~0.4 s of a 1,000-query plan's ~6.5 s, and the probe's graph
-    took minutes to compile."""
+    :func:`_probe`: numba, on the CPU, on the field's clearance, clearance gradient and speed
+    node grids), on torch tensors of the field's device. Written per point: the batched
+    torch ops they replace cost more in overhead than in arithmetic (a 1,000-query plan's
+    probes 1.1 s)."""
 
     def __init__(self, field: TrainedField, step, margin, slide, hold):
         if field.speed.channels or field.clearance_grad.channels != 3:
             raise ValueError("the field's speed grid must have one channel, its clearance three")
-        self.geo = (
-            field.clearance_grad.grid,
-            field.speed.axy,
-            field.box_lo,
-            field.box_hi,
-            torch.tensor([step, MIN_STEP_FRACTION, margin, slide, hold], device=field.device),
-        )
-        self.sgrid = field.speed.grid
+        cgrid, sgrid = field.clearance_grad.grid[0], field.speed.grid[0]
+        self.grid = torch.cat([cgrid, sgrid]).cpu().numpy().astype(np.float64)
+        ny, nx = self.grid.shape[1:]
+        lo, hi = field.box_lo.cpu().numpy(), field.box_hi.cpu().numpy()
+        self.geo = np.array(
+            [field.speed.ax * (nx - 1) / 2, field.speed.ay * (ny - 1) / 2,  # unit -> node
+             step, MIN_STEP_FRACTION, margin, slide, hold, *lo, *hi], dtype=np.float64,
+        )  # fmt: skip
+        self.device = field.device
+
+    def _np(self, t: torch.Tensor) -> np.ndarray:
+        return t.detach().cpu().numpy().astype(np.float64)
+
+    def _torch(self, a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(a, dtype=torch.float32, device=self.device)
 
     def move(self, x, g):
-        cgrid, axy, lo, hi, k = self.geo
-        return _move(x, g, cgrid, self.sgrid, axy, lo, hi, k)
+        """(new points, clearance lookup ``[B, 3]``, speed ``[B]``) of :func:`_move`."""
+        xn = self._np(x)
+        nx, cg, sp = np.empty_like(xn), np.empty((len(xn), 3)), np.empty(len(xn))
+        _move(xn, self._np(g), self.grid, self.geo, nx, cg, sp)
+        return self._torch(nx), self._torch(cg), self._torch(sp)
 
     def boundary(self, x, side, cg):
-        return _boundary(x, side, cg, *self.geo)
+        xn = self._np(x)
+        out = np.empty_like(xn)
+        _boundary(xn, self._np(side), self._np(cg), self.grid, self.geo, out)
+        return self._torch(out)
 
     def probe(self, x, side):
-        return _probe(x, side, *self.geo)
+        xn = self._np(x)
+        out = np.empty_like(xn)
+        _probe(xn, self._np(side), self.grid, self.geo, out)
+        return self._torch(out)

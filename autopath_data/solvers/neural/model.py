@@ -16,6 +16,7 @@ import math
 import warnings
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 import torch
 from torch import nn
@@ -222,6 +223,22 @@ def grid_lookup(grid: torch.Tensor, axy: torch.Tensor, u: torch.Tensor) -> torch
     return nn.functional.grid_sample(
         grid, g[None, None], mode="bilinear", padding_mode="border", align_corners=True
     )[0, :, 0].T
+
+
+@nb.njit(cache=True, fastmath=True)
+def node_cell(ny: int, nx: int, px: float, py: float):
+    """The bilinear cell of a ``[ny, nx]`` node grid at node coordinates ``px, py`` as
+    grid_sample (border padding, align_corners=True) takes it: ``(ix, iy, fx, fy, inx,
+    iny)``, the lower node, the fractions, and 1.0 / 0.0 where the coordinate is strictly
+    inside / clamped to the border (where the lookup's derivative is zero). For the numba
+    kernels of the descent and the relaxation."""
+    inx = 1.0 if 0.0 < px < nx - 1 else 0.0
+    iny = 1.0 if 0.0 < py < ny - 1 else 0.0
+    px = min(max(px, 0.0), nx - 1.0)
+    py = min(max(py, 0.0), ny - 1.0)
+    ix = min(int(math.floor(px)), nx - 2)
+    iy = min(int(math.floor(py)), ny - 2)
+    return ix, iy, px - ix, py - iy, inx, iny
 
 
 class GridSpeed:

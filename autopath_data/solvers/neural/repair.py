@@ -17,6 +17,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 import torch
 from scipy.sparse import coo_matrix
@@ -41,7 +42,7 @@ from autopath_data.solvers.neural.descent import (
     poses,
     segments_free,
 )
-from autopath_data.solvers.neural.model import TrainedField, grid_lookup
+from autopath_data.solvers.neural.model import TrainedField, node_cell
 from autopath_data.worlds.footprint import Footprint
 from autopath_data.worlds.world import World
 
@@ -61,6 +62,8 @@ RELAX_EPS = 1e-8
 RELAX_CHECK = 25
 RELAX_FREEZE_AFTER = 50
 RELAX_TOL = 1e-3
+# Paths relaxed per call of the relaxation's kernel (a progress report after each).
+RELAX_REPORT = 64
 
 
 def accept(
@@ -473,34 +476,111 @@ def shortcut_accepted(
 RELAX_SAMPLES = (0.5,)
 
 
-def relax_objective(
-    x: torch.Tensor, first: torch.Tensor, last: torch.Tensor, grids: torch.Tensor,
-    consts: torch.Tensor,
-) -> torch.Tensor:  # fmt: skip
-    """The relaxation's objective ``[N]`` per path for interior points ``x`` ``[N, K-2, 2]`` (unit)
-    between the fixed ends ``first`` / ``last`` ``[N, 1, 2]``: each path's travel time
-    ``sum |dq| / S`` (``S`` the speed channel of ``grids`` ``[1, 2, ny, nx]``, bilinear; the
-    other channel the clearance, unit) plus ``consts[2]`` extra slowness per unit of
-    penetration below the clearance ``consts[3]``, and an even-spacing term; ``consts[:2]``
-    the grids' unit -> [-1, 1] factors (``GridSpeed.ax``, ``ay``)."""
-    q = torch.cat([first, x, last], 1)
-    d = q[:, 1:] - q[:, :-1]
-    ln = torch.sqrt((d**2).sum(-1) + 1e-12)
-    w = torch.tensor(RELAX_SAMPLES, dtype=x.dtype, device=x.device)
-    smp = (q[:, :-1, None] + w[None, None, :, None] * d[:, :, None]).reshape(-1, 2)
-    look = grid_lookup(grids, consts[:2], smp)
-    slow = 1 / look[:, 0] + consts[2] * torch.relu(consts[3] - look[:, 1])
-    cost = (ln * slow.reshape(d.shape[0], d.shape[1], len(RELAX_SAMPLES)).mean(-1)).sum(1)
-    spread = ((ln - ln.mean(1, keepdim=True)) ** 2).sum(1) * (q.shape[1] / ln.sum(1).detach())
+@nb.njit(cache=True, fastmath=True)
+def _lookup2(grid, px, py):
+    """Bilinear values of the two channels of a node grid ``[2, ny, nx]`` at node coordinates
+    ``px, py`` and their derivatives in px and py, ``(v0, v1, v0x, v1x, v0y, v1y)``: clamped
+    to the border with zero derivative outside (grid_sample's border padding,
+    align_corners=True)."""
+    ix, iy, fx, fy, inx, iny = node_cell(grid.shape[1], grid.shape[2], px, py)
+    a00, a10 = grid[0, iy, ix], grid[0, iy, ix + 1]
+    a01, a11 = grid[0, iy + 1, ix], grid[0, iy + 1, ix + 1]
+    b00, b10 = grid[1, iy, ix], grid[1, iy, ix + 1]
+    b01, b11 = grid[1, iy + 1, ix], grid[1, iy + 1, ix + 1]
+    v0 = (1 - fy) * ((1 - fx) * a00 + fx * a10) + fy * ((1 - fx) * a01 + fx * a11)
+    v1 = (1 - fy) * ((1 - fx) * b00 + fx * b10) + fy * ((1 - fx) * b01 + fx * b11)
+    v0x = inx * ((1 - fy) * (a10 - a00) + fy * (a11 - a01))
+    v1x = inx * ((1 - fy) * (b10 - b00) + fy * (b11 - b01))
+    v0y = iny * ((1 - fx) * (a01 - a00) + fx * (a11 - a10))
+    v1y = iny * ((1 - fx) * (b01 - b00) + fx * (b11 - b10))
+    return v0, v1, v0x, v1x, v0y, v1y
+
+
+@nb.njit(cache=True, fastmath=True)
+def _relax_pass(q, grid, consts, samples, g, ln):
+    """The relaxation's objective of one path ``q`` ``[K, 2]`` (unit, ends included) and, into
+    ``g`` ``[K, 2]``, its gradient in every point (by hand; ``ln`` ``[K - 1]``: scratch):
+    the travel time ``sum_j |d_j| * mean_s slow(q_j + w_s d_j)`` over the segments ``d_j``
+    (``w_s`` = ``samples``), ``slow = 1 / S + consts[2] * relu(consts[3] - C)`` with the speed
+    ``S`` and clearance ``C`` (unit) bilinear on ``grid`` ``[2, ny, nx]`` (``consts[:2]``:
+    grid_sample's unit -> [-1, 1] factors), plus the even-spacing term
+    ``sum_j (|d_j| - mean |d|)^2 * K / sum |d|`` (the last factor held constant)."""
+    k_pts = q.shape[0]
+    sx = consts[0] * (grid.shape[2] - 1) / 2.0  # unit -> node coordinates
+    sy = consts[1] * (grid.shape[1] - 1) / 2.0
+    pen, margin = consts[2], consts[3]
+    ns = len(samples)
+    total = 0.0
+    for j in range(k_pts - 1):
+        ln[j] = math.sqrt((q[j + 1, 0] - q[j, 0]) ** 2 + (q[j + 1, 1] - q[j, 1]) ** 2 + 1e-12)
+        total += ln[j]
+    mean = total / (k_pts - 1)
+    spread_w = k_pts / total  # detached in the objective: a constant
+    g[:] = 0.0
+    cost = 0.0
+    spread = 0.0
+    for j in range(k_pts - 1):
+        dx, dy = q[j + 1, 0] - q[j, 0], q[j + 1, 1] - q[j, 1]
+        slow = 0.0
+        for s in range(ns):
+            w = samples[s]
+            sp, cl, spx, clx, spy, cly = _lookup2(
+                grid, (q[j, 0] + w * dx) * sx, (q[j, 1] + w * dy) * sy
+            )
+            # slowness 1 / S plus the penetration penalty below the margin, and its gradient
+            hit = pen if cl < margin else 0.0
+            slow += (1.0 / sp + hit * (margin - cl)) / ns
+            gx = (-spx / (sp * sp) - hit * clx) * sx * ln[j] / ns
+            gy = (-spy / (sp * sp) - hit * cly) * sy * ln[j] / ns
+            g[j, 0] += (1 - w) * gx
+            g[j, 1] += (1 - w) * gy
+            g[j + 1, 0] += w * gx
+            g[j + 1, 1] += w * gy
+        cost += ln[j] * slow
+        spread += (ln[j] - mean) ** 2 * spread_w
+        dl = (slow + 2.0 * spread_w * (ln[j] - mean)) / ln[j]
+        g[j, 0] -= dl * dx
+        g[j, 1] -= dl * dy
+        g[j + 1, 0] += dl * dx
+        g[j + 1, 1] += dl * dy
     return cost + spread
 
 
-def _relax_total(x, first, last, grids, consts) -> torch.Tensor:
-    return relax_objective(x, first, last, grids, consts).sum()
-
-
-# Eager: with one sample per segment, torch.compile of it (tried) was no faster on CPU.
-_relax_grad = torch.func.grad(_relax_total)
+@nb.njit(cache=True, fastmath=True)
+def _relax_paths(q, grid, consts, samples, lo, hi, iters, lr, b1, b2, eps, check, after, tol):
+    """The relaxation of :func:`relax` on the CPU, in place on ``q`` ``[N, K, 2]`` (unit, ends
+    fixed): Adam on each path's interior points until ``iters`` iterations or its check
+    (every ``check`` from ``after`` on) finds its objective fell by less than ``tol``
+    (relative). Paths are independent (Adam is per coordinate), so each runs alone, in
+    cache. Returns the iterations [N] each path ran."""
+    n, k_pts = q.shape[0], q.shape[1]
+    ran = np.zeros(n, dtype=np.int64)
+    g = np.empty((k_pts, 2))
+    m1 = np.empty((k_pts, 2))
+    m2 = np.empty((k_pts, 2))
+    ln = np.empty(k_pts - 1)
+    for i in range(n):
+        p = q[i]
+        m1[:] = 0.0
+        m2[:] = 0.0
+        before = np.inf
+        for it in range(iters):
+            now = _relax_pass(p, grid, consts, samples, g, ln)  # the objective after step `it`
+            if it > 0 and it % check == 0:
+                if it >= after and not (before - now > tol * now):
+                    break
+                before = now
+            t = it + 1
+            c1 = lr / (1 - b1**t)
+            c2 = 1.0 / math.sqrt(1 - b2**t)
+            for j in range(1, k_pts - 1):
+                for d in range(2):
+                    m1[j, d] = b1 * m1[j, d] + (1 - b1) * g[j, d]
+                    m2[j, d] = b2 * m2[j, d] + (1 - b2) * g[j, d] * g[j, d]
+                    x = p[j, d] - c1 * m1[j, d] / (math.sqrt(m2[j, d]) * c2 + eps)
+                    p[j, d] = min(max(x, lo[d]), hi[d])
+            ran[i] = t
+    return ran
 
 
 def relax(
@@ -513,12 +593,15 @@ def relax(
     progress: ProgressCallback | None = None,
 ) -> None:
     """Lower the travel time of accepted paths by gradient steps on their resampled interior
-    points (ends fixed; the cost ``sum |dq| / S`` with ``S`` bilinear on the SDF grid, three
-    samples per segment, a small even-spacing term, and a penetration penalty below
-    ``planning.clamp_margin_m`` that pushes colliding stretches out of obstacles). A relaxed
-    path replaces an accepted one only when it is collision-free and its exact cost is lower;
-    ``failed`` ({index: colliding path}) are repaired this way when they come out free.
-    ``progress`` hears ``("relax", iterations done, repair.relax_iters)`` about every 1 %."""
+    points (ends fixed; :func:`_relax_pass`: the cost ``sum |dq| / S`` with ``S`` bilinear on
+    the SDF grid at RELAX_SAMPLES of each segment, a small even-spacing term, and a
+    penetration penalty below ``planning.clamp_margin_m`` that pushes colliding stretches out
+    of obstacles). A relaxed path replaces an accepted one only when it is collision-free and
+    its exact cost is lower; ``failed`` ({index: colliding path}) are repaired this way when
+    they come out free. The gradient is written by hand and each path relaxed on its own on
+    the CPU (:func:`_relax_paths`, numba, float64; the batched autograd it replaces took 2.6x
+    as long on a recipe shard), whatever the field's device. ``progress`` hears ``("relax",
+    paths done, paths)``."""
     rep, sm = cfg.repair, cfg.speed
     ok = out.status == Status.OK
     idx = [i for i in range(len(out.status)) if ok[i] and len(out.paths[i]) > 1]
@@ -526,53 +609,23 @@ def relax(
     if not idx:
         return
     report = reporter(progress)
-    every = max(1, rep.relax_iters // 100)
-    report("relax", 0, rep.relax_iters)
     k = rep.relax_points
     src = [out.paths[i] if ok[i] else failed[i] for i in idx]
-    pts = np.stack([resample_by_count(p, k) for p in src])
-    q0 = torch.as_tensor(fld.to_unit(pts), dtype=torch.float32, device=fld.device)
-    x = q0[:, 1:-1].clone()
+    q = fld.to_unit(np.stack([resample_by_count(p, k) for p in src]))
     # The speed and clearance grids as two channels of one lookup (the same node values).
-    grids = torch.cat([fld.speed.grid, fld.clearance.grid], 1)
-    consts = torch.tensor(
+    grid = torch.cat([fld.speed.grid, fld.clearance.grid], 1)[0].cpu().numpy().astype(np.float64)
+    consts = np.array(
         [fld.speed.ax, fld.speed.ay, 100.0 * fld.scale / sm.d_max,  # extra slowness per unit
          cfg.planning.clamp_margin_m / fld.scale],  # of penetration below this clearance
-        device=fld.device,
     )  # fmt: skip
-    # Adam (torch's, by hand so that converged paths can leave the batch): every
-    # RELAX_CHECK iterations from RELAX_FREEZE_AFTER on, a path whose objective fell by less
-    # than RELAX_TOL (relative) since the last check is frozen where it is.
-    act = torch.arange(len(x), device=x.device)
-    xa, first, last = x, q0[:, :1], q0[:, -1:]
-    m1, m2 = torch.zeros_like(x), torch.zeros_like(x)
-    b1, b2 = RELAX_BETAS
-    before = None
-    for it in range(rep.relax_iters):
-        g = _relax_grad(xa, first, last, grids, consts)
-        m1.mul_(b1).add_(g, alpha=1 - b1)
-        m2.mul_(b2).addcmul_(g, g, value=1 - b2)
-        t = it + 1
-        den = (m2.sqrt() / math.sqrt(1 - b2**t)).add_(RELAX_EPS)
-        xa = xa.addcdiv(m1, den, value=-RELAX_LR / (1 - b1**t))
-        xa = torch.maximum(torch.minimum(xa, fld.box_hi), fld.box_lo)
-        if t % RELAX_CHECK == 0 and t < rep.relax_iters:
-            with torch.no_grad():
-                now = relax_objective(xa, first, last, grids, consts)
-            if before is not None and t >= RELAX_FREEZE_AFTER:
-                keep = (before - now) > RELAX_TOL * now
-                if not bool(keep.all()):
-                    x[act] = xa
-                    act, xa, first, last = act[keep], xa[keep], first[keep], last[keep]
-                    m1, m2, now = m1[keep], m2[keep], now[keep]
-                    if not len(act):
-                        break
-            before = now
-        if t % every == 0:
-            report("relax", t, rep.relax_iters)
-    x[act] = xa
-    report("relax", rep.relax_iters, rep.relax_iters)
-    q = torch.cat([q0[:, :1], x, q0[:, -1:]], 1).cpu().numpy().astype(np.float64)
+    lo = fld.box_lo.cpu().numpy().astype(np.float64)
+    hi = fld.box_hi.cpu().numpy().astype(np.float64)
+    report("relax", 0, len(q))
+    for s0 in range(0, len(q), RELAX_REPORT):
+        _relax_paths(q[s0 : s0 + RELAX_REPORT], grid, consts, np.array(RELAX_SAMPLES), lo, hi,
+                     rep.relax_iters, RELAX_LR, *RELAX_BETAS, RELAX_EPS, RELAX_CHECK,
+                     RELAX_FREEZE_AFTER, RELAX_TOL)  # fmt: skip
+        report("relax", min(s0 + RELAX_REPORT, len(q)), len(q))
     paths = [fld.to_world(q[j], src[j][0], src[j][-1]) for j in range(len(idx))]
     free = paths_free(world, footprint, paths)
     costs = path_costs(world, footprint, sm, paths, free)
