@@ -8,8 +8,10 @@ vertices in either winding order.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 
@@ -177,3 +179,57 @@ def grid_to_boxes(occ: np.ndarray, origin: tuple[float, float], cell: float) -> 
         ],
         1,
     )
+
+
+# ------------------------------------------------------------------ per point (numba)
+# The same arithmetic as circle_sdf / box_sdf / polygon_sdf, one point at a time, for kernels
+# that evaluate a handful of primitives per point (World.signed_distance): the numpy versions
+# spend more on the call than on the arithmetic there. No fastmath: the values equal theirs.
+@nb.njit(cache=True)
+def primitive_sdf_at(x, y, k, circles, boxes, vertices, first):
+    """Signed distance of the point ``(x, y)`` to primitive ``k`` in World order: circles
+    ``[C, 3]``, then boxes ``[B, 5]``, then polygons, polygon ``q``'s vertices being
+    ``vertices[first[q]:first[q + 1]]``."""
+    nc, nbox = circles.shape[0], boxes.shape[0]
+    if k < nc:
+        return math.hypot(x - circles[k, 0], y - circles[k, 1]) - circles[k, 2]
+    if k < nc + nbox:
+        b = boxes[k - nc]
+        dx, dy = x - b[0], y - b[1]
+        c, s = math.cos(b[4]), math.sin(b[4])
+        lx = abs(c * dx + s * dy) - 0.5 * b[2]
+        ly = abs(-s * dx + c * dy) - 0.5 * b[3]
+        return math.hypot(max(lx, 0.0), max(ly, 0.0)) + min(max(lx, ly), 0.0)
+    q = k - nc - nbox
+    lo, hi = first[q], first[q + 1]
+    best = np.inf
+    crossings = 0
+    for m in range(lo, hi):
+        n = m + 1 if m + 1 < hi else lo
+        ax, ay = vertices[m, 0], vertices[m, 1]
+        ex, ey = vertices[n, 0] - ax, vertices[n, 1] - ay
+        wx, wy = x - ax, y - ay
+        ee = max(ex * ex + ey * ey, 1e-300)
+        t = min(max((wx * ex + wy * ey) / ee, 0.0), 1.0)
+        dx, dy = wx - t * ex, wy - t * ey
+        best = min(best, dx * dx + dy * dy)
+        if (ay > y) != (vertices[n, 1] > y) and x < ax + (y - ay) * ex / ey:
+            crossings += 1
+    dist = math.sqrt(best)
+    return -dist if crossings % 2 == 1 else dist
+
+
+@nb.njit(cache=True)
+def labelled_sdf(p, cells, labels, circles, boxes, vertices, first):
+    """[N] the least :func:`primitive_sdf_at` of each point ``p[n]`` over the primitives
+    ``labels[j + dj, i + di]`` of its cell's four nodes (``cells[n]`` = i, j)."""
+    out = np.empty(len(p))
+    for n in range(len(p)):
+        i, j = cells[n, 0], cells[n, 1]
+        d = np.inf
+        for dj in range(2):
+            for di in range(2):
+                k = labels[j + dj, i + di]
+                d = min(d, primitive_sdf_at(p[n, 0], p[n, 1], k, circles, boxes, vertices, first))
+        out[n] = d
+    return out

@@ -26,7 +26,13 @@ from scipy.spatial import cKDTree
 
 from autopath_data.errors import WorldError
 from autopath_data.geometry import grid_cell
-from autopath_data.worlds.primitives import box_corners, box_sdf, circle_sdf, polygon_sdf
+from autopath_data.worlds.primitives import (
+    box_corners,
+    box_sdf,
+    circle_sdf,
+    labelled_sdf,
+    polygon_sdf,
+)
 
 DEFAULT_RESOLUTION = 0.04
 # Bounds on a world's grid (docs/reliability.md, "Bounded inputs"): checked from the bounds and
@@ -331,12 +337,22 @@ class World:
         if self.n_primitives == 0:
             return self.interpolate_sdf(p)
         i, j, _, _ = self._cell(p)
-        lab = self.nearest_primitive
-        d = self._labelled_sdf(p, lab[j, i])
-        for dj, di in ((0, 1), (1, 0), (1, 1)):
-            kk = lab[j + dj, i + di]
-            d = np.minimum(d, self._labelled_sdf(p, kk))
-        return d
+        verts, first = self._polygon_table
+        return labelled_sdf(
+            p, np.stack([i, j], 1), self.nearest_primitive, self.circles, self.boxes, verts, first
+        )
+
+    @property
+    def _polygon_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every polygon's vertices in one array [V, 2] and where each starts [P + 1]."""
+        table = self.__dict__.get("_polygons_flat")
+        if table is None:
+            counts = [len(q) for q in self.polygons]
+            verts = np.concatenate(self.polygons) if self.polygons else np.zeros((0, 2))
+            table = (np.ascontiguousarray(verts), np.concatenate([[0], np.cumsum(counts)]))
+            table = (table[0], table[1].astype(np.int64))
+            self.__dict__["_polygons_flat"] = table
+        return table
 
     def sdf_lower_bound(self, points: np.ndarray) -> np.ndarray:
         """A lower bound [N] (m) of the SDF at world points [N, 2] (the least signed distance
