@@ -14,6 +14,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 # A point at or past the last node is clamped to this far (in cells) below it, so that it lies
@@ -150,19 +151,51 @@ def arclength(path: np.ndarray) -> np.ndarray:
 
 def resample_by_count(path: np.ndarray, count: int) -> np.ndarray:
     """``count`` points [count, 2] evenly spaced in arc length along the polyline (ends kept)."""
-    p = np.asarray(path, dtype=np.float64)
-    s = arclength(p)
-    if s[-1] <= 0:
-        return np.repeat(p[:1], count, axis=0)
-    t = np.linspace(0.0, s[-1], count)
-    return np.stack([np.interp(t, s, p[:, 0]), np.interp(t, s, p[:, 1])], 1)
+    p = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+    if not len(p):
+        return p.copy()
+    return _resample(p, _arclength(p), int(count))
 
 
 def resample_by_spacing(path: np.ndarray, spacing: float) -> np.ndarray:
     """Points along the polyline at most ``spacing`` m apart (ends kept)."""
-    p = np.asarray(path, dtype=np.float64)
-    n = max(int(np.ceil(path_length(p) / spacing)) + 1, 2)
-    return resample_by_count(p, n)
+    p = np.ascontiguousarray(path, dtype=np.float64).reshape(-1, 2)
+    if not len(p):
+        return p.copy()
+    s = _arclength(p)
+    return _resample(p, s, max(int(np.ceil(s[-1] / spacing)) + 1, 2))
+
+
+# The two resamplers above run per path in the solvers' loops (~10^4 calls a shard), where
+# numpy's per-call overhead was most of their cost: the same arithmetic (np.cumsum of the
+# segment lengths, np.linspace's i * (S / (n - 1)), np.interp) in numba, bit for bit.
+@nb.njit(cache=True)
+def _arclength(p):
+    s = np.empty(len(p))
+    s[0] = 0.0
+    for k in range(1, len(p)):
+        dx, dy = p[k, 0] - p[k - 1, 0], p[k, 1] - p[k - 1, 1]
+        s[k] = s[k - 1] + np.sqrt(dx * dx + dy * dy)
+    return s
+
+
+@nb.njit(cache=True)
+def _resample(p, s, count):
+    total = s[-1]
+    out = np.empty((count, 2))
+    if total <= 0:
+        for i in range(count):
+            out[i, 0], out[i, 1] = p[0, 0], p[0, 1]
+        return out
+    t = np.empty(count)
+    step = total / (count - 1) if count > 1 else total
+    for i in range(count):
+        t[i] = i * step
+    if count > 1:
+        t[count - 1] = total
+    out[:, 0] = np.interp(t, s, p[:, 0])
+    out[:, 1] = np.interp(t, s, p[:, 1])
+    return out
 
 
 def resample_polylines(polylines, count: int) -> np.ndarray:
