@@ -220,16 +220,48 @@ def primitive_sdf_at(x, y, k, circles, boxes, vertices, first):
 
 
 @nb.njit(cache=True)
-def labelled_sdf(p, cells, labels, circles, boxes, vertices, first):
-    """[N] the least :func:`primitive_sdf_at` of each point ``p[n]`` over the primitives
-    ``labels[j + dj, i + di]`` of its cell's four nodes (``cells[n]`` = i, j)."""
+def point_sdf(x, y, origin, res, sdf, labels, circles, boxes, vertices, first):
+    """World.signed_distance of the point ``(x, y)`` (m) from the world's tables (``origin``
+    [2], ``res``, the node SDF ``sdf`` [ny, nx] and ``labels``, the primitives): the least
+    :func:`primitive_sdf_at` over its cell's four nodes' nearest primitives, or the bilinear
+    node SDF in a world without primitives. Cells as geometry.grid_cell clamps them."""
+    ny, nx = sdf.shape
+    fx = min(max((x - origin[0]) / res, 0.0), nx - 1.000001)  # geometry.CELL_TOP
+    fy = min(max((y - origin[1]) / res, 0.0), ny - 1.000001)
+    i, j = int(fx), int(fy)
+    if circles.shape[0] + boxes.shape[0] + len(first) - 1 == 0:
+        tx, ty = fx - i, fy - j
+        return (sdf[j, i] * (1 - tx) * (1 - ty) + sdf[j, i + 1] * tx * (1 - ty)
+                + sdf[j + 1, i] * (1 - tx) * ty + sdf[j + 1, i + 1] * tx * ty)  # fmt: skip
+    d = np.inf
+    for dj in range(2):
+        for di in range(2):
+            k = labels[j + dj, i + di]
+            d = min(d, primitive_sdf_at(x, y, k, circles, boxes, vertices, first))
+    return d
+
+
+@nb.njit(cache=True)
+def point_sdf_lower_bound(x, y, origin, res, sdf, band):
+    """World.sdf_lower_bound of the point ``(x, y)`` (m): the nearest node's SDF, capped at
+    ``band``, less the distance to that node."""
+    ny, nx = sdf.shape
+    fx = min(max((x - origin[0]) / res, 0.0), nx - 1.000001)
+    fy = min(max((y - origin[1]) / res, 0.0), ny - 1.000001)
+    i, j = int(fx), int(fy)
+    if fx - i >= 0.5:
+        i += 1
+    if fy - j >= 0.5:
+        j += 1
+    near = min(sdf[j, i], band)
+    return near - math.hypot(x - (origin[0] + res * i), y - (origin[1] + res * j))
+
+
+@nb.njit(cache=True)
+def points_sdf(p, origin, res, sdf, labels, circles, boxes, vertices, first):
+    """[N] :func:`point_sdf` of the points ``p`` [N, 2]."""
     out = np.empty(len(p))
     for n in range(len(p)):
-        i, j = cells[n, 0], cells[n, 1]
-        d = np.inf
-        for dj in range(2):
-            for di in range(2):
-                k = labels[j + dj, i + di]
-                d = min(d, primitive_sdf_at(p[n, 0], p[n, 1], k, circles, boxes, vertices, first))
-        out[n] = d
+        out[n] = point_sdf(p[n, 0], p[n, 1], origin, res, sdf, labels, circles, boxes,
+                           vertices, first)  # fmt: skip
     return out

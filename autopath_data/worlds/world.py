@@ -30,7 +30,7 @@ from autopath_data.worlds.primitives import (
     box_corners,
     box_sdf,
     circle_sdf,
-    labelled_sdf,
+    points_sdf,
     polygon_sdf,
 )
 
@@ -333,26 +333,32 @@ class World:
         around each point, evaluated exactly (bilinear interpolation of those exact values where
         the grid holds no primitive). Outside the bounds the nearest cell is used.
         """
-        p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        if self.n_primitives == 0:
-            return self.interpolate_sdf(p)
-        i, j, _, _ = self._cell(p)
-        verts, first = self._polygon_table
-        return labelled_sdf(
-            p, np.stack([i, j], 1), self.nearest_primitive, self.circles, self.boxes, verts, first
-        )
+        p = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
+        return points_sdf(p, *self.sdf_tables[:-1])
 
     @property
-    def _polygon_table(self) -> tuple[np.ndarray, np.ndarray]:
-        """Every polygon's vertices in one array [V, 2] and where each starts [P + 1]."""
-        table = self.__dict__.get("_polygons_flat")
-        if table is None:
+    def sdf_tables(self) -> tuple:
+        """The arrays the numba point queries of ``worlds.primitives`` read (``point_sdf``,
+        ``point_sdf_lower_bound``): origin [2], resolution, the node SDF [ny, nx] (float64),
+        the nodes' nearest primitives, circles, boxes, every polygon's vertices in one array
+        and where each starts [P + 1], and the exact band (m). Built once per world."""
+        tables = self.__dict__.get("_sdf_tables")
+        if tables is None:
             counts = [len(q) for q in self.polygons]
             verts = np.concatenate(self.polygons) if self.polygons else np.zeros((0, 2))
-            table = (np.ascontiguousarray(verts), np.concatenate([[0], np.cumsum(counts)]))
-            table = (table[0], table[1].astype(np.int64))
-            self.__dict__["_polygons_flat"] = table
-        return table
+            tables = (
+                np.asarray(self.origin, dtype=np.float64),
+                self.resolution,
+                self.sdf.astype(np.float64),
+                np.ascontiguousarray(self.nearest_primitive, dtype=np.int64),
+                np.ascontiguousarray(self.circles),
+                np.ascontiguousarray(self.boxes),
+                np.ascontiguousarray(verts, dtype=np.float64),
+                np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                float(self._band_m),
+            )
+            self.__dict__["_sdf_tables"] = tables
+        return tables
 
     def sdf_lower_bound(self, points: np.ndarray) -> np.ndarray:
         """A lower bound [N] (m) of the SDF at world points [N, 2] (the least signed distance

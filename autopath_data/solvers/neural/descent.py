@@ -20,6 +20,7 @@ from autopath_data.solvers.base import ProgressCallback, reporter
 from autopath_data.solvers.neural.config import PlanningConfig
 from autopath_data.solvers.neural.model import TrainedField, node_cell, time_and_grad
 from autopath_data.worlds.footprint import Footprint
+from autopath_data.worlds.primitives import point_sdf, point_sdf_lower_bound
 from autopath_data.worlds.world import World
 
 # A progress report every this many descent steps (the count of finished queries).
@@ -311,42 +312,68 @@ def segments_free(
     spacing: float = CHECK_SPACING_M,
 ) -> np.ndarray:
     """``[K]`` bool: the straight segments ``a[k] -> b[k]`` (m) are free, by the test of
-    :func:`paths_free` (samples at most ``spacing`` apart, ends included), all segments at
-    once and without a Python loop over them. The samples are visited in order, sphere
-    tracing style: a sample whose clearance ``World.sdf_lower_bound`` proves to exceed the
+    :func:`paths_free` (samples at most ``spacing`` apart, ends included), segment by segment
+    in numba (:func:`_trace_segments`). The samples are visited in order, sphere tracing
+    style: a sample whose clearance ``World.sdf_lower_bound`` proves to exceed the
     footprint's circumscribed radius by ``r`` > ``SURE_MARGIN_M`` also proves every sample
     within ``r - SURE_MARGIN_M`` after it (the SDF is 1-Lipschitz), which is skipped; the
-    others get the exact test. So the same answers with a fraction of the lookups."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    k_all = len(a)
-    if not k_all:
+    others get the exact test (``Footprint.clearance`` on ``World.signed_distance``, point by
+    point). So the same answers with a fraction of the lookups."""
+    a = np.ascontiguousarray(a, dtype=np.float64).reshape(-1, 2)
+    b = np.ascontiguousarray(b, dtype=np.float64).reshape(-1, 2)
+    if not len(a):
         return np.zeros(0, dtype=bool)
-    d = b - a
-    length = np.hypot(d[:, 0], d[:, 1])
-    last = np.maximum(np.ceil(length / spacing).astype(np.int64), 1)  # samples 0..last
-    gap = np.maximum(length / last, 1e-12)  # between samples (m)
-    heading = np.arctan2(d[:, 1], d[:, 0])
     rc = footprint.circumscribed_radius
     # The bounds shrunk by rc are convex: both ends inside puts every sample inside.
     free = world.in_bounds(a, margin=rc) & world.in_bounds(b, margin=rc)
-    cur = np.zeros(k_all, dtype=np.int64)  # each segment's next sample to visit
-    act = np.flatnonzero(free)
-    while len(act):
-        p = a[act] + (cur[act] / last[act])[:, None] * d[act]
-        room = world.sdf_lower_bound(p) - rc - SURE_MARGIN_M
-        sure = room > 0
-        bad = np.zeros(len(act), dtype=bool)
-        rest = np.flatnonzero(~sure)
-        if len(rest):
-            ps = np.column_stack([p[rest], heading[act[rest]]])
-            bad[rest] = footprint.clearance(world, ps) < 0
-        free[act[bad]] = False
-        # samples j gaps past a proven one, j * gap < room, are proven too: skipped
-        skip = np.where(sure, np.ceil(room / gap[act]) - 1, 0.0)
-        nxt = cur[act] + 1 + np.minimum(skip, last[act]).astype(np.int64)
-        cur[act] = nxt
-        act = act[~bad & (nxt <= last[act])]
+    if footprint.kind == "disc":
+        local, radius = np.zeros((1, 2)), footprint.radius
+    else:  # Footprint.clearance's outline samples in the body frame (a pose turning them by 0)
+        pose = np.array([[0.0, 0.0, -footprint.yaw]])
+        local, radius = footprint.sample_points(pose, min(0.02, world.resolution))[0], 0.0
+    _trace_segments(a, b, spacing, free, local, radius, footprint.yaw, rc, SURE_MARGIN_M,
+                    footprint.kind == "disc", *world.sdf_tables)  # fmt: skip
     return free
+
+
+@nb.njit(cache=True)
+def _trace_segments(a, b, spacing, free, local, radius, fyaw, rc, sure, disc, origin, res, sdf,
+                    labels, circles, boxes, vertices, first, band):  # fmt: skip
+    """:func:`segments_free`'s tracing, in place on ``free`` (False where a sample collides):
+    the footprint's clearance at a pose is the least ``point_sdf`` over its body-frame
+    points ``local`` turned by the heading plus ``fyaw``, less ``radius`` (a disc: its centre
+    and its radius, with no turning)."""
+    for k in range(len(a)):
+        if not free[k]:
+            continue
+        dx, dy = b[k, 0] - a[k, 0], b[k, 1] - a[k, 1]
+        length = math.hypot(dx, dy)
+        last = max(int(math.ceil(length / spacing)), 1)  # samples 0..last
+        gap = max(length / last, 1e-12)
+        c, s = 1.0, 0.0
+        if not disc:
+            yaw = math.atan2(dy, dx) + fyaw
+            c, s = math.cos(yaw), math.sin(yaw)
+        cur = 0
+        while cur <= last:
+            t = cur / last
+            x, y = a[k, 0] + t * dx, a[k, 1] + t * dy
+            room = point_sdf_lower_bound(x, y, origin, res, sdf, band) - rc - sure
+            if room <= 0:
+                clr = np.inf
+                for m in range(len(local)):
+                    px = x + c * local[m, 0] - s * local[m, 1]
+                    py = y + s * local[m, 0] + c * local[m, 1]
+                    d = point_sdf(px, py, origin, res, sdf, labels, circles, boxes, vertices,
+                                  first)  # fmt: skip
+                    clr = min(clr, d - radius)
+                if clr < 0:
+                    free[k] = False
+                    break
+                cur += 1
+            else:
+                # samples j gaps past a proven one, j * gap < room, are proven too: skipped
+                cur += 1 + min(int(math.ceil(room / gap)) - 1, last)
 
 
 def _check_samples(world: World, footprint: Footprint, ps: np.ndarray):
