@@ -205,6 +205,7 @@ def test_relaxation_lowers_cost_and_stays_free(tmp_path):
         ({"network": {"activation": "relu"}}, "solver.neural.network.activation"),
         ({"repair": {"vias": [5, 0]}}, "solver.neural.repair.vias[1]"),
         ({"repair": {"vias": [1] * 65}}, "solver.neural.repair.vias"),
+        ({"repair": {"stitch_passes": 0}}, "solver.neural.repair.stitch_passes"),
         ({"speed": {"d_max": 0.01}}, "solver.neural.speed.d_max"),
         ({"bogus": 1}, "solver.neural.bogus"),
         ({"training": {"bogus": 1}}, "solver.neural.training.bogus"),
@@ -762,6 +763,11 @@ def test_stitch_all_never_makes_an_accepted_path_dearer(tmp_path):
     assert any("cheaper than its descended path" in r for r in b.reason)  # it does act
     for p in b.paths:
         assert _free(WALL, resample_by_spacing(p, 0.005))
+    # A second round (stitch_passes = 2) starts from the first's paths: never dearer again.
+    two = dict(base, repair={**base["repair"], "stitch_all": True, "stitch_passes": 2})
+    c = _solver(tmp_path, **two).plan(WALL, starts, goals, FP)
+    np.testing.assert_array_equal(c.status == "ok", b.status == "ok")
+    assert (c.cost[ok] <= b.cost[ok] + 1e-9).all()
 
 
 def test_segments_free_agrees_with_the_path_check():

@@ -152,7 +152,8 @@ class RepairConfig:
     halves of the ``beam`` best half-free splits. ``stitch``: a query still colliding is
     routed through the points of the batch's accepted paths (``repair.stitch``);
     ``stitch_all`` (with ``stitch``): every accepted query's stitched route too (through the
-    relaxed paths, relaxed in turn), kept where cheaper than its own relaxed path.
+    relaxed paths, relaxed in turn), kept where cheaper than its own relaxed path;
+    ``stitch_passes`` rounds of it, each through the paths the one before improved.
     ``shortcut``: every accepted path's detours
     cut by free straight segments where that lowers its cost (``repair.shortcut``), before the
     relaxation: ``relax_iters`` Adam steps on the travel time of each path resampled to
@@ -165,6 +166,7 @@ class RepairConfig:
     shortcut: bool = False
     stitch: bool = False
     stitch_all: bool = False
+    stitch_passes: int = setting(1, ge=1, le=8)
     relax_iters: int = setting(150, ge=0, le=10**5)
     relax_points: int = setting(96, ge=3, le=10**4)
 

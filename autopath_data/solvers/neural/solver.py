@@ -141,6 +141,32 @@ class NeuralTimeField:
             k += len(g)
         return best
 
+    def _stitch_all(self, world, footprint, fld, starts, goals, out: PlanBatch, skip, report):
+        """``repair.stitch_all``'s round, in place on ``out``; ``skip``: the queries stitched
+        because their descent collided."""
+        c = self.config
+        # Every accepted query that was not stitched: its stitched route through the
+        # relaxed paths, when that (shortcut, then relaxed) is cheaper than its own relaxed
+        # path (a route round the other side of a cluster). Compared after the
+        # relaxation: an unrelaxed descended path looks dearer than it is.
+        own = [int(i) for i in np.flatnonzero(out.status == Status.OK) if i not in skip]
+        routes = stitch(world, footprint, out, own, starts, goals, c.speed)
+        alt = sorted(routes)
+        best = self._cheapest(world, footprint, [[routes[i]] for i in alt])
+        trial = PlanBatch.empty(self.name, len(starts))
+        costs = path_costs(world, footprint, c.speed, best, paths_free(world, footprint, best))
+        took = []
+        for i, path, cost in zip(alt, best, costs, strict=True):
+            if np.isfinite(cost):
+                accept(trial, i, path, np.nan, world, footprint, c.speed, cost)
+                took.append(i)
+        if c.repair.relax_iters:
+            relax(world, footprint, fld, trial, {}, c, report)
+        for i in took:
+            if trial.cost[i] < out.cost[i]:
+                accept(out, i, trial.paths[i], np.nan, world, footprint, c.speed, trial.cost[i])
+                out.reason[i] = "stitched: cheaper than its descended path"
+
     def _plan_into(self, world, footprint, fld, starts, goals, out: PlanBatch, report) -> None:
         c = self.config
         pc = c.planning
@@ -219,29 +245,8 @@ class NeuralTimeField:
             shortcut_accepted(world, footprint, out, c.speed)
         if c.repair.relax_iters:
             relax(world, footprint, fld, out, failed, c, report)
-        if c.repair.stitch and c.repair.stitch_all:
-            # Every accepted query that was not stitched: its stitched route through the
-            # relaxed paths, when that (shortcut, then relaxed) is cheaper than its own relaxed
-            # path (a route round the other side of a cluster). Compared after the
-            # relaxation: an unrelaxed descended path looks dearer than it is.
-            skip = set(todo)
-            own = [int(i) for i in np.flatnonzero(out.status == Status.OK) if i not in skip]
-            routes = stitch(world, footprint, out, own, starts, goals, c.speed)
-            alt = sorted(routes)
-            best = self._cheapest(world, footprint, [[routes[i]] for i in alt])
-            trial = PlanBatch.empty(self.name, len(starts))
-            costs = path_costs(world, footprint, c.speed, best, paths_free(world, footprint, best))
-            took = []
-            for i, path, cost in zip(alt, best, costs, strict=True):
-                if np.isfinite(cost):
-                    accept(trial, i, path, np.nan, world, footprint, c.speed, cost)
-                    took.append(i)
-            if c.repair.relax_iters:
-                relax(world, footprint, fld, trial, {}, c, report)
-            for i in took:
-                if trial.cost[i] < out.cost[i]:
-                    accept(out, i, trial.paths[i], np.nan, world, footprint, c.speed, trial.cost[i])
-                    out.reason[i] = "stitched: cheaper than its descended path"
+        for _ in range(c.repair.stitch_passes if c.repair.stitch and c.repair.stitch_all else 0):
+            self._stitch_all(world, footprint, fld, starts, goals, out, set(todo), report)
         # The accepted paths' minimum clearance on the SDF, once for the final paths.
         ok = np.flatnonzero(out.status == Status.OK)
         out.min_clearance[ok] = paths_collision(world, footprint, [out.paths[i] for i in ok])[0]
