@@ -15,6 +15,7 @@ import argparse
 import json
 
 import numpy as np
+from solvers import world_for  # benchmarks/solvers.py: the same held-out worlds
 
 from autopath_data.pipeline.recipe import read_recipe_table
 from autopath_data.queries import QueryConfig, sample_queries
@@ -22,7 +23,6 @@ from autopath_data.solvers.base import SpeedModel
 from autopath_data.solvers.reference import Reference, ReferenceConfig
 from autopath_data.solvers.registry import make_solver
 from autopath_data.worlds.collision import PathValidator
-from autopath_data.worlds.families import make_world
 from autopath_data.worlds.footprint import Footprint
 
 
@@ -44,8 +44,7 @@ def main(argv=None) -> int:
     fmm_table = read_recipe_table("paper")["solver"]
     speed = SpeedModel(**neural_table.get("speed", {}))
     fp = Footprint(radius=0.2)
-    seed = args.world if args.family == "barn" else 10_000 + args.world
-    world = make_world(args.family, {}, seed)
+    world = world_for(args.family, args.world)
     starts, goals = sample_queries(
         world,
         fp,
