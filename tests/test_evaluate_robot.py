@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from autopath_data.evaluate.config import RobotConfig, TrackerConfig
 from autopath_data.evaluate.robot import (
     PurePursuit,
+    PursuitRollout,
     RobotState,
     Unicycle,
     arc_points,
@@ -177,3 +178,50 @@ def test_turn_only_turns_towards_the_carrot():
     path = np.stack([np.linspace(0, 3, 31), np.full(31, 0.5)], 1)
     v, w = pp.follow(s, path, 0.5, turn_only=True)
     assert v == 0.0 and w > 0
+
+
+def test_pursuit_rollout_is_pure_pursuit_stepped_by_the_unicycle():
+    """The batch rollout equals the scalar tracker and the robot's limits, period by period,
+    on a held plan (the speed read ``speed_preview`` s ahead of each period's own time),
+    interpolated to the trajectory's times."""
+    tracker, robot = TrackerConfig(), RobotConfig()
+    rollout = PursuitRollout(tracker, robot)
+    uni = Unicycle(robot)
+    rng = np.random.default_rng(0)
+    times = np.linspace(0.0, 4.0, 50)
+    tt = times[:, None, None]
+    for _ in range(20):
+        c = 4
+        bend = rng.normal(0.0, 0.3, (c, 2))
+        pos = tt * np.array([0.3, 0.0]) + 0.2 * tt**2 * bend[None] + 0.01 * tt**3
+        vel = np.gradient(pos, times, axis=0)
+        v0, w0 = rng.uniform(0.0, 0.5), rng.uniform(-1.0, 1.0)
+        got = rollout(times, pos, vel, v0, w0, 1.0)
+        k = int(np.searchsorted(times, 1.0, side="right"))
+        assert got.shape == (k, c, 2)
+        for j in range(c):
+            s = RobotState(0.0, 0.0, 0.0, v0, w0)
+            pts = [s.xy]
+            for step in range(10):
+                pp = PurePursuit(TrackerConfig(speed_preview=0.5 + step * robot.dt), robot)
+                v, w = uni.limit(s, *pp.follow_trajectory(s, times, pos[:, j], vel[:, j]))
+                s = uni.step(s, v, w)[0]
+                pts.append(s.xy)
+            pts = np.asarray(pts)
+            tr = robot.dt * np.arange(len(pts))
+            want = np.stack([np.interp(times[:k], tr, pts[:, i]) for i in range(2)], 1)
+            np.testing.assert_allclose(got[:, j], want, atol=1e-12)
+
+
+def test_pursuit_rollout_turns_on_the_spot_before_a_sideways_trajectory():
+    """From a standstill, a trajectory leaving at 90 deg to the heading: the plan is 0.3 m
+    away after 1 s; the unicycle first turns ((pi / 2 - 1 rad) at <= 2 rad/s) and is still
+    within 0.2 m of its start."""
+    times = np.linspace(0.0, 4.0, 50)
+    pos = np.stack([np.zeros_like(times), 0.3 * times], -1)[:, None]
+    vel = np.stack([np.zeros_like(times), np.full_like(times, 0.3)], -1)[:, None]
+    got = PursuitRollout(TrackerConfig(), RobotConfig())(times, pos, vel, 0.0, 0.0, 1.0)
+    k = len(got)
+    assert np.hypot(*pos[k - 1, 0]) > 0.28
+    assert np.hypot(*got[-1, 0]) < 0.2
+    assert np.hypot(*got[2, 0]) < 1e-9  # still turning at t ~ 0.16 s

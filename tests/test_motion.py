@@ -212,3 +212,34 @@ def test_the_planner_keeps_clear_of_a_crossing_pedestrian(ckpt):
     assert len(blind.movers) == 0
     gap_off = predicted_gap(blind.positions[:, None], blind.times, truth, 0.2, cfg.motion.horizon)
     assert gap_off.min() < 0.0  # contact within the horizon
+
+
+def test_the_planner_checks_movers_against_its_executor(ckpt):
+    """``executor``: the movers' gaps are measured on where the executor says the robot will
+    be. An executor that returns the plan itself changes nothing, bit for bit; it is called
+    with the batch (positions and velocities [T, C, 2]) and the robot's speed; the pursuit
+    rollout's chosen trajectory, as the robot would drive it, keeps the margin from the
+    pedestrian's true future positions."""
+    from autopath_data.evaluate.config import RobotConfig, TrackerConfig
+    from autopath_data.evaluate.robot import PursuitRollout
+
+    cfg = PlannerConfig.from_dict({"motion": {"horizon": 2.0, "margin": 0.1}})
+    calls = []
+
+    def same(times, pos, vel, v, omega, horizon):
+        calls.append((pos.shape, vel.shape, v, omega, horizon))
+        return pos[: int(np.searchsorted(times, horizon, side="right"))]
+
+    plain, _, _ = _crossing(Planner.from_checkpoint(ckpt, cfg))
+    ident, _, _ = _crossing(Planner.from_checkpoint(ckpt, cfg, executor=same))
+    np.testing.assert_array_equal(plain.positions, ident.positions)
+    assert calls and all(p == w and p[-1] == 2 and v == 0.4 for p, w, v, _, _ in calls)
+    assert {h for *_, h in calls} == {2.0}
+    rollout = PursuitRollout(TrackerConfig(), RobotConfig())
+    res, now, v = _crossing(Planner.from_checkpoint(ckpt, cfg, executor=rollout))
+    truth = Movers(now[None], v[None], np.array([0.3]))
+    times = res.times
+    # the robot's frame at plan time: origin, heading +x (the scans were taken there)
+    driven = rollout(times, res.positions[:, None], res.velocities[:, None], 0.4, 0.0, 2.0)
+    gap = predicted_gap(driven, times, truth, 0.2, 2.0)
+    assert gap.min() > cfg.motion.margin - 0.05

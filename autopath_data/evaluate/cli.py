@@ -4,6 +4,7 @@
 ``autopath-eval run --suite static-dense|crowd35|crowd55|barn --method M --episodes N --seed S
 --out DIR [--ckpt C] [--workers W] [--config eval.toml] [--set key=value] [--json]`` runs a
 suite; ``autopath-eval table DIR...`` merges runs into one paper-style table;
+``autopath-eval compare --a DIR... --b DIR...`` pairs two methods' episodes (McNemar);
 ``autopath-eval irsim`` exports an episode as an IR-SIM scenario; ``autopath-eval methods``
 lists the methods that can run here. Bad input: exit 2 with one line; Ctrl-C keeps the
 finished episodes (exit 130).
@@ -97,6 +98,17 @@ def _table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare(args: argparse.Namespace) -> int:
+    from autopath_data.evaluate.report import compare, compare_text
+
+    result = compare(args.a, args.b)
+    if args.json:
+        print(json.dumps(result, default=float))
+    else:
+        print(compare_text(result), end="")
+    return 0
+
+
 def _irsim(args: argparse.Namespace) -> int:
     from autopath_data.evaluate.irsim import export_episode, export_from_run
 
@@ -166,6 +178,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="Also write the table to this file.")
     p.add_argument("--json", action="store_true", help="Print the rows as JSON.")
     p.set_defaults(func=_table)
+
+    p = add_command(
+        sub, "compare", help="Two methods on the same episodes: pooled SR and McNemar's test.",
+        example="autopath-eval compare --a runs/ap-s0 runs/ap-s1 --b runs/new-s0 runs/new-s1",
+    )  # fmt: skip
+    p.add_argument("--a", nargs="+", required=True, metavar="DIR", help="Runs of method A.")
+    p.add_argument("--b", nargs="+", required=True, metavar="DIR", help="Runs of method B.")
+    p.add_argument("--json", action="store_true", help="Print the result as JSON.")
+    p.set_defaults(func=_compare)
 
     p = add_command(
         sub, "irsim", help="Export an episode as an IR-SIM (2.12) YAML scenario.",

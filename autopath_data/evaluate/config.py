@@ -235,7 +235,12 @@ class TrackerConfig:
     the robot stops (within its acceleration) and turns towards the carrot instead. The
     planned trajectory is holonomic near standstill (it may leave sideways); the unicycle
     cannot, and pursuit's forward creep then pressed it into obstacles it was trying to
-    turn away from (docs/evaluation.md)."""
+    turn away from (docs/evaluation.md).
+
+    ``rollout`` (planner methods): the planner measures its gaps to the predicted pedestrians
+    on where this tracker and the robot's limits would take the robot along each candidate
+    (:class:`~autopath_data.evaluate.robot.PursuitRollout`, the planner's ``executor``)
+    instead of on the candidate itself. Off: measured worse in crowd55 (docs/evaluation.md)."""
 
     speed_preview: float = setting(0.5, gt=0, le=10, unit="s")
     lookahead_time: float = setting(0.8, gt=0, le=10, unit="s")
@@ -244,6 +249,7 @@ class TrackerConfig:
     turn_in_place: float = setting(1.0, ge=0.05, le=3.2, unit="rad")
     k_turn: float = setting(2.5, gt=0, le=100)
     shield: float = setting(0.005, ge=0, le=1, unit="m")
+    rollout: bool = False
 
     def __post_init__(self) -> None:
         check_settings(self)

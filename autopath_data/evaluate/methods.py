@@ -31,6 +31,7 @@ from autopath_data.errors import AutoPathError
 from autopath_data.evaluate.config import EvalSuiteConfig, RobotConfig
 from autopath_data.evaluate.robot import (
     PurePursuit,
+    PursuitRollout,
     RobotState,
     Unicycle,
     braking_arc,
@@ -283,12 +284,14 @@ class PlannerPolicy:
             pcfg = from_dict(overrides, field="planner")
         else:
             pcfg = build(PlannerConfig, overrides, field="planner")
+        executor = PursuitRollout(cfg.tracker, cfg.robot) if cfg.tracker.rollout else None
         if ckpt is None:
             if cfg.planner_method != "bern-samp":
                 raise AutoPathError(f"method {cfg.method!r} needs --ckpt (a trained prior)")
-            self.planner = Planner(None, pcfg)
+            self.planner = Planner(None, pcfg, executor=executor)
         else:
-            self.planner = Planner.from_checkpoint(ckpt, config=pcfg, device=device)
+            self.planner = Planner.from_checkpoint(ckpt, config=pcfg, device=device,
+                                                   executor=executor)  # fmt: skip
         self.tracker = PurePursuit(cfg.tracker, cfg.robot)
         self.shield = (
             CommandShield(cfg.tracker.shield, cfg.robot, CrowdLidar(cfg.sensor.lidar))

@@ -18,7 +18,7 @@ import numpy as np
 
 from autopath_data.errors import AutoPathError
 from autopath_data.evaluate.config import EvalSuiteConfig
-from autopath_data.evaluate.metrics import summarize
+from autopath_data.evaluate.metrics import summarize, wilson
 
 COLUMNS = (
     ("Suite", "suite"),
@@ -170,3 +170,90 @@ def make_gifs(out: Path, cfg: EvalSuiteConfig, rows: Sequence[dict[str, Any]]) -
         episode_gif(scene, path, cfg.output.gif_stride, cfg.robot.dt)
         made.append(path)
     return made
+
+
+def mcnemar_p(b: int, c: int) -> float:
+    """Exact two-sided McNemar p-value of ``b`` and ``c`` discordant pairs (the binomial test of
+    b successes in b + c trials at 1/2); 1 when there are none."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def _episodes_by_key(paths: Sequence[str | Path]) -> tuple[dict[tuple, tuple], list[dict]]:
+    """{(suite, seed, index): (success, world seed)} over the runs, and their summaries."""
+    out: dict[tuple, tuple] = {}
+    summaries = []
+    for p in paths:
+        s = read_summary(p)
+        summaries.append(s)
+        for e in s["episodes"]:
+            key = (s["suite"], s["seed"], e["index"])
+            if key in out:
+                raise AutoPathError(f"{p}: episode {e['index']} of {s['suite']} seed {s['seed']} "
+                                    "is in two runs of the same side")  # fmt: skip
+            out[key] = (bool(e["success"]), e["world"]["seed"])
+    return out, summaries
+
+
+def compare(a: Sequence[str | Path], b: Sequence[str | Path]) -> dict[str, Any]:
+    """Methods A and B on the same episodes: runs pooled per side, episodes paired by (suite,
+    seed, index) and checked to share their world. SR with its Wilson interval per side, the
+    discordant pairs (A only / B only succeeded) and the exact McNemar p-value: how often
+    chance alone splits them so unevenly (two-sided). Episodes of one side only are
+    refused."""
+    ea, sa = _episodes_by_key(a)
+    eb, sb = _episodes_by_key(b)
+    if set(ea) != set(eb):
+        one = sorted(set(ea) ^ set(eb))[0]
+        side = "A" if one in ea else "B"
+        raise AutoPathError(f"episode {one[2]} of {one[0]} seed {one[1]} is only in side {side}: "
+                            "compare runs of the same suites, seeds and episodes")  # fmt: skip
+    both = only_a = only_b = 0
+    for key, (ok_a, world) in ea.items():
+        ok_b, world_b = eb[key]
+        if world != world_b:
+            raise AutoPathError(f"episode {key[2]} of {key[0]} seed {key[1]}: the two sides ran "
+                                "other worlds (another suite config)")  # fmt: skip
+        both += ok_a and ok_b
+        only_a += ok_a and not ok_b
+        only_b += ok_b and not ok_a
+    n = len(ea)
+    k_a, k_b = both + only_a, both + only_b
+
+    def side(ss: list[dict], k: int) -> dict[str, Any]:
+        return {"methods": sorted({s["method"] for s in ss}), "runs": len(ss), "successes": k,
+                "SR": k / n if n else 0.0, "SR_ci95": list(wilson(k, n))}  # fmt: skip
+
+    return {
+        "episodes": n,
+        "suites": sorted({k[0] for k in ea}),
+        "seeds": sorted({k[1] for k in ea}),
+        "a": side(sa, k_a),
+        "b": side(sb, k_b),
+        "both": both,
+        "a_only": only_a,
+        "b_only": only_b,
+        "neither": n - both - only_a - only_b,
+        "mcnemar_p": mcnemar_p(only_a, only_b),
+    }
+
+
+def compare_text(r: dict[str, Any]) -> str:
+    """``compare``'s result as a short markdown report."""
+    a, b = r["a"], r["b"]
+
+    def sr(s):
+        return f"{s['SR']:.3f} [{s['SR_ci95'][0]:.3f}, {s['SR_ci95'][1]:.3f}]"
+
+    return (
+        f"{r['episodes']} paired episodes ({', '.join(r['suites'])}; seeds "
+        f"{', '.join(map(str, r['seeds']))})\n\n"
+        "| side | runs | SR [95 % Wilson] |\n|---|---|---|\n"
+        f"| A ({', '.join(a['methods'])}) | {a['runs']} | {sr(a)} |\n"
+        f"| B ({', '.join(b['methods'])}) | {b['runs']} | {sr(b)} |\n\n"
+        f"both succeeded {r['both']}, A only {r['a_only']}, B only {r['b_only']}, neither "
+        f"{r['neither']}; exact McNemar p = {r['mcnemar_p']:.3g}\n"
+    )

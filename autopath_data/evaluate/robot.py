@@ -208,3 +208,86 @@ class PurePursuit:
         if not math.isfinite(speed):
             speed = float(np.hypot(*vel[-1]))
         return self.follow(state, positions, min(speed, self.robot.v_max), turn_only=turn_only)
+
+
+class PursuitRollout:
+    """What the robot will do with each of C planned trajectories: :class:`PurePursuit` and
+    :class:`Unicycle` run forward in closed form, vectorised over the batch.
+
+    The planner hands its candidates in its own frame (robot at the origin, heading +x);
+    each is tracked as :meth:`PurePursuit.follow_trajectory` tracks the chosen one (carrot
+    from the nearest point, the trajectory's speed ``speed_preview`` s ahead, turning on the
+    spot beyond ``turn_in_place``), held for ``horizon`` s without replanning, under the
+    robot's limits, one control period at a time. The result is where the robot would be,
+    at the trajectory's own times: a trajectory that leaves sideways from a standstill puts
+    the robot there only after it has turned on the spot. The shield is not modelled.
+    """
+
+    def __init__(self, tracker: TrackerConfig, robot: RobotConfig):
+        self.tracker = tracker
+        self.robot = robot
+
+    def __call__(self, times: np.ndarray, pos: np.ndarray, vel: np.ndarray, v: float,
+                 omega: float, horizon: float) -> np.ndarray:  # fmt: skip
+        """Positions [T', C, 2] (the robot's frame at t = 0, m) at the ``times`` [T] (s) up to
+        ``horizon`` (T' of them) when the robot, moving at (``v``, ``omega``), tracks the
+        trajectories ``pos`` / ``vel`` [T, C, 2] (m, m/s, that frame)."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        p = np.asarray(pos, dtype=np.float64)
+        k = int(np.searchsorted(t, horizon, side="right"))
+        n_t, n_c = p.shape[:2]
+        if k == 0 or n_c == 0:
+            return np.zeros((k, n_c, 2))
+        c, r = self.tracker, self.robot
+        dt = r.dt
+        steps = max(int(math.ceil((t[k - 1] - t[0]) / dt - 1e-9)), 0)
+        seg = np.hypot(*np.diff(p, axis=0).transpose(2, 0, 1))  # [T-1, C]
+        cum = np.concatenate([np.zeros((1, n_c)), np.cumsum(seg, 0)], 0)  # [T, C]
+        speed = np.hypot(vel[..., 0], vel[..., 1])  # [T, C]
+        cols = np.arange(n_c)
+        x = np.zeros(n_c)
+        y = np.zeros(n_c)
+        yaw = np.zeros(n_c)
+        vv = np.full(n_c, float(v))
+        ww = np.full(n_c, float(omega))
+        out = [np.stack([x, y], 1)]
+        for j in range(steps):
+            # the trajectory's speed speed_preview s ahead (its last one beyond the end)
+            tj = t[0] + j * dt + c.speed_preview
+            i = int(np.clip(np.searchsorted(t, tj, side="right") - 1, 0, n_t - 2))
+            u = min(max((tj - t[i]) / (t[i + 1] - t[i]), 0.0), 1.0) if tj <= t[-1] else 1.0
+            sp = np.minimum((1 - u) * speed[i] + u * speed[i + 1], r.v_max)
+            look = np.clip(sp * c.lookahead_time, c.lookahead_min, c.lookahead_max)
+            near = np.argmin((p[..., 0] - x) ** 2 + (p[..., 1] - y) ** 2, 0)  # [C]
+            s = np.minimum(cum[near, cols] + look, cum[-1])
+            idx = np.clip((cum <= s[None]).sum(0) - 1, 0, n_t - 2)
+            s0, s1 = cum[idx, cols], cum[idx + 1, cols]
+            f = np.where(s1 > s0, (s - s0) / np.where(s1 > s0, s1 - s0, 1.0), 0.0)[:, None]
+            target = p[idx, cols] + f * (p[idx + 1, cols] - p[idx, cols])
+            dx, dy = target[:, 0] - x, target[:, 1] - y
+            dist = np.hypot(dx, dy)
+            alpha = wrap_angle(np.arctan2(dy, dx) - yaw)
+            v_cmd = sp * np.maximum(np.cos(alpha), 0.0)
+            w_cmd = 2.0 * v_cmd * np.sin(alpha) / np.maximum(dist, 1e-6)
+            creep = v_cmd < 1e-3
+            w_cmd = np.where(creep, np.where(dist > 0.05, c.k_turn * alpha, 0.0), w_cmd)
+            spin = np.abs(alpha) > c.turn_in_place
+            v_cmd = np.where(spin, 0.0, v_cmd)
+            w_cmd = np.where(spin, c.k_turn * alpha, w_cmd)
+            here = dist < 1e-3
+            v_cmd = np.where(here, 0.0, v_cmd)
+            w_cmd = np.where(here, 0.0, w_cmd)
+            # Unicycle.limit
+            vv = np.clip(np.clip(v_cmd, vv - r.acc_max * dt, vv + r.acc_max * dt), r.v_min, r.v_max)
+            ww = np.clip(np.clip(w_cmd, ww - r.alpha_max * dt, ww + r.alpha_max * dt),
+                         -r.omega_max, r.omega_max)  # fmt: skip
+            x, y, yaw = integrate(x, y, yaw, vv, ww, dt)
+            out.append(np.stack([x, y], 1))
+        roll = np.asarray(out)  # [steps + 1, C, 2] at t[0] + j dt
+        tr = t[0] + dt * np.arange(len(roll))
+        tq = t[:k]
+        j = np.clip(np.searchsorted(tr, tq, side="right") - 1, 0, max(len(roll) - 2, 0))
+        if len(roll) == 1:
+            return np.repeat(roll, k, 0)
+        g = np.clip((tq - tr[j]) / dt, 0.0, 1.0)[:, None, None]
+        return (1 - g) * roll[j] + g * roll[j + 1]

@@ -195,7 +195,7 @@ class Planner:
     """
 
     def __init__(self, prior, config: PlannerConfig | None = None, device="cpu",
-                 use_prev_action: bool = False):  # fmt: skip
+                 use_prev_action: bool = False, executor=None):  # fmt: skip
         cfg = config if config is not None else PlannerConfig()
         if prior is None and cfg.method != "bern-samp":
             raise ConfigError(
@@ -224,9 +224,11 @@ class Planner:
         self._root = int(cfg.seed)
         self._last: np.ndarray | None = None  # last chosen world positions (keep_last)
         self.motion = MotionTracker(cfg.motion)
+        self.executor = executor
 
     @classmethod
-    def from_checkpoint(cls, path, config: PlannerConfig | None = None, device="cpu") -> Planner:
+    def from_checkpoint(cls, path, config: PlannerConfig | None = None, device="cpu",
+                        executor=None) -> Planner:  # fmt: skip
         """A planner over an ``autopath-train`` checkpoint (DatasetError names a bad file)."""
         from autopath_data.train.stage1 import load_checkpoint, model_from_checkpoint
 
@@ -240,7 +242,7 @@ class Planner:
             msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise DatasetError(f"{path}: checkpoint does not hold a path prior ({msg})") from None
         use_prev = bool((ck.get("config") or {}).get("use_prev_action", False))
-        return cls(model, config, device, use_prev_action=use_prev)
+        return cls(model, config, device, use_prev_action=use_prev, executor=executor)
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode: forget the cycle counter and the last plan; ``seed`` (if given)
@@ -371,7 +373,9 @@ class Planner:
         gap = None  # [T', C] predicted gaps to the movers (None: no mover this cycle)
         static_ok = None
 
-        def gap_of(p: np.ndarray) -> np.ndarray:
+        def gap_of(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+            if self.executor is not None:  # where the robot will be, not where the plan is
+                p = self.executor(times, p, v, float(state.v), float(state.omega), motion.horizon)
             return predicted_gap(p, times, movers, max(plat.semi_axes), motion.horizon)
 
         if cfg.method == "mean":
@@ -393,7 +397,7 @@ class Planner:
             def cost_fn(pr: Projected) -> np.ndarray:
                 j = trajectory_costs(pr, g_r, rho, obstacles, plat, cfg.cost, vis)
                 if len(movers) and motion.cost > 0:
-                    j = j + motion.cost * dynamic_cost(gap_of(pr.pos), motion.safe_distance)
+                    j = j + motion.cost * dynamic_cost(gap_of(pr.pos, pr.vel), motion.safe_distance)
                 return j
 
             proj, origin = self.priest.refine(seed_coeffs, b_eq, obstacles, cost_fn, rng, vis)
@@ -409,7 +413,7 @@ class Planner:
                 fmask[idx] = _escapes(proj.pos[:, idx], times, unthinned(), plat, opt)
             static_ok = fmask.copy()
             if len(movers):  # clear of the movers' predicted discs
-                gap = gap_of(proj.pos)
+                gap = gap_of(proj.pos, proj.vel)
                 fmask &= dynamic_ok(gap, motion.margin)
             costs = cost_fn(proj)
             refined = np.transpose(proj.pos, (1, 0, 2))  # [C, T, 2]
@@ -434,7 +438,7 @@ class Planner:
                 worst = np.where(static_ok, gap[1:].min(0), -np.inf)
                 i = int(np.argmax(worst))
                 b_pos, b_vel = braking(times, b_eq[1], plat.a_max)
-                if worst[i] > float(gap_of(b_pos[:, None])[1:].min()):
+                if worst[i] > float(gap_of(b_pos[:, None], b_vel[:, None])[1:].min()):
                     fallback = "evade"
                     pos, vel = refined[i], proj.vel[:, i]
                 else:

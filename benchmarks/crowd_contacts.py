@@ -1,0 +1,70 @@
+"""How the pedestrian contacts of crowd runs came about, from the runs' saved episodes.
+
+For every episode that ended in a pedestrian collision: the robot's commanded speed at the
+contact, the robot's and the pedestrian's velocity along their line of centres (who closed
+the gap), the pedestrian's bearing from the robot's heading (front < 45 deg, side 45-135,
+behind > 135: outside the 270 deg LiDAR) and how many of the last ten cycles had no
+feasible trajectory. Prints the counts over all runs given.
+
+    .venv/bin/python benchmarks/crowd_contacts.py runs/c55-ap-s0 runs/c55-ap-s1 ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from autopath_data.evaluate.records import load_arrays
+
+
+def contact(run: Path, index: int) -> dict[str, float]:
+    """The contact of one episode (robot at its last pose, the nearest pedestrian)."""
+    a = load_arrays(run, index)
+    pose, cmd, ped, feas = a["pose"], a["cmd"], a["ped_xy"], a["feasible"]
+    p = pose[-1, :2]
+    d = np.hypot(*(ped[-1] - p).T)
+    j = int(np.argmin(d))
+    u = (ped[-1, j] - p) / d[j]
+    heading = np.array([np.cos(pose[-1, 2]), np.sin(pose[-1, 2])])
+    ped_v = (ped[-1, j] - ped[-2, j]) / float(a["t"][-1] - a["t"][-2])
+    bearing = np.degrees(np.arctan2(u[1], u[0]) - pose[-1, 2])
+    return {
+        "v": float(cmd[-1, 0]),
+        "robot_closing": float(cmd[-1, 0] * heading @ u),
+        "ped_closing": float(-ped_v @ u),
+        "bearing": float(abs((bearing + 180.0) % 360.0 - 180.0)),
+        "infeasible_last10": int((~feas[-10:]).sum()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("runs", nargs="+", help="autopath-eval run directories.")
+    args = ap.parse_args()
+    rows = []
+    for run in map(Path, args.runs):
+        for e in json.loads((run / "summary.json").read_text())["episodes"]:
+            if e["status"] == "collision_pedestrian":
+                rows.append(contact(run, e["index"]))
+    if not rows:
+        print("no pedestrian contacts")
+        return
+    v = np.array([r["v"] for r in rows])
+    rc = np.array([r["robot_closing"] for r in rows])
+    pc = np.array([r["ped_closing"] for r in rows])
+    b = np.array([r["bearing"] for r in rows])
+    inf = np.array([r["infeasible_last10"] for r in rows])
+    print(f"pedestrian contacts: {len(rows)}")
+    print(f"robot standing (v < 0.02 m/s): {int((v < 0.02).sum())}")
+    print(f"robot closing faster than the pedestrian: {int((rc > pc).sum())}; robot closing "
+          f"<= {rc.max():.2f} m/s, pedestrian median {np.median(pc):.2f} m/s")  # fmt: skip
+    print(f"bearing front / side / behind: {int((b < 45).sum())} / "
+          f"{int(((b >= 45) & (b <= 135)).sum())} / {int((b > 135).sum())}")  # fmt: skip
+    print(f"no feasible trajectory in >= 6 of the last 10 cycles: {int((inf >= 6).sum())}")
+
+
+if __name__ == "__main__":
+    main()
