@@ -192,6 +192,11 @@ class Planner:
 
     ``use_prev_action``: feed ``RobotState.a_prev`` to the prior (only for a prior trained with
     the previous action; Stage I sets it to 0, and so does the planner by default).
+    ``executor``: ``f(times, pos, vel, v, omega, horizon) -> positions [T', C, 2]``, where the
+    robot will be when its controller tracks each candidate (``pos`` / ``vel`` [T, C, 2], robot
+    frame at planning time; ``v``, ``omega``: its speeds now); the gaps to the movers are then
+    measured there instead of on the candidates (None: on the candidates; the evaluation's
+    :class:`~autopath_data.evaluate.robot.PursuitRollout` is one).
     """
 
     def __init__(self, prior, config: PlannerConfig | None = None, device="cpu",
