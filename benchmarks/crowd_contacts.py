@@ -7,6 +7,11 @@ behind > 135: outside the 270 deg LiDAR) and how many of the last ten cycles had
 feasible trajectory. Prints the counts over all runs given.
 
     .venv/bin/python benchmarks/crowd_contacts.py runs/c55-ap-s0 runs/c55-ap-s1 ...
+    .venv/bin/python benchmarks/crowd_contacts.py runs/c55-ap-s0 --picture 44 --out c.png
+
+``--picture I``: a close-up of episode I of the first run's last ``--seconds`` s: the robot
+(blue) and the pedestrian it touched (orange) every 0.5 s (darker = later), the other
+pedestrians within 3 m at the contact (grey), the contact marked.
 """
 
 from __future__ import annotations
@@ -40,10 +45,59 @@ def contact(run: Path, index: int) -> dict[str, float]:
     }
 
 
+def picture(run: Path, index: int, out: Path, seconds: float) -> None:
+    """The close-up of one episode's end (see the module docstring)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Circle
+
+    from autopath_data.evaluate.config import config_from_dict
+    from autopath_data.evaluate.suites import build_world
+    from autopath_data.worlds.render import draw_obstacles
+
+    cfg = config_from_dict(json.loads((run / "run.json").read_text())["config"])
+    a = load_arrays(run, index)
+    t, pose, ped = a["t"], a["pose"], a["ped_xy"]
+    c = contact(run, index)
+    p = pose[-1, :2]
+    near = np.hypot(*(ped[-1] - p).T) < 3.0
+    fig, ax = plt.subplots(figsize=(6, 6))
+    draw_obstacles(ax, build_world(cfg, index))
+    ks = [k for k in range(len(t)) if t[-1] - t[k] <= seconds + 1e-9][::-5][::-1]
+    j = int(np.argmin(np.hypot(*(ped[-1] - p).T)))
+    for q in ped[-1][near]:  # the others, at the contact
+        ax.add_patch(Circle(q, cfg.crowd.radius, fill=False, color="0.6"))
+    for n, k in enumerate(ks):
+        alpha = 0.15 + 0.85 * (n + 1) / len(ks)
+        ax.add_patch(Circle(pose[k, :2], cfg.robot.radius, color="tab:blue", alpha=alpha))
+        ax.add_patch(Circle(ped[k, j], cfg.crowd.radius, color="tab:orange", alpha=alpha))
+    ax.plot(*pose[-int(seconds / cfg.robot.dt) - 1 :, :2].T, color="tab:blue", lw=1)
+    ax.plot(*p, "x", color="red", ms=12, mew=3)
+    ax.set_xlim(p[0] - 3, p[0] + 3)
+    ax.set_ylim(p[1] - 3, p[1] + 3)
+    ax.set_aspect("equal")
+    ax.set_title(f"{cfg.suite} {cfg.method} ep {index}: last {seconds:g} s, discs every 0.5 s\n"
+                 f"robot {c['v']:.2f} m/s at contact, pedestrian closing {c['ped_closing']:.2f} "
+                 f"m/s, bearing {c['bearing']:.0f} deg", fontsize=9)  # fmt: skip
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", help="autopath-eval run directories.")
+    ap.add_argument("--picture", type=int, default=None, metavar="I")
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--out", default="contact.png")
     args = ap.parse_args()
+    if args.picture is not None:
+        picture(Path(args.runs[0]), args.picture, Path(args.out), args.seconds)
+        return
     rows = []
     for run in map(Path, args.runs):
         for e in json.loads((run / "summary.json").read_text())["episodes"]:
