@@ -23,6 +23,10 @@ import numpy as np
 from autopath_data.evaluate.config import config_from_dict
 from autopath_data.evaluate.records import load_arrays
 from autopath_data.evaluate.robot import PursuitRollout
+from autopath_data.geometry import to_frame
+from autopath_data.planner import PlannerConfig
+from autopath_data.planner.bernstein import BernsteinBasis
+from autopath_data.planner.sampling import rotate
 
 
 def main() -> None:
@@ -35,10 +39,9 @@ def main() -> None:
     args = ap.parse_args()
     run = Path(args.run)
     cfg = config_from_dict(json.loads((run / "run.json").read_text())["config"])
-    pcfg = cfg.planner
-    horizon = float(pcfg.get("horizon", 4.0))
-    points = int(pcfg.get("points", 50))
-    times = np.linspace(0.0, horizon, points)
+    pcfg = PlannerConfig.from_dict({**cfg.planner, "method": cfg.planner_method})
+    points = pcfg.points
+    times = BernsteinBasis(pcfg.order, pcfg.points, pcfg.horizon).times
     rollout = PursuitRollout(cfg.tracker, cfg.robot)
     steps = int(round(args.ahead / cfg.robot.dt))
     i_ahead = int(np.argmin(np.abs(times - args.ahead)))
@@ -51,12 +54,11 @@ def main() -> None:
             if p.shape[0] != points or not np.isfinite(p).all():
                 continue
             x, y, yaw = pose[k]
-            c, s = np.cos(yaw), np.sin(yaw)
-            rel = (p - [x, y]) @ np.array([[c, -s], [s, c]])  # into the robot frame at k
+            rel = to_frame(p - [x, y], np.float64(yaw))  # into the robot frame at k
             vel = np.gradient(rel, times, axis=0)
             v, w = cmd[k - 1]
             r = rollout(times, rel[:, None], vel[:, None], v, w, args.ahead)[-1, 0]
-            r_w = np.array([x + c * r[0] - s * r[1], y + s * r[0] + c * r[1]])
+            r_w = rotate(r[None], yaw)[0] + [x, y]
             truth = pose[k + steps, :2]
             key = "slow" if v < args.slow else "moving"
             err[key][0].append(np.hypot(*(p[i_ahead] - truth)))

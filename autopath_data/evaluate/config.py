@@ -240,7 +240,8 @@ class TrackerConfig:
     ``rollout`` (planner methods): the planner measures its gaps to the predicted pedestrians
     on where this tracker and the robot's limits would take the robot along each candidate
     (:class:`~autopath_data.evaluate.robot.PursuitRollout`, the planner's ``executor``)
-    instead of on the candidate itself. Off: measured worse in crowd55 (docs/evaluation.md)."""
+    instead of on the candidate itself. Off: it made no measurable difference in crowd55
+    (docs/evaluation.md)."""
 
     speed_preview: float = setting(0.5, gt=0, le=10, unit="s")
     lookahead_time: float = setting(0.8, gt=0, le=10, unit="s")

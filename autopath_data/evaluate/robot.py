@@ -78,6 +78,17 @@ def arc_points(state: RobotState, v: float, omega: float, t: float, tol: float):
     return np.stack([xs, ys], 1), ts, float(sag)
 
 
+def command_window(v, omega, v0, omega0, config: RobotConfig):
+    """Commands (v, omega) clipped to the acceleration window around the held velocity
+    (v0, omega0), then to the velocity bounds; broadcasts over arrays (finite inputs)."""
+    dv, dw = config.acc_max * config.dt, config.alpha_max * config.dt
+    v = np.minimum(np.maximum(v, v0 - dv), v0 + dv)
+    omega = np.minimum(np.maximum(omega, omega0 - dw), omega0 + dw)
+    v = np.minimum(np.maximum(v, config.v_min), config.v_max)
+    omega = np.minimum(np.maximum(omega, -config.omega_max), config.omega_max)
+    return v, omega
+
+
 class Unicycle:
     """Limits and one control period of the robot (see :class:`RobotConfig`)."""
 
@@ -87,15 +98,10 @@ class Unicycle:
     def limit(self, state: RobotState, v: float, omega: float) -> tuple[float, float]:
         """The command (v, omega) clipped to the acceleration window around the state's
         velocity, then to the velocity bounds. NaN commands become a stop."""
-        c = self.config
         v = 0.0 if not math.isfinite(v) else float(v)
         omega = 0.0 if not math.isfinite(omega) else float(omega)
-        dv, dw = c.acc_max * c.dt, c.alpha_max * c.dt
-        v = min(max(v, state.v - dv), state.v + dv)
-        omega = min(max(omega, state.omega - dw), state.omega + dw)
-        v = min(max(v, c.v_min), c.v_max)
-        omega = min(max(omega, -c.omega_max), c.omega_max)
-        return v, omega
+        v, omega = command_window(v, omega, state.v, state.omega, self.config)
+        return float(v), float(omega)
 
     def step(self, state: RobotState, v: float, omega: float):
         """Apply (v, omega) (already limited) for one period: the new state, the arc's points
@@ -277,10 +283,7 @@ class PursuitRollout:
             here = dist < 1e-3
             v_cmd = np.where(here, 0.0, v_cmd)
             w_cmd = np.where(here, 0.0, w_cmd)
-            # Unicycle.limit
-            vv = np.clip(np.clip(v_cmd, vv - r.acc_max * dt, vv + r.acc_max * dt), r.v_min, r.v_max)
-            ww = np.clip(np.clip(w_cmd, ww - r.alpha_max * dt, ww + r.alpha_max * dt),
-                         -r.omega_max, r.omega_max)  # fmt: skip
+            vv, ww = command_window(v_cmd, w_cmd, vv, ww, r)  # Unicycle.limit
             x, y, yaw = integrate(x, y, yaw, vv, ww, dt)
             out.append(np.stack([x, y], 1))
         roll = np.asarray(out)  # [steps + 1, C, 2] at t[0] + j dt
