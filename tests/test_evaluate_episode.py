@@ -134,6 +134,31 @@ def test_smoke_suite_cli_and_workers(tmp_path, capsys):
     assert main([*base, "--out", str(tmp_path / "w1"), "--resume"]) == 0  # nothing left to do
 
 
+def test_in_process_episodes_use_one_torch_thread_like_a_worker(monkeypatch):
+    """workers = 1 runs episodes in this process with one torch thread, as each worker has, so
+    the prior's sums (and a chaotic episode) do not depend on --workers; restored after."""
+    import torch
+
+    from autopath_data.evaluate import runner
+
+    seen = []
+
+    def fake(cfg, index, ckpt, out):
+        seen.append(torch.get_num_threads())
+        raise LookupError("stop here")
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        monkeypatch.setattr(runner, "run_one", fake)
+        cfg = load_suite_config("static-dense", method="bern-samp", episodes=2, overrides=QUICK)
+        with pytest.raises(LookupError):
+            runner.run_suite(cfg, progress=False)
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert main(["run", "--method", "nope", "--out", str(tmp_path)]) == 2
     assert main(["run", "--out", str(tmp_path / "x"), "--set", "robot.v_max=-1"]) == 2

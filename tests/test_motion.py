@@ -167,6 +167,10 @@ def test_predicted_gap_and_checks_by_hand():
     # already closer than the margin: a trajectory may stay as close as now, not closer
     assert dynamic_ok(np.array([[0.05], [0.06], [0.05]]), 0.1)[0]
     assert not dynamic_ok(np.array([[0.05], [0.04]]), 0.1)[0]
+    # a margin per point (margin_growth): 0.5 m at 1 s is kept for 0.45 + 0.05 t, not for
+    # 0.45 + 0.06 t (0.51 m at 1 s)
+    assert dynamic_ok(gap, 0.45 + 0.05 * times[1:11] + 1e-12)[0]
+    assert not dynamic_ok(gap, 0.45 + 0.06 * times[1:11])[0]
     assert np.allclose(dynamic_cost(gap, 1.0), np.maximum(0, 1 - gap[1:, 0]).mean())
     none = predicted_gap(pos, times, Movers.empty(), 0.2, 1.0)
     assert np.isinf(none).all()

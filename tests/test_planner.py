@@ -16,7 +16,7 @@ from autopath_data.errors import AutoPathError, ConfigError, DatasetError
 from autopath_data.planner import Planner, PlannerConfig, RobotState
 from autopath_data.planner import cli as plan_cli
 from autopath_data.planner.bernstein import BernsteinBasis
-from autopath_data.planner.config import PROFILES, OptimizerConfig, PlatformConfig
+from autopath_data.planner.config import PROFILES, CostConfig, OptimizerConfig, PlatformConfig
 from autopath_data.planner.goals import (
     canonical_states,
     provisional_directions,
@@ -29,7 +29,7 @@ from autopath_data.planner.priest import (
     blind_sector_points,
     initial_conditions,
 )
-from autopath_data.planner.select import braking
+from autopath_data.planner.select import braking, plan_deviation
 from autopath_data.worlds.world import World
 
 BOUNDS = (-6.0, -6.0, 6.0, 6.0)
@@ -369,6 +369,40 @@ def test_results_are_deterministic_for_a_seed(ckpt):
     assert np.array_equal(again.positions, runs[0][0].positions)  # cycle 0 = seed 0
     pl.reset()
     assert np.array_equal(pl.plan(ranges, RobotState(*pose), goal).positions, again.positions)
+
+
+def test_plan_deviation_reads_the_last_plan_at_the_same_absolute_times():
+    """Hand-computed: the last plan drives along x at 0.5 m/s over 4 s (50 points), 0.1 s ago."""
+    t = np.linspace(0.0, 4.0, 50)
+    last = np.stack([0.5 * t, np.zeros(50)], -1)
+    same = np.stack([0.5 * np.minimum(t + 0.1, 4.0), np.zeros(50)], -1)  # held at its end
+    beside = same + [0.0, 0.3]
+    # the old plan again: 0.05 m behind at points 1-47, then 0.5 x (4 - t_48) = 0.5 x 4 / 49
+    # at point 48 (its time + 0.1 s is past the end, held) and 0 at the last point
+    d = plan_deviation(np.stack([same, beside, last], 1), t, last, 0.1)
+    assert np.allclose(d, [0.0, 0.3, (47 * 0.05 + 0.5 * 4 / 49) / 49], atol=1e-12)
+    assert np.array_equal(plan_deviation(np.stack([same], 1), t, None, 0.1), [0.0])
+
+
+def test_consistency_keeps_the_next_cycle_near_the_last_plan(ckpt):
+    """Open space; the goal turns 90 deg between two cycles 0.1 s apart. With the consistency
+    term the second plan stays nearer the first; without a last plan (the first cycle, and
+    after reset) the term changes nothing."""
+    ranges = _scan(World(BOUNDS), [0.0, 0.0, 0.0])
+    st = RobotState(0.0, 0.0, 0.0, v=0.3)
+    t = np.linspace(0.0, 4.0, 50)
+    devs, firsts = [], []
+    for w in (0.0, 50.0):
+        pl = Planner.from_checkpoint(ckpt, PlannerConfig(cost=CostConfig(consistency=w)))
+        for _ in range(2):  # the second pass: after reset() the last plan is forgotten
+            pl.reset()
+            a = pl.plan(ranges, st, np.array([2.5, 0.0]), t=0.0)
+            b = pl.plan(ranges, st, np.array([0.0, 2.5]), t=0.1)
+            firsts.append(a.positions)
+        assert a.feasible and b.feasible
+        devs.append(float(plan_deviation(b.positions[:, None], t, a.positions, 0.1)[0]))
+    assert all(np.array_equal(f, firsts[0]) for f in firsts)
+    assert devs[1] < 0.5 * devs[0], devs
 
 
 def test_boxed_in_robot_falls_back_to_braking(ckpt):

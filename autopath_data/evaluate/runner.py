@@ -17,6 +17,7 @@ the missing episodes of a run with the same config digest.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -75,6 +76,24 @@ def run_one(cfg: EvalSuiteConfig, index: int, ckpt: str | None, out: str | None)
                                  cfg.crowd.radius)  # fmt: skip
             episode_picture(scene, o / "pictures" / f"{episode_name(index)}.png")
     return {**m, "_planner_ms": res.arrays["planner_ms"].tolist()}
+
+
+@contextlib.contextmanager
+def _one_torch_thread(cfg: EvalSuiteConfig):
+    """One torch thread while episodes run in this process, as in every worker: the prior's
+    sums then come out the same to the last bit whatever ``--workers`` (with torch's default
+    two threads a crowd55 episode drifted 1e-6 m and then ended differently)."""
+    if cfg.planner_method is None:
+        yield
+        return
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _worker_init(parent: int, cfg_dict: dict, ckpt: str | None) -> None:
@@ -181,8 +200,9 @@ def run_suite(
     out_s = str(o) if o is not None else None
     try:
         if workers == 1 or len(todo) <= 1:
-            for i in todo:
-                take(run_one(cfg, i, ckpt, out_s))
+            with _one_torch_thread(cfg):
+                for i in todo:
+                    take(run_one(cfg, i, ckpt, out_s))
         else:
             _run_pool(cfg, todo, ckpt, out_s, workers, take)
     except KeyboardInterrupt:

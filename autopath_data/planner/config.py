@@ -157,9 +157,11 @@ class CostConfig:
 
     ``goal * |p(T) - g| / rho  +  smooth * mean |a|^2 / a_max^2  +  clearance * mean(max(0,
     1 - c_t / safe_distance))  +  speed * mean((|v| - v_nominal) / v_nominal)^2  +  residual *
-    r / sqrt(N)  +  unseen * (fraction of points the scan did not see)``, with g the nominal
-    local goal, rho its (clipped) range, c_t the clearance (m) of point t, r the projection
-    residual (m; the distance still to go to the constraint set), N the points.
+    r / sqrt(N)  +  unseen * (fraction of points the scan did not see)  +  consistency *
+    mean_t |p_t - q_t| / rho``, with g the nominal local goal, rho its (clipped) range, c_t
+    the clearance (m) of point t, r the projection residual (m; the distance still to go to
+    the constraint set), N the points, q the last cycle's plan at the same absolute times
+    (:func:`~autopath_data.planner.select.plan_deviation`; 0 = the cycles are independent).
     """
 
     goal: float = setting(1.0, ge=0, le=1e6)
@@ -169,6 +171,7 @@ class CostConfig:
     speed: float = setting(0.1, ge=0, le=1e6)
     residual: float = setting(1.0, ge=0, le=1e6)
     unseen: float = setting(2.0, ge=0, le=1e6)
+    consistency: float = setting(0.0, ge=0, le=1e6)
 
     def __post_init__(self) -> None:
         check_settings(self)

@@ -38,8 +38,10 @@ The planner predicts each mover at constant velocity for up to ``horizon`` s
 not come closer than now. The selection cost (and the CEM's elite cost) adds ``cost`` x the
 mean of ``max(0, 1 - gap / safe_distance)``. With ``keep_hits`` (default) a mover's hits also
 stay scan points of the static checks, so the robot keeps clear of where a pedestrian is now
-as well as of where it will be; without, its predicted disc alone stands for it (measured
-worse: more pedestrian contacts, docs/evaluation.md).
+as well as of where it will be; without, its predicted disc alone stands for it (crowd55,
+800 paired episodes: SR 0.834 without against 0.810 with, p = 0.19, not established; kept
+on because a spurious mover would take real wall points out of the static checks,
+docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -60,6 +62,8 @@ class MotionConfig:
     ``enabled``: off = every obstacle is static (the planner before issue 16's crowd work).
     ``shape = "chord"``, ``gap = 0.2``, ``coast = 0`` and a large ``radius_jitter`` give the
     first tracker (chord rule only; its arrays are reproduced exactly).
+    ``margin_growth``: the feasibility margin grows by this much per second of prediction
+    (``margin + margin_growth * t``: a constant-velocity guess is less sure the further ahead).
     ``period``: seconds between cycles when ``Planner.plan`` gets no time stamp. ``cost``: the
     selection cost's weight on ``mean_t max(0, 1 - gap_t / safe_distance)`` over the
     prediction, gap_t the footprint's distance to the nearest predicted mover disc.
@@ -82,6 +86,7 @@ class MotionConfig:
     max_speed: float = setting(2.5, gt=0, le=50, unit="m/s")
     horizon: float = setting(1.0, ge=0, le=60, unit="s")
     margin: float = setting(0.05, ge=0, le=5, unit="m")
+    margin_growth: float = setting(0.0, ge=0, le=10, unit="m/s")
     safe_distance: float = setting(0.5, gt=0, le=10, unit="m")
     cost: float = setting(1.0, ge=0, le=1e6)
     keep_hits: bool = True
@@ -300,13 +305,15 @@ def predicted_gap(pos: np.ndarray, times: np.ndarray, movers: Movers, radius: fl
     return (d - movers.radii[None, None]).min(2) - radius
 
 
-def dynamic_ok(gap: np.ndarray, margin: float) -> np.ndarray:
-    """bool [C]: every predicted gap [T', C] after the first point keeps ``margin`` m, or, where
-    the first point (now) is already closer, is no smaller than now."""
+def dynamic_ok(gap: np.ndarray, margin: float | np.ndarray) -> np.ndarray:
+    """bool [C]: every predicted gap [T', C] after the first point keeps ``margin`` m (a number,
+    or one per point after the first [T' - 1]), or, where the first point (now) is already
+    closer, is no smaller than now."""
     if gap.shape[0] < 2:
         return np.ones(gap.shape[1], bool)
-    need = np.minimum(margin, gap[0])
-    return (gap[1:] >= need[None] - 1e-9).all(0)
+    m = np.broadcast_to(np.asarray(margin, dtype=np.float64), (gap.shape[0] - 1,))
+    need = np.minimum(m[:, None], gap[0][None])
+    return (gap[1:] >= need - 1e-9).all(0)
 
 
 def dynamic_cost(gap: np.ndarray, safe: float) -> np.ndarray:

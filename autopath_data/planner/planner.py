@@ -73,6 +73,7 @@ from autopath_data.planner.select import (
     braking,
     feasible_mask,
     obstacle_tolerance,
+    plan_deviation,
     point_clearance,
     start_depth,
     trajectory_costs,
@@ -228,6 +229,7 @@ class Planner:
         self._cycle = 0
         self._root = int(cfg.seed)
         self._last: np.ndarray | None = None  # last chosen world positions (keep_last)
+        self._prev: tuple[np.ndarray, float] | None = None  # last plan (world), its stamp
         self.motion = MotionTracker(cfg.motion)
         self.executor = executor
 
@@ -254,6 +256,7 @@ class Planner:
         replaces ``config.seed`` as the root of the draws."""
         self._cycle = 0
         self._last = None
+        self._prev = None
         self.motion.reset()
         if seed is not None:
             self._root = int(seed)
@@ -278,6 +281,11 @@ class Planner:
             rng = np.random.default_rng([self._root, int(seed)])
         stamp = self._cycle * cfg.motion.period if t is None else float(t)
         self._cycle += 1
+        last_plan, shift = None, 0.0  # the last plan (robot frame), for the consistency term
+        if self._prev is not None and cfg.cost.consistency > 0:
+            shift = stamp - self._prev[1]
+            if 0.0 < shift < cfg.horizon:
+                last_plan = _from_world(self._prev[0], state)
         torch_seed = int(rng.integers(0, 2**62))
         # ---- frames and goals
         pts = self.lidar.points(r[None])[0].astype(np.float64)  # [B, 2] robot frame, NaN
@@ -403,6 +411,9 @@ class Planner:
                 j = trajectory_costs(pr, g_r, rho, obstacles, plat, cfg.cost, vis)
                 if len(movers) and motion.cost > 0:
                     j = j + motion.cost * dynamic_cost(gap_of(pr.pos, pr.vel), motion.safe_distance)
+                if last_plan is not None:
+                    dev = plan_deviation(pr.pos, times, last_plan, shift)
+                    j = j + cfg.cost.consistency * dev / rho
                 return j
 
             proj, origin = self.priest.refine(seed_coeffs, b_eq, obstacles, cost_fn, rng, vis)
@@ -419,7 +430,7 @@ class Planner:
             static_ok = fmask.copy()
             if len(movers):  # clear of the movers' predicted discs
                 gap = gap_of(proj.pos, proj.vel)
-                fmask &= dynamic_ok(gap, motion.margin)
+                fmask &= dynamic_ok(gap, motion.margin + motion.margin_growth * times[1 : len(gap)])
             costs = cost_fn(proj)
             refined = np.transpose(proj.pos, (1, 0, 2))  # [C, T, 2]
             if fmask.any():
@@ -442,6 +453,10 @@ class Planner:
                 # from them, unless braking stays farther (a stopped robot gets walked into)
                 worst = np.where(static_ok, gap[1:].min(0), -np.inf)
                 i = int(np.argmax(worst))
+                if last_plan is not None:  # near-ties (within the margin): nearest the last
+                    near = np.flatnonzero(worst >= worst[i] - motion.margin)
+                    dev = plan_deviation(proj.pos[:, near], times, last_plan, shift)
+                    i = int(near[np.argmin(dev)])
                 b_pos, b_vel = braking(times, b_eq[1], plat.a_max)
                 if worst[i] > float(gap_of(b_pos[:, None], b_vel[:, None])[1:].min()):
                     fallback = "evade"
@@ -480,6 +495,8 @@ class Planner:
         pos_w = _to_world(np.asarray(pos), state)
         vel_w = rotate(np.asarray(vel), state.yaw)
         self._last = pos_w
+        # a braking fallback is no plan to stay consistent with (it would favour standing)
+        self._prev = (pos_w, stamp) if feasible or fallback == "evade" else None
         t6 = time.perf_counter()
         timings["select"] = 1e3 * (t6 - t5)
         timings["total"] = 1e3 * (t6 - t_start)
@@ -513,6 +530,13 @@ class Planner:
         )
 
 
+def _from_world(p: np.ndarray, state: RobotState) -> np.ndarray:
+    """World points [..., 2] in the robot frame of ``state`` (the inverse of _to_world)."""
+    c, s = math.cos(state.yaw), math.sin(state.yaw)
+    dx, dy = p[..., 0] - state.x, p[..., 1] - state.y
+    return np.stack([c * dx + s * dy, -s * dx + c * dy], -1)
+
+
 def _retime(path: np.ndarray, length: float, times: np.ndarray, speed: float):
     """(positions [T, 2], velocities [T, 2]) of moving along ``path`` [M, 2] (evenly spaced in
     arc length, total ``length`` m) at ``speed`` m/s from its start, stopping at its end."""
@@ -539,9 +563,7 @@ def _escapes(pos: np.ndarray, times: np.ndarray, full, plat, opt) -> np.ndarray:
 def _keep_last(last_w: np.ndarray, state: RobotState, obstacles, vis, plat, tol, times):
     """The last plan from its point nearest the robot on, padded with its end, robot frame;
     None when it now violates an inflated scan point or runs where the scan does not see."""
-    c, s = math.cos(state.yaw), math.sin(state.yaw)
-    rel = last_w - np.array([state.x, state.y])
-    p = np.stack([c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1]], -1)
+    p = _from_world(last_w, state)
     i = int(np.argmin(np.hypot(p[:, 0], p[:, 1])))
     rest = np.concatenate([p[i:], np.repeat(p[-1:], i, 0)])
     m, _ = point_clearance(rest[1:, None], obstacles, max(plat.inflation))

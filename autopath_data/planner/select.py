@@ -16,11 +16,19 @@ The **selection cost** (:class:`~autopath_data.planner.config.CostConfig`, lower
       + speed * mean_t ((|v_t| - v_nom) / v_nom)^2       nominal speed
       + residual * r / sqrt(N)                           PRIEST's residual norm r (m)
       + unseen * (fraction of points the scan did not see)   behind seen surfaces
+      + consistency * mean_t |p_t - q_t| / rho           the last plan q, shifted to now
 
 The chosen trajectory is the feasible one of least J. When none is feasible ``plan`` returns
 (``PlannerConfig.on_infeasible``): ``"stop"`` a braking trajectory (:func:`braking`),
 ``"least_violating"`` the candidate of least residual, or ``"keep_last"`` the previous plan
 shifted to now if it is still feasible against the new scan (else braking).
+
+The **consistency** term (:func:`plan_deviation`) ties a cycle to the last one: q is the
+previous cycle's chosen trajectory (when it was a plan, not a braking fallback) read at the
+same absolute times, held at its end beyond it. Without it the choice may flip from one side
+of a pedestrian to the other between cycles (the plan's direction 1.2 s ahead changed by
+12.7 deg per cycle on average in successful crowd55 episodes), and a unicycle that has to
+turn before it can leave sideways then never leaves (docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -29,6 +37,20 @@ import numpy as np
 
 from autopath_data.planner.config import CostConfig, OptimizerConfig, PlatformConfig
 from autopath_data.planner.priest import ObstacleSet, Projected, Visibility
+
+
+def plan_deviation(pos: np.ndarray, times: np.ndarray, last: np.ndarray | None,
+                   shift: float) -> np.ndarray:  # fmt: skip
+    """[C] mean distance (m) over the points after the first between trajectories ``pos``
+    [T, C, 2] at ``times`` [T] (s from now) and the last plan ``last`` [T, 2] (same frame,
+    sampled at ``times`` from ``shift`` s ago), read at the same absolute times (``times +
+    shift`` on its clock, held at its end beyond it); zeros without a last plan."""
+    if last is None or pos.shape[0] < 2:
+        return np.zeros(pos.shape[1])
+    t = np.asarray(times, dtype=np.float64)
+    q = np.stack([np.interp(t + shift, t, last[:, 0]), np.interp(t + shift, t, last[:, 1])], -1)
+    d = np.hypot(pos[1:, :, 0] - q[1:, None, 0], pos[1:, :, 1] - q[1:, None, 1])
+    return d.mean(0)
 
 
 def point_clearance(
