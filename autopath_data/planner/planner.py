@@ -38,6 +38,7 @@ from autopath_data.canonical.lidar import Lidar
 from autopath_data.cli import error_line
 from autopath_data.config import check
 from autopath_data.errors import ConfigError, DatasetError
+from autopath_data.geometry import to_frame
 from autopath_data.planner.bernstein import BernsteinBasis, resample_by_arclength
 from autopath_data.planner.config import PlannerConfig, rho_range
 from autopath_data.planner.goals import (
@@ -532,9 +533,7 @@ class Planner:
 
 def _from_world(p: np.ndarray, state: RobotState) -> np.ndarray:
     """World points [..., 2] in the robot frame of ``state`` (the inverse of _to_world)."""
-    c, s = math.cos(state.yaw), math.sin(state.yaw)
-    dx, dy = p[..., 0] - state.x, p[..., 1] - state.y
-    return np.stack([c * dx + s * dy, -s * dx + c * dy], -1)
+    return to_frame(np.asarray(p) - [state.x, state.y], np.float64(state.yaw))
 
 
 def _retime(path: np.ndarray, length: float, times: np.ndarray, speed: float):
