@@ -22,7 +22,7 @@ import numpy as np
 from autopath_data.evaluate.config import config_from_dict
 from autopath_data.evaluate.episode import run_episode
 from autopath_data.evaluate.methods import PlannerPolicy, make_policy
-from autopath_data.evaluate.runner import _one_torch_thread
+from autopath_data.evaluate.runner import one_torch_thread
 from autopath_data.evaluate.suites import build_world
 
 
@@ -50,7 +50,7 @@ def main() -> None:
     r_ped = cfg.crowd.radius + cfg.robot.radius
     for i in (int(k) for k in args.episodes.split(",")):
         log.clear()
-        with _one_torch_thread(cfg):  # as the run's workers: the same episode to the last bit
+        with one_torch_thread(cfg):  # as the run's workers: the same episode to the last bit
             res = run_episode(cfg, i, policy, build_world(cfg, i))
         rec = json.loads((args.run / "episodes" / f"{i:05d}.json").read_text())["metrics"]
         print(f"== episode {i}: {res.status} (recorded: {rec['status']}, {rec['time']:.1f} s)")

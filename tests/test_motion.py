@@ -172,6 +172,9 @@ def test_predicted_gap_and_checks_by_hand():
     assert dynamic_ok(gap, 0.45 + 0.05 * times[1:11] + 1e-12)[0]
     assert not dynamic_ok(gap, 0.45 + 0.06 * times[1:11])[0]
     assert np.allclose(dynamic_cost(gap, 1.0), np.maximum(0, 1 - gap[1:, 0]).mean())
+    # the closest pass (cost_reduce = "max"): the gap's smallest value 0.5 m at 1 s, 1 - 0.5
+    assert np.isclose(dynamic_cost(gap, 1.0, "max")[0], 0.5)
+    assert np.isclose(dynamic_cost(gap, 0.4, "max")[0], 0.0)  # never within 0.4 m
     none = predicted_gap(pos, times, Movers.empty(), 0.2, 1.0)
     assert np.isinf(none).all()
 
@@ -216,6 +219,36 @@ def test_the_planner_keeps_clear_of_a_crossing_pedestrian(ckpt):
     assert len(blind.movers) == 0
     gap_off = predicted_gap(blind.positions[:, None], blind.times, truth, 0.2, cfg.motion.horizon)
     assert gap_off.min() < 0.0  # contact within the horizon
+
+
+def _oncoming(pl: Planner):
+    """Four scans (10 Hz) of a 0.3 m pedestrian walking straight at the robot (from (2.6, 0) at
+    -1 m/s), the robot at the origin facing +x at 0.4 m/s, goal 3 m ahead: the last plan and
+    the pedestrian's true motion."""
+    start, v = np.array([2.6, 0.0]), np.array([-1.0, 0.0])
+    res = None
+    for k in range(4):
+        t = 0.1 * k
+        _, ranges = _points(World(BOUNDS), (0.0, 0.0, 0.0), [[*(start + v * t), 0.3]])
+        res = pl.plan(ranges, RobotState(0.0, 0.0, 0.0, v=0.4), np.array([3.0, 0.0]), t=t)
+    return res, Movers((start + v * 0.3)[None], v[None], np.array([0.3]))
+
+
+def test_a_longer_cost_horizon_gives_way_to_an_oncoming_pedestrian_early(ckpt):
+    """An oncoming pedestrian that meets the robot only after the 1 s feasibility horizon: the
+    default cost does not see it yet; with ``cost_horizon`` = 2.5 s the chosen plan keeps
+    clearly farther from the pedestrian's true future positions over those 2.5 s."""
+    plain = PlannerConfig.from_dict({"motion": {"margin": 0.05}})
+    longer = PlannerConfig.from_dict({"motion": {"cost_horizon": 2.5}})
+    res0, truth = _oncoming(Planner.from_checkpoint(ckpt, plain))
+    res1, _ = _oncoming(Planner.from_checkpoint(ckpt, longer))
+    assert res0.feasible and res1.feasible and len(res1.movers) == 1
+    g0 = predicted_gap(res0.positions[:, None], res0.times, truth, 0.2, 2.5).min()
+    g1 = predicted_gap(res1.positions[:, None], res1.times, truth, 0.2, 2.5).min()
+    assert g1 > g0 + 0.1, (g0, g1)
+    # at 1 s the conflict is still ahead: both plans keep the feasibility margin
+    for r in (res0, res1):
+        assert predicted_gap(r.positions[:, None], r.times, truth, 0.2, 1.0).min() > 0.05
 
 
 def test_the_planner_checks_movers_against_its_executor(ckpt):

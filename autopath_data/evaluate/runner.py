@@ -79,7 +79,7 @@ def run_one(cfg: EvalSuiteConfig, index: int, ckpt: str | None, out: str | None)
 
 
 @contextlib.contextmanager
-def _one_torch_thread(cfg: EvalSuiteConfig):
+def one_torch_thread(cfg: EvalSuiteConfig):
     """One torch thread while episodes run in this process, as in every worker: the prior's
     sums then come out the same to the last bit whatever ``--workers`` (with torch's default
     two threads a crowd55 episode drifted 1e-6 m and then ended differently)."""
@@ -200,7 +200,7 @@ def run_suite(
     out_s = str(o) if o is not None else None
     try:
         if workers == 1 or len(todo) <= 1:
-            with _one_torch_thread(cfg):
+            with one_torch_thread(cfg):
                 for i in todo:
                     take(run_one(cfg, i, ckpt, out_s))
         else:

@@ -36,7 +36,8 @@ The planner predicts each mover at constant velocity for up to ``horizon`` s
 (:func:`predicted_gap`): a trajectory point at time t must keep the robot's footprint
 ``margin`` m clear of the mover's disc at t, or, when the robot is already closer than that,
 not come closer than now. The selection cost (and the CEM's elite cost) adds ``cost`` x the
-mean of ``max(0, 1 - gap / safe_distance)``. With ``keep_hits`` (default) a mover's hits also
+mean (or, ``cost_reduce = "max"``, the maximum) of ``max(0, 1 - gap / safe_distance)`` over
+the predictions up to ``cost_horizon`` s (default: ``horizon``). With ``keep_hits`` (default) a mover's hits also
 stay scan points of the static checks, so the robot keeps clear of where a pedestrian is now
 as well as of where it will be; without, its predicted disc alone stands for it (crowd55,
 800 paired episodes: SR 0.834 without against 0.810 with, p = 0.19, not established; kept
@@ -67,6 +68,9 @@ class MotionConfig:
     ``period``: seconds between cycles when ``Planner.plan`` gets no time stamp. ``cost``: the
     selection cost's weight on ``mean_t max(0, 1 - gap_t / safe_distance)`` over the
     prediction, gap_t the footprint's distance to the nearest predicted mover disc.
+    ``cost_horizon`` (s): how far ahead that cost looks (0: ``horizon``, the feasibility
+    test's); a longer one lets the robot give way early to what it need not yet avoid.
+    ``cost_reduce``: ``"mean"`` over the predicted points, or ``"max"`` (the closest pass).
     """
 
     enabled: bool = True
@@ -89,6 +93,8 @@ class MotionConfig:
     margin_growth: float = setting(0.0, ge=0, le=10, unit="m/s")
     safe_distance: float = setting(0.5, gt=0, le=10, unit="m")
     cost: float = setting(1.0, ge=0, le=1e6)
+    cost_horizon: float = setting(0.0, ge=0, le=60, unit="s")
+    cost_reduce: Literal["mean", "max"] = setting("mean", choices=("mean", "max"))
     keep_hits: bool = True
     period: float = setting(0.1, gt=0, le=60, unit="s")
     coast: int = setting(3, ge=0, le=1000)
@@ -316,8 +322,10 @@ def dynamic_ok(gap: np.ndarray, margin: float | np.ndarray) -> np.ndarray:
     return (gap[1:] >= need - 1e-9).all(0)
 
 
-def dynamic_cost(gap: np.ndarray, safe: float) -> np.ndarray:
-    """[C]: mean over the predicted points of ``max(0, 1 - gap / safe)``."""
+def dynamic_cost(gap: np.ndarray, safe: float, reduce: str = "mean") -> np.ndarray:
+    """[C]: the mean (``reduce="mean"``) or the maximum (``"max"``) over the predicted points
+    after the first of ``max(0, 1 - gap / safe)``."""
     if gap.shape[0] < 2:
         return np.zeros(gap.shape[1])
-    return np.maximum(0.0, 1.0 - gap[1:] / safe).mean(0)
+    penalty = np.maximum(0.0, 1.0 - gap[1:] / safe)
+    return penalty.max(0) if reduce == "max" else penalty.mean(0)

@@ -387,10 +387,12 @@ class Planner:
         gap = None  # [T', C] predicted gaps to the movers (None: no mover this cycle)
         static_ok = None
 
-        def gap_of(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+        def gap_of(p: np.ndarray, v: np.ndarray, horizon: float = motion.horizon) -> np.ndarray:
             if self.executor is not None:  # where the robot will be, not where the plan is
-                p = self.executor(times, p, v, float(state.v), float(state.omega), motion.horizon)
-            return predicted_gap(p, times, movers, max(plat.semi_axes), motion.horizon)
+                p = self.executor(times, p, v, float(state.v), float(state.omega), horizon)
+            return predicted_gap(p, times, movers, max(plat.semi_axes), horizon)
+
+        cost_horizon = motion.cost_horizon or motion.horizon
 
         if cfg.method == "mean":
             pos, vel = _retime(samples[0], lengths[0], times, plat.v_nominal)
@@ -411,7 +413,8 @@ class Planner:
             def cost_fn(pr: Projected) -> np.ndarray:
                 j = trajectory_costs(pr, g_r, rho, obstacles, plat, cfg.cost, vis)
                 if len(movers) and motion.cost > 0:
-                    j = j + motion.cost * dynamic_cost(gap_of(pr.pos, pr.vel), motion.safe_distance)
+                    g = gap_of(pr.pos, pr.vel, cost_horizon)
+                    j = j + motion.cost * dynamic_cost(g, motion.safe_distance, motion.cost_reduce)
                 if last_plan is not None:
                     dev = plan_deviation(pr.pos, times, last_plan, shift)
                     j = j + cfg.cost.consistency * dev / rho
