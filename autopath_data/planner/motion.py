@@ -37,12 +37,12 @@ The planner predicts each mover at constant velocity for up to ``horizon`` s
 ``margin`` m clear of the mover's disc at t, or, when the robot is already closer than that,
 not come closer than now. The selection cost (and the CEM's elite cost) adds ``cost`` x the
 mean (or, ``cost_reduce = "max"``, the maximum) of ``max(0, 1 - gap / safe_distance)`` over
-the predictions up to ``cost_horizon`` s (default: ``horizon``). With ``keep_hits`` (default) a mover's hits also
-stay scan points of the static checks, so the robot keeps clear of where a pedestrian is now
-as well as of where it will be; without, its predicted disc alone stands for it (crowd55,
-800 paired episodes: SR 0.834 without against 0.810 with, p = 0.19, not established; kept
-on because a spurious mover would take real wall points out of the static checks,
-docs/evaluation.md).
+the predictions up to ``cost_horizon`` s (default: ``horizon``). With ``keep_hits``
+(default) a mover's hits also stay scan points of the static checks, so the robot keeps
+clear of where a pedestrian is now as well as of where it will be; without, its predicted
+disc alone stands for it (crowd55, 800 paired episodes: SR 0.834 without against 0.810 with,
+p = 0.19, not established; kept on because a spurious mover would take real wall points out
+of the static checks, docs/evaluation.md).
 """
 
 from __future__ import annotations
