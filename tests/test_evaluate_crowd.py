@@ -59,6 +59,47 @@ def test_vectorised_obstacle_force_equals_the_library():
     assert np.allclose(fast.peds.state, ref.peds.state, atol=1e-9)
 
 
+def _social(psf, st, robot_scale):
+    cfg = "agent_radius = 0.3\nstep_width = 0.1\n[scene]\nenable_group = false\n"
+    sim = _make_simulator_class(psf, robot_scale)(st.copy(), config_file=io.StringIO(cfg))
+    return sim.forces[1]
+
+
+def test_robot_scaled_social_force_is_pedsims_robot_term():
+    """Scale 1: the library's SocialForce to the last bit of its formula (our copy, forced on);
+    scale 5 (libpedsim's robotPosDiffScalingFactor): a robot 2 m away (the last agent) pushes a
+    pedestrian exactly as a pedestrian 0.4 m away with the same velocity does (hand-built
+    pairs), and the force between two pedestrians is unchanged."""
+    psf = load_pysocialforce()
+    rng = np.random.default_rng(3)
+    st = np.zeros((12, 6))
+    st[:, 0:2] = rng.uniform(0, 6, (12, 2))
+    st[:, 2:4] = rng.normal(0, 1, (12, 2))
+    st[:, 4:6] = rng.uniform(0, 6, (12, 2))
+    lib = _social(psf, st, 1.0)
+    assert type(lib).__name__ == "SocialForce"
+    ours = _make_simulator_class(psf, 5.0)(st.copy()).forces[1]
+    assert type(ours).__name__ == "RobotScaledSocialForce"
+    ours.robot_scale = 1.0
+    np.testing.assert_allclose(ours.get_force(), lib.get_force(), rtol=1e-12, atol=1e-14)
+
+    def pair(other_xy, scale):  # pedestrian at the origin walking +x, the other standing
+        two = np.array([[0.0, 0.0, 1.0, 0.0, 5.0, 0.0], [*other_xy, 0.0, 0.0, 9.0, 9.0]])
+        return _social(psf, two, scale).get_force()[0]
+
+    near = pair((0.4 * 0.8, 0.4 * 0.6), 1.0)  # a pedestrian 0.4 m away, 37 deg to the left
+    robot = pair((2.0 * 0.8, 2.0 * 0.6), 5.0)  # the robot 2 m away in the same direction
+    assert np.abs(near).max() > 0.05
+    np.testing.assert_allclose(robot, near, rtol=1e-12)
+    far = pair((2.0 * 0.8, 2.0 * 0.6), 1.0)
+    assert np.hypot(*robot) > 4 * np.hypot(*far)  # exp(-(2 - 0.4) / B), B ~ 1 m here
+    three = np.array([[0.0, 0.0, 1.0, 0.0, 5.0, 0.0], [0.32, 0.24, 0.0, 0.0, 9.0, 9.0],
+                      [100.0, 100.0, 0.0, 0.0, 0.0, 0.0]])  # fmt: skip
+    f1, f5 = _social(psf, three, 1.0).get_force(), _social(psf, three, 5.0).get_force()
+    assert np.abs(f1[:2]).max() > 0.05  # the two pedestrians push each other as before (the
+    np.testing.assert_allclose(f5[:2], f1[:2], rtol=1e-12)  # robot, 141 m / 5 away: nil)
+
+
 def test_an_obstacle_edge_shorter_than_the_point_spacing_is_skipped():
     """pysocialforce samples a line into length / step_width points, so a 4 cm box edge gives
     an empty (0,) array, on which the library's own obstacle force fails (crowd55 episode 27

@@ -102,7 +102,10 @@ class CrowdConfig:
     obstacle points with weight ``robot_obstacle_weight`` (1 = as strongly as a wall; 0 = off:
     the model's point-agent social force alone lets them walk into a stopped robot, as it
     lets them walk through each other). The default 0.05 makes them give way only at close
-    range; the crowd suites' difficulty depends steeply on it (docs/evaluation.md). At the
+    range; the crowd suites' difficulty depends steeply on it (docs/evaluation.md).
+    ``robot_social_scale``: PEDSIM's robot term (libpedsim's ``robotPosDiffScalingFactor``, 5
+    there): in the social force a pedestrian's distance to the robot is divided by it, so the
+    robot repels as a pedestrian that many times closer would (1 = pysocialforce's own). At the
     start no pedestrian is within ``keep_out`` m of the
     robot's start or waypoints. ``sfm``: overrides of pysocialforce's own config tables
     (e.g. ``{social_force = {factor = 5.1}}``); the time step is always the robot's ``dt``.
@@ -116,6 +119,7 @@ class CrowdConfig:
     speed_max: float = 2.0  # in [speed_min, 10] m/s
     react_to_robot: bool = True
     robot_obstacle_weight: float = setting(0.05, ge=0, le=100)
+    robot_social_scale: float = setting(1.0, ge=1, le=100)
     goal_min_distance: float = setting(4.0, ge=0, le=100, unit="m")
     regoal_distance: float = setting(1.0, ge=0.6, le=10, unit="m")
     stuck_speed: float = setting(0.1, ge=0, le=10, unit="m/s")

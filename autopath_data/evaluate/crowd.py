@@ -116,7 +116,7 @@ def obstacle_lines(world: World) -> list[tuple[float, float, float, float]]:
     return [(float(a), float(c), float(b), float(d)) for a, b, c, d in s]
 
 
-def _make_simulator_class(psf: Any) -> type:
+def _make_simulator_class(psf: Any, robot_scale: float = 1.0) -> type:
     class FastObstacleForce(psf.forces.ObstacleForce):
         """pysocialforce's ObstacleForce without its per-pedestrian Python loop (same formula:
         the sum over obstacle points within the threshold of exp(-d / sigma) times the unit
@@ -169,15 +169,61 @@ def _make_simulator_class(psf: Any) -> type:
             w = np.where(d < threshold, np.exp(-d / sigma), 0.0) * weight
             np.add.at(force, ii, u * w[:, None])
 
+    class RobotScaledSocialForce(psf.forces.SocialForce):
+        """pysocialforce's SocialForce (the same Moussaid-Helbing formula) with PEDSIM's robot
+        term: a pedestrian's distance to the robot, the last agent, is divided by
+        ``robot_scale`` (libpedsim's ``robotPosDiffScalingFactor``, default 5 there), so the
+        robot repels it as a pedestrian ``robot_scale`` times closer would."""
+
+        robot_scale: float = 1.0
+
+        def init(self, scene, config):
+            super().init(scene, config)
+            self.config = config.sub_config("social_force")  # the library's settings
+            self.factor = self.config("factor", 1.0) if self.config else 1.0
+
+        def _get_force(self) -> np.ndarray:
+            su = psf.utils.stateutils
+            lambda_importance = self.config("lambda_importance", 2.0)
+            gamma = self.config("gamma", 0.35)
+            n = self.config("n", 2)
+            n_prime = self.config("n_prime", 3)
+            count = self.peds.size()
+            pos_diff = su.each_diff(self.peds.pos())  # [N (N - 1), 2], row = the agent itself
+            diff_direction, diff_length = su.normalize(pos_diff)
+            robot = np.zeros((count, count - 1), bool)
+            robot[:-1, -1] = True  # every other agent's pair with the robot (the last agent)
+            diff_length = np.where(robot.ravel(), diff_length / self.robot_scale, diff_length)
+            vel_diff = -1.0 * su.each_diff(self.peds.vel())
+            interaction_vec = lambda_importance * vel_diff + diff_direction
+            interaction_direction, interaction_length = su.normalize(interaction_vec)
+            theta = su.vector_angles(interaction_direction) - su.vector_angles(diff_direction)
+            B = gamma * interaction_length
+            force_velocity_amount = np.exp(-1.0 * diff_length / B - np.square(n_prime * B * theta))
+            force_angle_amount = -np.sign(theta) * np.exp(
+                -1.0 * diff_length / B - np.square(n * B * theta)
+            )
+            force = force_velocity_amount.reshape(-1, 1) * interaction_direction
+            force = force + force_angle_amount.reshape(-1, 1) * su.left_normal(
+                interaction_direction
+            )
+            return np.sum(force.reshape((count, -1, 2)), axis=1) * self.factor
+
     class Simulator(psf.Simulator):
         def make_forces(self, force_configs):
             self.obstacle_force = FastObstacleForce()
-            force_list = [psf.forces.DesiredForce(), psf.forces.SocialForce(), self.obstacle_force]
+            if robot_scale != 1.0:
+                social = RobotScaledSocialForce()
+                social.robot_scale = float(robot_scale)
+            else:
+                social = psf.forces.SocialForce()
+            force_list = [psf.forces.DesiredForce(), social, self.obstacle_force]
             for force in force_list:
                 force.init(self, force_configs)
             return force_list
 
     Simulator.FastObstacleForce = FastObstacleForce
+    Simulator.RobotScaledSocialForce = RobotScaledSocialForce
     return Simulator
 
 
@@ -252,7 +298,7 @@ class Crowd:
             r = np.zeros(2) if robot_xy is None else np.asarray(robot_xy, dtype=np.float64)
             state = np.concatenate([state, [[r[0], r[1], 0.0, 0.0, r[0] + 1.0, r[1]]]], 0)
             v0 = np.concatenate([v0, [1.0]])
-        sim_cls = _make_simulator_class(psf)
+        sim_cls = _make_simulator_class(psf, config.robot_social_scale if self.robot_agent else 1.0)
         self.sim = sim_cls(state, obstacles=obstacle_lines(world) or None,
                            config_file=_sfm_config(config, self.dt))  # fmt: skip
         peds = self.sim.peds
