@@ -16,6 +16,8 @@ model (its state overwritten from the robot every step, it feels no force), so t
 anticipate it as they anticipate each other, and its disc's outline (16 points) joins the
 obstacle points, so they keep off it as they keep off walls. (The library's social force
 treats agents as points; on its own it lets pedestrians walk into a stopped robot.)
+``robot_social_scale`` > 1 swaps in a copy of the library's social force with
+PEDSIM's robot term (the distance to the robot divided by it; libpedsim uses 5).
 
 Importing pysocialforce 1.1.2 has side effects that :func:`load_pysocialforce` undoes: it
 sets the *root* logger to DEBUG with its own stream handler (numba's compiler then logs
