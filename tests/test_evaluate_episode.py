@@ -166,6 +166,17 @@ def test_bad_input_is_one_line_exit_2(tmp_path, capsys):
     assert err[-1].startswith("autopath-eval: error: robot.v_max")
     assert main(["run", "--out", str(tmp_path / "y"), "--set", "crowd.nope=1"]) == 2
     assert "crowd.nope: unknown key" in capsys.readouterr().err
+    # backing off needs a robot that may drive backwards that fast
+    back = ["--set", "planner.motion.back_off=0.3", "--set", "robot.v_min=-0.2"]
+    out = tmp_path / "b"
+    assert main(["run", "--method", "bern-samp", "--out", str(out), "--no-progress", *back]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("autopath-eval: error: planner.motion.back_off: 0.3 m/s")
+    assert not out.exists()
+    bad = ["--set", "planner.nope=1"]  # a bad planner key is refused before the run is made
+    assert main(["run", "--method", "bern-samp", "--out", str(out), "--no-progress", *bad]) == 2
+    assert "planner.nope: unknown key" in capsys.readouterr().err
+    assert not out.exists()
     if not planner_available():
         assert (
             main(["run", "--method", "autopath", "--out", str(tmp_path / "z"), "--ckpt", "c"]) == 2

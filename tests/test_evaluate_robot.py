@@ -180,6 +180,30 @@ def test_turn_only_turns_towards_the_carrot():
     assert v == 0.0 and w > 0
 
 
+def test_back_off_speed_is_the_plans_signed_speed_ahead_and_the_robot_reverses():
+    """A back-off plan (velocities backwards along the heading) gives its speed
+    ``speed_preview`` s ahead with a minus sign, whatever the heading; a robot with
+    ``v_min`` = -0.3 reverses under it, one ``acc_max * dt`` step per period, and is clipped
+    at -0.3."""
+    tracker, robot = TrackerConfig(speed_preview=0.5), RobotConfig(v_min=-0.3)
+    pp = PurePursuit(tracker, robot)
+    t = np.linspace(0.0, 2.0, 21)
+    speed = -np.minimum(t, 0.4)  # -0.4 m/s after 0.4 s
+    for yaw in (0.0, 2.0):
+        heading = np.array([math.cos(yaw), math.sin(yaw)])
+        vel = speed[:, None] * heading
+        v = pp.back_off_speed(RobotState(0.0, 0.0, yaw), t, np.zeros((21, 2)), vel)
+        assert v == pytest.approx(-0.4)
+    uni, s = Unicycle(robot), RobotState(0.0, 0.0, 0.0)
+    got = []
+    for _ in range(5):
+        v, w = uni.limit(s, -0.4, 0.0)
+        s, *_ = uni.step(s, v, w)
+        got.append(s.v)
+    np.testing.assert_allclose(got, [-0.1, -0.2, -0.3, -0.3, -0.3], atol=1e-12)
+    assert s.x == pytest.approx(-0.1 * (0.1 + 0.2 + 0.3 + 0.3 + 0.3))
+
+
 def test_pursuit_rollout_is_pure_pursuit_stepped_by_the_unicycle():
     """The batch rollout equals the scalar tracker and the robot's limits, period by period,
     on a held plan (the speed read ``speed_preview`` s ahead of each period's own time),

@@ -280,3 +280,58 @@ def test_the_planner_checks_movers_against_its_executor(ckpt):
     driven = rollout(times, res.positions[:, None], res.velocities[:, None], 0.4, 0.0, 2.0)
     gap = predicted_gap(driven, times, truth, 0.2, 2.0)
     assert gap.min() > cfg.motion.margin - 0.05
+
+
+CORRIDOR = World(BOUNDS, boxes=[[0.0, 0.6, 12.0, 0.1, 0.0], [0.0, -0.6, 12.0, 0.1, 0.0]])
+
+
+def _cornered(pl: Planner, came_from=(-1.0, 0.0)):
+    """A 1.1 m corridor along x; the robot drove at 0.3 m/s from ``came_from`` to the origin
+    (facing +x) while a 0.3 m pedestrian walks straight at it down the middle at -1 m/s, last
+    seen 1.25 m ahead, too close for any forward plan or for braking to keep clear: the last
+    plan and the pedestrian's true motion."""
+    ped, v = np.array([1.25, 0.0]), np.array([-1.0, 0.0])
+    start = np.asarray(came_from, float)
+    res = None
+    n = 11
+    for k in range(n):
+        t = 0.1 * k
+        f = k / (n - 1)
+        xy = (1 - f) * start
+        yaw = math.atan2(-start[1], -start[0])
+        if k == n - 1:
+            yaw = 0.0
+        p = ped - v * 0.1 * (n - 1 - k)
+        _, ranges = _points(CORRIDOR, (*xy, yaw), [[*p, 0.3]])
+        state = RobotState(float(xy[0]), float(xy[1]), yaw, v=0.3)
+        res = pl.plan(ranges, state, np.array([3.0, 0.0]), t=t)
+    return res, Movers(ped[None], v[None], np.array([0.3]))
+
+
+def test_back_off_retreats_along_the_trail_from_an_oncoming_pedestrian(ckpt):
+    """``motion.back_off``: cornered in a corridor by an oncoming pedestrian, the planner backs
+    straight off along the way it came (x decreasing once it has braked, no sideways motion,
+    within the set speed)
+    and so keeps farther from the pedestrian's true path over the motion horizon than
+    braking does; off by default; no farther than the trail where the robot did not come
+    from behind (its blind sector is unknown ground)."""
+    truth_h = 1.0
+    res0, truth = _cornered(Planner.from_checkpoint(ckpt, PlannerConfig()))
+    assert not res0.feasible and res0.fallback in ("stop", "evade")
+    cfg = PlannerConfig.from_dict({"motion": {"back_off": 0.3}})
+    res1, _ = _cornered(Planner.from_checkpoint(ckpt, cfg))
+    assert res1.fallback == "back_off"
+    x = res1.positions[:, 0] - res1.positions[0, 0]
+    top = int(np.argmax(x))  # braking from 0.3 m/s first: at most 0.3^2 / (2 a_max) ahead
+    assert x[top] <= 0.045 + 1e-3 and np.all(np.diff(x[top:]) <= 1e-9) and x[-1] < -0.1
+    assert np.allclose(res1.positions[:, 1], res1.positions[0, 1])
+    assert np.all(np.hypot(*res1.velocities.T)[5:] <= 0.3 + 1e-9)
+    assert x[-1] >= -1.0 - 0.03  # no farther than the trail (plus its tolerance)
+    g0 = predicted_gap(res0.positions[:, None], res0.times, truth, 0.2, truth_h).min()
+    g1 = predicted_gap(res1.positions[:, None], res1.times, truth, 0.2, truth_h).min()
+    assert g1 > g0 + 0.05, (g0, g1)
+    # arriving from the side (a turn on the spot at the origin): nothing behind it is known,
+    # so it backs off no farther than the tolerance around where it stands
+    side, _ = _cornered(Planner.from_checkpoint(ckpt, cfg), came_from=(0.0, -0.3))
+    behind = side.positions[0, 0] - side.positions[:, 0].min()
+    assert side.fallback != "back_off" or behind <= cfg.motion.back_off_tolerance + 0.01

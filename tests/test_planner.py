@@ -29,7 +29,7 @@ from autopath_data.planner.priest import (
     blind_sector_points,
     initial_conditions,
 )
-from autopath_data.planner.select import braking, plan_deviation
+from autopath_data.planner.select import back_off, braking, plan_deviation, retrace_length
 from autopath_data.worlds.world import World
 
 BOUNDS = (-6.0, -6.0, 6.0, 6.0)
@@ -259,6 +259,29 @@ def test_blind_sector_arc_and_braking():
     p, v = braking(t, np.array([0.4, 0.0]), 1.0)  # stops after 0.4 s, 0.08 m
     assert np.allclose(p[-1], [0.08, 0.0]) and np.allclose(v[-1], 0.0)
     assert (np.diff(p[:, 0]) >= -1e-15).all()
+
+
+def test_back_off_profile_and_the_room_behind_by_hand():
+    """From a standstill at 1 m/s^2 towards -0.3 m/s: -0.3 m/s after 0.3 s, 0.045 m back;
+    then 0.3 m/s, 0.255 m back at 1 s; it stands still 1 m back (slowing from 0.3 m/s takes
+    the last 0.045 m). From 0.4 m/s forwards it first brakes 0.08 m ahead. The room behind:
+    a straight 1 m trail gives 1 m (plus the tolerance's step), limited by ``limit``; a trail
+    that came in at 90 deg gives only the tolerance."""
+    t = np.array([0.0, 0.3, 1.0, 4.0])
+    p, v = back_off(t, 0.0, 1.0, 0.3, 1.0, dt=0.001)
+    assert np.allclose(p[:, 1], 0.0) and np.allclose(v[:, 1], 0.0)
+    np.testing.assert_allclose(p[:, 0], [0.0, -0.045, -0.255, -1.0], atol=2e-3)
+    np.testing.assert_allclose(v[:, 0], [0.0, -0.3, -0.3, 0.0], atol=2e-3)
+    p, v = back_off(np.linspace(0, 4, 401), 0.4, 1.0, 0.3, 0.5, dt=0.001)
+    assert p[:, 0].max() == pytest.approx(0.08, abs=2e-3) and p[-1, 0] == pytest.approx(
+        -0.5, abs=2e-3
+    )
+    straight = np.stack([np.linspace(-1.0, 0.0, 11), np.zeros(11)], 1)
+    assert retrace_length(straight, 2.0, 0.02) == pytest.approx(1.02, abs=0.011)
+    assert retrace_length(straight, 0.4, 0.02) == pytest.approx(0.4)
+    side = np.stack([np.zeros(11), np.linspace(-1.0, 0.0, 11)], 1)
+    assert retrace_length(side, 2.0, 0.02) == pytest.approx(0.02, abs=1e-9)
+    assert retrace_length(straight[-1:], 2.0, 0.02) == 0.0  # no trail yet
 
 
 # -------------------------------------------------------------------------- the cycle

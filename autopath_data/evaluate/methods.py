@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from autopath_data.config import build
-from autopath_data.errors import AutoPathError
+from autopath_data.errors import AutoPathError, ConfigError
 from autopath_data.evaluate.config import EvalSuiteConfig, RobotConfig
 from autopath_data.evaluate.robot import (
     PurePursuit,
@@ -264,12 +264,41 @@ def planner_available() -> bool:
     return True
 
 
+def planner_config(cfg: EvalSuiteConfig, config_cls=None):
+    """The planner's ``PlannerConfig`` of a planner method's run (its profile's defaults,
+    then the ``[planner]`` table's keys), checked against the robot; ConfigError names a bad
+    key or value."""
+    if config_cls is None:
+        from autopath_data.planner import PlannerConfig as config_cls
+    overrides = dict(cfg.planner)
+    overrides["method"] = cfg.planner_method
+    from_dict = getattr(config_cls, "from_dict", None)
+    if callable(from_dict):
+        pcfg = from_dict(overrides, field="planner")
+    else:
+        pcfg = build(config_cls, overrides, field="planner")
+    back = float(pcfg.motion.back_off)
+    if back > 0 and cfg.robot.v_min > -back + 1e-9:
+        raise ConfigError(
+            "planner.motion.back_off",
+            f"{back} m/s backwards needs robot.v_min <= {-back}, got {cfg.robot.v_min}",
+        )
+    return pcfg
+
+
+def check_method(cfg: EvalSuiteConfig) -> None:
+    """Raise what building the run's policy would raise about its settings (before anything
+    is written); the checkpoint is not read."""
+    if cfg.planner_method is not None and planner_available():
+        planner_config(cfg)
+
+
 class PlannerPolicy:
     """The online planner behind the Policy protocol (see the module docstring)."""
 
     def __init__(self, cfg: EvalSuiteConfig, ckpt: str | None = None, device: str = "cpu"):
         try:
-            from autopath_data.planner import Planner, PlannerConfig
+            from autopath_data.planner import Planner
             from autopath_data.planner import RobotState as PState
         except ImportError as e:
             raise AutoPathError(
@@ -277,13 +306,7 @@ class PlannerPolicy:
             ) from None
         self.name = cfg.method
         self._state_cls = PState
-        overrides = dict(cfg.planner)
-        overrides["method"] = cfg.planner_method
-        from_dict = getattr(PlannerConfig, "from_dict", None)
-        if callable(from_dict):  # profile defaults, then the [planner] table's keys
-            pcfg = from_dict(overrides, field="planner")
-        else:
-            pcfg = build(PlannerConfig, overrides, field="planner")
+        pcfg = planner_config(cfg)
         executor = PursuitRollout(cfg.tracker, cfg.robot) if cfg.tracker.rollout else None
         if ckpt is None:
             if cfg.planner_method != "bern-samp":
@@ -328,6 +351,10 @@ class PlannerPolicy:
         if len(pos) == 0:
             return Command(0.0, 0.0, None, info)
         traj = (st, np.asarray(res.times), pos, np.asarray(res.velocities))
+        if getattr(res, "fallback", None) == "back_off":  # straight back, read off the plan
+            return Command(self.tracker.back_off_speed(st, *traj[1:]), 0.0, pos, info)
+        if st.v < 0:  # out of a back-off: stand still before tracking forwards
+            return Command(0.0, 0.0, pos, info)
         v, w = self.tracker.follow_trajectory(*traj)
         info["shield"] = self.shield is not None and not self.shield.safe(st, v, w, obs.ranges)
         if info["shield"]:

@@ -215,6 +215,17 @@ class PurePursuit:
             speed = float(np.hypot(*vel[-1]))
         return self.follow(state, positions, min(speed, self.robot.v_max), turn_only=turn_only)
 
+    def back_off_speed(self, state: RobotState, times: np.ndarray, positions: np.ndarray,
+                       velocities: np.ndarray) -> float:  # fmt: skip
+        """The signed speed (m/s, < 0 backwards) of a straight back-off trajectory (the
+        planner's ``"back_off"`` fallback) ``speed_preview`` s ahead, along the heading."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        vel = np.asarray(velocities, dtype=np.float64).reshape(-1, 2)
+        if len(t) == 0 or len(vel) != len(t):
+            return 0.0
+        along = vel[:, 0] * math.cos(state.yaw) + vel[:, 1] * math.sin(state.yaw)
+        return float(np.interp(t[0] + self.config.speed_preview, t, along))
+
 
 class PursuitRollout:
     """What the robot will do with each of C planned trajectories: :class:`PurePursuit` and

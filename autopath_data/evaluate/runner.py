@@ -175,6 +175,9 @@ def run_suite(
 
     if not 1 <= workers <= 64:
         raise AutoPathError(f"--workers must be in 1..64, got {workers}")
+    from autopath_data.evaluate.methods import check_method
+
+    check_method(cfg)  # a bad [planner] key fails here, before the run directory is made
     o = Path(out) if out is not None else None
     done = prepare_out(o, cfg, ckpt, resume, overwrite) if o is not None else set()
     todo = [i for i in range(cfg.episodes) if i not in done]

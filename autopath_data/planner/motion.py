@@ -71,6 +71,12 @@ class MotionConfig:
     ``cost_horizon`` (s): how far ahead that cost looks (0: ``horizon``, the feasibility
     test's); a longer one lets the robot give way early to what it need not yet avoid.
     ``cost_reduce``: ``"mean"`` over the predicted points, or ``"max"`` (the closest pass).
+    ``back_off`` (m/s, 0 = off): when movers leave no feasible trajectory, the planner may also
+    back straight off at up to this speed, as far as its own positions of the last
+    ``back_off_memory`` s stay within ``back_off_tolerance`` m of the line behind it (ground
+    its footprint has covered, so free of static obstacles in the LiDAR's blind sector too),
+    when that keeps farther from the predicted movers than the other fallbacks (the robot's
+    ``v_min`` must allow it).
     """
 
     enabled: bool = True
@@ -96,6 +102,9 @@ class MotionConfig:
     cost_horizon: float = setting(0.0, ge=0, le=60, unit="s")
     cost_reduce: Literal["mean", "max"] = setting("mean", choices=("mean", "max"))
     keep_hits: bool = True
+    back_off: float = setting(0.0, ge=0, le=10, unit="m/s")
+    back_off_memory: float = setting(3.0, gt=0, le=600, unit="s")
+    back_off_tolerance: float = setting(0.02, ge=0, le=1, unit="m")
     period: float = setting(0.1, gt=0, le=60, unit="s")
     coast: int = setting(3, ge=0, le=1000)
 

@@ -71,11 +71,13 @@ from autopath_data.planner.sampling import (
     sample_prior,
 )
 from autopath_data.planner.select import (
+    back_off,
     braking,
     feasible_mask,
     obstacle_tolerance,
     plan_deviation,
     point_clearance,
+    retrace_length,
     start_depth,
     trajectory_costs,
     unseen_points,
@@ -126,7 +128,9 @@ class PlanResult:
     the nominal goal's canonical SDF (m) as the prior saw it (None without a prior);
     ``movers`` [M, 5] the tracked moving bodies (x, y, vx, vy, radius; :mod:`.motion`).
     ``fallback`` ``"evade"``: only predicted movers blocked every trajectory, and the one that
-    stays farthest from them was taken (braking when that stays farther).
+    stays farthest from them was taken (braking when that stays farther); ``"back_off"``:
+    backing straight off along the robot's own trail stays farther still
+    (``motion.back_off``; the velocities then point backwards).
     """
 
     times: np.ndarray
@@ -231,6 +235,7 @@ class Planner:
         self._root = int(cfg.seed)
         self._last: np.ndarray | None = None  # last chosen world positions (keep_last)
         self._prev: tuple[np.ndarray, float] | None = None  # last plan (world), its stamp
+        self._trail: list[tuple[float, float, float]] = []  # (stamp, x, y): back_off's ground
         self.motion = MotionTracker(cfg.motion)
         self.executor = executor
 
@@ -258,9 +263,29 @@ class Planner:
         self._cycle = 0
         self._last = None
         self._prev = None
+        self._trail = []
         self.motion.reset()
         if seed is not None:
             self._root = int(seed)
+
+    def _back_off(self, state, times, movers, scan, tol):
+        """(positions, velocities [T, 2], smallest predicted gap to the movers) of backing
+        straight off along the trail (robot frame), or None when there is no room."""
+        cfg = self.config
+        motion, plat = cfg.motion, cfg.platform
+        trail = _from_world(np.array([e[1:] for e in self._trail]), state)
+        length = retrace_length(trail, motion.back_off * cfg.horizon, motion.back_off_tolerance)
+        if length <= 0:
+            return None
+        pos, vel = back_off(times, float(state.v), plat.a_max, motion.back_off, length)
+        if len(scan):  # what the scan sees beside it (the trail covers the blind sector)
+            seen = ObstacleSet(scan, plat.inflation, 0.0, cfg.optimizer.obstacle_range)
+            reach = max(plat.inflation) + cfg.cost.safe_distance
+            m, _ = point_clearance(pos[:, None], seen, reach)
+            if not np.all(m[1:] >= 1.0 - tol / min(plat.inflation)):
+                return None
+        gap = predicted_gap(pos[:, None], times, movers, max(plat.semi_axes), motion.horizon)
+        return pos, vel, float(gap[1:].min())
 
     # ------------------------------------------------------------------------ plan
     def plan(self, ranges: np.ndarray, state: RobotState, goal: np.ndarray,
@@ -282,6 +307,10 @@ class Planner:
             rng = np.random.default_rng([self._root, int(seed)])
         stamp = self._cycle * cfg.motion.period if t is None else float(t)
         self._cycle += 1
+        if cfg.motion.back_off > 0:
+            keep = stamp - cfg.motion.back_off_memory
+            self._trail = [e for e in self._trail if e[0] >= keep]
+            self._trail.append((stamp, float(state.x), float(state.y)))
         last_plan, shift = None, 0.0  # the last plan (robot frame), for the consistency term
         if self._prev is not None and cfg.cost.consistency > 0:
             shift = stamp - self._prev[1]
@@ -481,6 +510,13 @@ class Planner:
             else:
                 fallback = "stop"
                 pos, vel = braking(times, b_eq[1], plat.a_max)
+        if motion.back_off > 0 and not feasible and cfg.method != "mean" and len(movers):
+            backed = self._back_off(state, times, movers, pts[static], tol)
+            if backed is not None:
+                now = float(gap_of(np.asarray(pos)[:, None], np.asarray(vel)[:, None])[1:].min())
+                if backed[2] > now:
+                    fallback = "back_off"
+                    pos, vel = backed[0], backed[1]
         # ---- latent action of the choice
         a_latent = None
         if cfg.method == "mean":

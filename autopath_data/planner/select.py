@@ -33,6 +33,8 @@ turn before it can leave sideways then never leaves (docs/evaluation.md).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from autopath_data.planner.config import CostConfig, OptimizerConfig, PlatformConfig
@@ -166,3 +168,49 @@ def braking(times: np.ndarray, v0: np.ndarray, a_max: float) -> tuple[np.ndarray
     s = speed * tc - 0.5 * a_max * tc**2
     v = np.maximum(speed - a_max * t, 0.0)
     return s[:, None] * u, v[:, None] * u
+
+
+def back_off(
+    times: np.ndarray, v0: float, a_max: float, speed: float, length: float, dt: float = 0.005
+) -> tuple[np.ndarray, np.ndarray]:
+    """(positions [T, 2], velocities [T, 2]) of backing straight off along -x (robot frame,
+    from the origin, heading +x): from the signed speed ``v0`` (m/s along x), at most
+    ``a_max`` m/s^2, towards -``speed`` m/s, slowing in time to stand still ``length`` m
+    behind the start (integrated every ``dt`` s, then sampled at ``times``)."""
+    t = np.asarray(times, dtype=np.float64)
+    n = max(int(math.ceil(float(t[-1]) / dt)), 1) if len(t) else 1
+    x = np.zeros(n + 1)
+    v = np.zeros(n + 1)
+    x[0], v[0] = 0.0, float(v0)
+    dv = a_max * dt
+    for k in range(n):
+        left = max(length + x[k], 0.0)  # distance still allowed backwards
+        target = -min(speed, math.sqrt(2.0 * a_max * left))
+        v[k + 1] = min(max(target, v[k] - dv), v[k] + dv)
+        x[k + 1] = x[k] + 0.5 * (v[k] + v[k + 1]) * dt
+    grid = dt * np.arange(n + 1)
+    xs = np.interp(t, grid, x)
+    vs = np.interp(t, grid, v)
+    zero = np.zeros_like(xs)
+    return np.stack([xs, zero], 1), np.stack([vs, zero], 1)
+
+
+def retrace_length(trail: np.ndarray, limit: float, tol: float, step: float = 0.01) -> float:
+    """How far (m, up to ``limit``) the robot may back straight off along -x (robot frame)
+    and stay within ``tol`` m of ``trail`` [N, 2], the polyline of its own earlier positions
+    (same frame, oldest first): ground its footprint has already covered, so free of static
+    obstacles even where the LiDAR's blind sector hides them. 0 without a trail."""
+    p = np.asarray(trail, dtype=np.float64).reshape(-1, 2)
+    if len(p) < 2 or limit <= 0:
+        return 0.0
+    s = np.arange(0.0, limit + 0.5 * step, step)
+    q = np.stack([-s, np.zeros_like(s)], 1)
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    den = np.maximum((ab**2).sum(1), 1e-12)
+    u = np.clip((((q[:, None] - a[None]) * ab[None]).sum(2)) / den[None], 0.0, 1.0)
+    d = np.hypot(*(q[:, None] - (a[None] + u[..., None] * ab[None])).transpose(2, 0, 1)).min(1)
+    bad = np.flatnonzero(d > tol)
+    if not len(bad):
+        return float(min(s[-1], limit))
+    return float(s[bad[0] - 1]) if bad[0] > 0 else 0.0
