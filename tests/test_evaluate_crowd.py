@@ -154,3 +154,27 @@ def test_goals_keep_the_crowd_flowing():
 def test_speed_distribution():
     c = _crowd(7, n=200)
     assert abs(c.speeds.mean() - 1.2) < 0.05 and abs(c.speeds.std() - 0.26) < 0.04
+
+
+def test_flows_walk_back_and_forth_between_their_streams_ends():
+    """``flows = 3``: three streams whose ends are free and at least ``goal_min_distance``
+    apart where the world allows; pedestrian i only ever heads for an end of stream i mod 3,
+    and a pedestrian that reached one end turns back to the other; the same seed gives the
+    same streams and walks."""
+    c = _crowd(11, n=12, flows=3)
+    assert c.flows.shape == (3, 2, 2)
+    assert (c.world.signed_distance(c.flows.reshape(-1, 2)) >= c.radius).all()
+    assert (np.hypot(*(c.flows[:, 0] - c.flows[:, 1]).T) >= 4.0).all()
+    for _ in range(200):
+        c.step(np.array([2.0, 5.0]), np.zeros(2))
+    turned = 0
+    for i, log in enumerate(c.goal_log):
+        ends = c.flows[i % 3]
+        for g in log:
+            assert np.min(np.hypot(*(ends - np.asarray(g)).T)) < 1e-12
+        turned += sum(not np.allclose(a, b) for a, b in zip(log[:-1], log[1:], strict=True))
+    assert turned >= 3  # pedestrians reached an end and walked back
+    d = _crowd(11, n=12, flows=3)
+    for _ in range(200):
+        d.step(np.array([2.0, 5.0]), np.zeros(2))
+    assert np.array_equal(c.flows, d.flows) and np.array_equal(c.positions, d.positions)

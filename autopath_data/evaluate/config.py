@@ -107,8 +107,13 @@ class CrowdConfig:
     there): in the social force a pedestrian's distance to the robot is divided by it, so the
     robot repels as a pedestrian that many times closer would (1 = pysocialforce's own). At the
     start no pedestrian is within ``keep_out`` m of the
-    robot's start or waypoints. ``sfm``: overrides of pysocialforce's own config tables
-    (e.g. ``{social_force = {factor = 5.1}}``); the time step is always the robot's ``dt``.
+    robot's start or waypoints. ``flows`` (0 = off): PEDSIM-scenario-like streams instead of
+    random goals: that many pairs of free points (``goal_min_distance`` apart or more, in line
+    of sight of each other where such a pair is found) are drawn per episode, and pedestrian
+    i walks back and forth between the two ends of pair i mod ``flows`` (to the end farther
+    from it, again when it nears a goal or is stuck). ``sfm``: overrides of pysocialforce's
+    own config tables (e.g. ``{social_force = {factor = 5.1}}``); the time step is always the
+    robot's ``dt``.
     """
 
     pedestrians: int = setting(0, ge=0, le=1000)
@@ -125,6 +130,7 @@ class CrowdConfig:
     stuck_speed: float = setting(0.1, ge=0, le=10, unit="m/s")
     stuck_time: float = setting(2.0, gt=0, le=1000, unit="s")
     keep_out: float = setting(1.5, ge=0, le=100, unit="m")
+    flows: int = setting(0, ge=0, le=1000)
     sfm: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:

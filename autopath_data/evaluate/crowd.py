@@ -10,7 +10,9 @@ loop vectorised (same formula, tested equal to it).
 Speeds: pysocialforce steers each pedestrian to ``max_speed_multiplier`` x its initial speed
 and caps it there; the desired speed v0 ~ N(1.2, 0.26) m/s is therefore set as that cap.
 Goals keep the crowd flowing: each pedestrian walks to a free point in line of sight at least
-``goal_min_distance`` m away and gets a new one near it or when stuck. With
+``goal_min_distance`` m away and gets a new one near it or when stuck (or, with ``flows``,
+back and forth along one of a few streams, as PEDSIM's scenarios send pedestrians between
+fixed waypoints). With
 ``react_to_robot`` pedestrians react to the robot twice over: it is one more agent of the
 model (its state overwritten from the robot every step, it feels no force), so they
 anticipate it as they anticipate each other, and its disc's outline (16 points) joins the
@@ -278,8 +280,13 @@ class Crowd:
             config.speed_min,
             config.speed_max,
         )
+        # [F, 2, 2] the streams' two ends (flows > 0), drawn after the speeds so that
+        # flows = 0 draws exactly what it drew before the option existed
+        self.flows = self._draw_flows(config.flows) if config.flows and self.n else None
         self.goals = (
-            np.stack([self._goal_for(p) for p in self.positions]) if self.n else (np.zeros((0, 2)))
+            np.stack([self._next_goal(i, p) for i, p in enumerate(self.positions)])
+            if self.n
+            else (np.zeros((0, 2)))
         )
         self.goal_log: list[list[list[float]]] = [[g.tolist()] for g in self.goals]
         self._slow = np.zeros(self.n)
@@ -366,6 +373,28 @@ class Crowd:
             return vis[int(np.argmax(np.hypot(*(vis - p).T)))]
         return cand[int(np.argmax(np.hypot(*(cand - p).T)))]
 
+    def _draw_flows(self, k: int) -> np.ndarray:
+        """[k, 2, 2]: the ends of k streams (see ``CrowdConfig.flows``)."""
+        x0, y0, x1, y1 = self.world.bounds
+        out = []
+        while len(out) < k:
+            a = np.stack(
+                [self.rng.uniform(x0, x1, GOAL_TRIES), self.rng.uniform(y0, y1, GOAL_TRIES)], 1
+            )
+            a = a[self._free(a, 0.1)]
+            if len(a) == 0:
+                raise AutoPathError("crowd.flows: no free point for a stream in this world")
+            out.append(np.stack([a[0], self._goal_for(a[0])]))
+        return np.asarray(out)
+
+    def _next_goal(self, i: int, p: np.ndarray) -> np.ndarray:
+        """Pedestrian i's next goal from position p: a random one, or its stream's end
+        farther from p."""
+        if self.flows is None:
+            return self._goal_for(p)
+        ends = self.flows[i % len(self.flows)]
+        return ends[int(np.argmax(np.hypot(*(ends - p).T)))].copy()
+
     # ------------------------------------------------------------------ stepping
     def discs(self) -> np.ndarray:
         """Pedestrian discs [P, 3] (x, y, radius)."""
@@ -397,7 +426,7 @@ class Crowd:
         self._slow = np.where(slow, self._slow + self.dt, 0.0)
         near = np.hypot(*(self.goals - self.positions).T) < self.config.regoal_distance
         for i in np.nonzero(near | (self._slow >= self.config.stuck_time))[0]:
-            g = self._goal_for(self.positions[i])
+            g = self._next_goal(int(i), self.positions[i])
             self.goals[i] = g
             self.goal_log[i].append(g.tolist())
             self._slow[i] = 0.0
