@@ -325,14 +325,18 @@ class Crowd:
             ok[ok] = w.signed_distance(pts[ok]) >= self.radius + margin
         return ok
 
-    def _spawn(self, keep: np.ndarray) -> np.ndarray:
+    def _free_candidates(self, n: int, margin: float) -> np.ndarray:
+        """Of n points drawn uniformly in the bounds (all x, then all y), the free ones."""
         x0, y0, x1, y1 = self.world.bounds
+        cand = np.stack([self.rng.uniform(x0, x1, n), self.rng.uniform(y0, y1, n)], 1)
+        return cand[self._free(cand, margin)]
+
+    def _spawn(self, keep: np.ndarray) -> np.ndarray:
         out: list[np.ndarray] = []
         for _ in range(SPAWN_TRIES):
             if len(out) == self.n:
                 break
-            cand = np.stack([self.rng.uniform(x0, x1, 64), self.rng.uniform(y0, y1, 64)], 1)
-            cand = cand[self._free(cand, 0.05)]
+            cand = self._free_candidates(64, 0.05)
             for c in cand:
                 if len(out) == self.n:
                     break
@@ -356,11 +360,7 @@ class Crowd:
         return (d >= self.radius).all(1)
 
     def _goal_for(self, p: np.ndarray) -> np.ndarray:
-        x0, y0, x1, y1 = self.world.bounds
-        cand = np.stack(
-            [self.rng.uniform(x0, x1, GOAL_TRIES), self.rng.uniform(y0, y1, GOAL_TRIES)], 1
-        )
-        cand = cand[self._free(cand, 0.1)]
+        cand = self._free_candidates(GOAL_TRIES, 0.1)
         if len(cand) == 0:
             return p.copy()
         far = np.hypot(*(cand - p).T) >= self.config.goal_min_distance
@@ -375,13 +375,9 @@ class Crowd:
 
     def _draw_flows(self, k: int) -> np.ndarray:
         """[k, 2, 2]: the ends of k streams (see ``CrowdConfig.flows``)."""
-        x0, y0, x1, y1 = self.world.bounds
         out = []
         while len(out) < k:
-            a = np.stack(
-                [self.rng.uniform(x0, x1, GOAL_TRIES), self.rng.uniform(y0, y1, GOAL_TRIES)], 1
-            )
-            a = a[self._free(a, 0.1)]
+            a = self._free_candidates(GOAL_TRIES, 0.1)
             if len(a) == 0:
                 raise AutoPathError("crowd.flows: no free point for a stream in this world")
             out.append(np.stack([a[0], self._goal_for(a[0])]))

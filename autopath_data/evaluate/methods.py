@@ -26,7 +26,6 @@ from typing import Any, Protocol
 import numpy as np
 from scipy.spatial import cKDTree
 
-from autopath_data.config import build
 from autopath_data.errors import AutoPathError, ConfigError
 from autopath_data.evaluate.config import EvalSuiteConfig, RobotConfig
 from autopath_data.evaluate.robot import (
@@ -264,19 +263,15 @@ def planner_available() -> bool:
     return True
 
 
-def planner_config(cfg: EvalSuiteConfig, config_cls=None):
+def planner_config(cfg: EvalSuiteConfig):
     """The planner's ``PlannerConfig`` of a planner method's run (its profile's defaults,
     then the ``[planner]`` table's keys), checked against the robot; ConfigError names a bad
     key or value."""
-    if config_cls is None:
-        from autopath_data.planner import PlannerConfig as config_cls
+    from autopath_data.planner import PlannerConfig
+
     overrides = dict(cfg.planner)
     overrides["method"] = cfg.planner_method
-    from_dict = getattr(config_cls, "from_dict", None)
-    if callable(from_dict):
-        pcfg = from_dict(overrides, field="planner")
-    else:
-        pcfg = build(config_cls, overrides, field="planner")
+    pcfg = PlannerConfig.from_dict(overrides, field="planner")
     back = float(pcfg.motion.back_off)
     if back > 0 and cfg.robot.v_min > -back + 1e-9:
         raise ConfigError(

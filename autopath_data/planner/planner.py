@@ -268,7 +268,7 @@ class Planner:
         if seed is not None:
             self._root = int(seed)
 
-    def _back_off(self, state, times, movers, scan, tol):
+    def _back_off(self, state, times, movers, scan, tol, reach):
         """(positions, velocities [T, 2], smallest predicted gap to the movers) of backing
         straight off along the trail (robot frame), or None when there is no room."""
         cfg = self.config
@@ -280,7 +280,6 @@ class Planner:
         pos, vel = back_off(times, float(state.v), plat.a_max, motion.back_off, length)
         if len(scan):  # what the scan sees beside it (the trail covers the blind sector)
             seen = ObstacleSet(scan, plat.inflation, 0.0, cfg.optimizer.obstacle_range)
-            reach = max(plat.inflation) + cfg.cost.safe_distance
             m, _ = point_clearance(pos[:, None], seen, reach)
             if not np.all(m[1:] >= 1.0 - tol / min(plat.inflation)):
                 return None
@@ -511,7 +510,7 @@ class Planner:
                 fallback = "stop"
                 pos, vel = braking(times, b_eq[1], plat.a_max)
         if motion.back_off > 0 and not feasible and cfg.method != "mean" and len(movers):
-            backed = self._back_off(state, times, movers, pts[static], tol)
+            backed = self._back_off(state, times, movers, pts[static], tol, reach)
             if backed is not None:
                 now = float(gap_of(np.asarray(pos)[:, None], np.asarray(vel)[:, None])[1:].min())
                 if backed[2] > now:
