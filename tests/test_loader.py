@@ -15,6 +15,7 @@ from torch.utils.data import DataLoader
 
 from autopath_data.dataset import DatasetLayout, DatasetWriter, open_dataset
 from autopath_data.dataset.chunks import ChunkRowReader
+from autopath_data.dataset.reader import AutoPathDataset
 from autopath_data.dataset.store import Location
 from autopath_data.dataset.torch_data import (
     AutoPathIterableDataset,
@@ -181,6 +182,36 @@ def test_map_style_getitems_fast_equals_zarr(store):
     dl = DataLoader(AutoPathTorchDataset(store), batch_size=64, shuffle=True, num_workers=2)
     got = torch.cat([x["index"] for x in dl])
     assert sorted(got.tolist()) == list(range(384))
+
+
+def test_map_style_small_field_cache_keeps_shards_within_its_budget(store, monkeypatch):
+    # Shuffled batches over a store of many shards thrashed a 16-shard cache (a 10^6-pair store
+    # trained at a quarter of the model's speed); the cache is now sized in bytes.
+    calls = []
+    read = AutoPathDataset.read_shard
+
+    def counting(self, shard, fields):
+        calls.append(shard)
+        return read(self, shard, fields)
+
+    monkeypatch.setattr(AutoPathDataset, "read_shard", counting)
+    idx = [0, 100, 200, 300, 5, 105, 205, 305]  # rows of shards 0-3, twice each
+    ref = AutoPathTorchDataset(store, batched=True, fast_decode=False).__getitems__(idx)
+    for kw, reads, kept in [
+        ({}, 4, 4),  # 256 MiB: every shard stays
+        ({"cache_mb": 0}, 4, 1),  # the shard being read always stays
+        ({"cache_shards": 2}, 4, 2),
+    ]:
+        calls.clear()
+        d = AutoPathTorchDataset(store, batched=True, **kw)
+        got = d.__getitems__(idx)
+        got2 = d.__getitems__(idx)
+        assert len(d._small) == kept, kw
+        per_shard = d._small_bytes / kept
+        assert per_shard == 96 * (4 + 48 + 48 + 8 + 4), kw  # rho, prev_action, action, 2 indices
+        assert len(calls) == reads + (0 if kept == 4 else 4), kw
+        for k in ref:
+            assert torch.equal(got[k], ref[k]) and torch.equal(got2[k], ref[k]), (kw, k)
 
 
 def test_chunk_reader_over_fsspec_url(store):

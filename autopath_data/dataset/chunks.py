@@ -32,6 +32,9 @@ from autopath_data.dataset.store import Location
 from autopath_data.errors import DatasetError
 
 _EMPTY = np.uint64(2**64 - 1)
+# Shard indices kept (16 bytes per chunk each: 320 B for a 1,000-row shard of 50-row chunks);
+# random batches over a 10^6-pair store touch ~120 of its 1,000 shards each, so keep them all.
+_INDEX_CACHE = 4096
 
 
 def _crc32c(data: bytes) -> int | None:
@@ -203,7 +206,7 @@ class ChunkRowReader:
                 raise DatasetError(f"{self._where(shard)}: shard index checksum mismatch")
             idx = np.frombuffer(raw[:-4], dtype="<u8").reshape(-1, 2)
         self._index[shard] = idx
-        while len(self._index) > 64:
+        while len(self._index) > _INDEX_CACHE:
             self._index.popitem(last=False)
         return idx
 

@@ -48,6 +48,10 @@ def small_fields(ds: AutoPathDataset) -> tuple[str, ...]:
 _EPS = 1e-6
 
 
+def _nbytes(part: dict[str, np.ndarray]) -> int:
+    return sum(v.nbytes for v in part.values())
+
+
 def _source(
     source: Any, indices: Any, allow_incomplete: bool | None = None
 ) -> tuple[str, np.ndarray | None, bool]:
@@ -261,7 +265,10 @@ class AutoPathTorchDataset(Dataset):
 
     ``__getitems__`` reads a whole batch at once (DataLoader calls it with each sampled batch):
     every SDF chunk touched is decoded once (the last ``cache_chunks`` are kept), the small
-    fields are read a shard at a time (the last ``cache_shards`` kept). It returns a list of
+    fields are read a shard at a time and kept, least recently used first out, while they take
+    at most ``cache_mb`` MiB (~110 KB per 1,000-pair shard: 256 MiB holds every shard of a
+    2 x 10^6-pair store, so shuffled batches read each shard's small fields once per
+    process), or the last ``cache_shards`` when that is given. It returns a list of
     item dicts, or one batch dict when ``batched=True`` (then pass ``collate_fn=lambda b: b``;
     ``returns_batches`` says which). Random access decodes ~one chunk per sample; for
     throughput use ``AutoPathIterableDataset``.
@@ -277,7 +284,8 @@ class AutoPathTorchDataset(Dataset):
         indices: Any = None,
         stage1_zero_prev_action: bool = True,
         batched: bool = False,
-        cache_shards: int = 16,
+        cache_shards: int | None = None,
+        cache_mb: float = 256.0,
         fast_decode: bool = True,
         allow_incomplete: bool | None = None,
     ):
@@ -285,8 +293,10 @@ class AutoPathTorchDataset(Dataset):
         self._lazy = _Lazy(url, fast=fast_decode, allow_incomplete=allow)
         ds = self._lazy.ds
         self.sps = ds.samples_per_shard
-        self.cache_shards = max(1, int(cache_shards))
+        self.cache_shards = None if cache_shards is None else max(1, int(cache_shards))
+        self.cache_bytes = max(0, int(float(cache_mb) * 2**20))
         self._small: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
+        self._small_bytes = 0
         self._n = len(ds)
         self.codec = dict(ds.metadata["canonical"]["sdf_codec"])
         self.zero_prev = bool(stage1_zero_prev_action)
@@ -325,19 +335,26 @@ class AutoPathTorchDataset(Dataset):
         """The small fields of one shard (one zarr read each), LRU-cached."""
         if self._lazy._pid != os.getpid():
             self._small.clear()
+            self._small_bytes = 0
         part = self._small.get(shard)
         if part is None:
             part = self._lazy.ds.read_shard(shard, small_fields(self._lazy.ds))
             self._small[shard] = part
-            while len(self._small) > self.cache_shards:
-                self._small.popitem(last=False)
+            self._small_bytes += _nbytes(part)
+            while len(self._small) > 1 and self._over_budget():
+                self._small_bytes -= _nbytes(self._small.popitem(last=False)[1])
         else:
             self._small.move_to_end(shard)
         return part
 
+    def _over_budget(self) -> bool:
+        if self.cache_shards is not None:
+            return len(self._small) > self.cache_shards
+        return self._small_bytes > self.cache_bytes
+
     def __getstate__(self):
         d = dict(self.__dict__)
-        d["_small"] = OrderedDict()
+        d["_small"], d["_small_bytes"] = OrderedDict(), 0
         return d
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
