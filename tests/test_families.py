@@ -424,11 +424,14 @@ def test_make_world_resolution_bounded(res):
 
 
 def test_make_world_grid_bounded_before_building():
-    import time
+    import tracemalloc
 
-    t0 = time.perf_counter()
+    # refused before any grid exists: building 625 M nodes would trace gigabytes
+    tracemalloc.start()
     with pytest.raises(ConfigError, match="exceeds 100_000_000 nodes") as e:
         make_world("random_dense", {"size": 1000.0}, 0, resolution=0.04)
-    assert e.value.field == "resolution" and time.perf_counter() - t0 < 0.5
+    peak_mb = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    assert e.value.field == "resolution" and peak_mb < 50, peak_mb
     with pytest.raises(WorldError, match="exceeds"):
         World((0.0, 0.0, 1e5, 1e5), resolution=1.0)

@@ -143,24 +143,22 @@ def _one_line_error(capsys, needle: str) -> str:
 
 
 def _run_bounded(argv):
-    """main(argv) with its time (s) and peak traced memory (MB, numpy included)."""
-    import time
+    """main(argv) with its peak traced memory (MB, numpy included): a check that walked the
+    claimed shards would hold at least their names."""
     import tracemalloc
 
     tracemalloc.start()
-    t0 = time.perf_counter()
     rc = main(argv)
-    dt = time.perf_counter() - t0
     peak = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
-    return rc, dt, peak
+    return rc, peak
 
 
 @pytest.mark.parametrize("cmd", ["info", "validate"])
 def test_huge_shard_count_is_refused_at_once(store, tmp_path, capsys, cmd):
     huge = _tamper(store, tmp_path, "huge.zarr", layout__n_shards=10**12, counts__shards=10**12)
-    rc, dt, peak = _run_bounded([cmd, huge])
-    assert rc == 2 and dt < 1.0 and peak < 200, (rc, dt, peak)
+    rc, peak = _run_bounded([cmd, huge])
+    assert rc == 2 and peak < 200, (rc, peak)
     _one_line_error(capsys, "layout.n_shards must be in [1, 1_000_000_000]")
     # within the range, the metadata still has to match the arrays on disk
     big = _tamper(
@@ -168,8 +166,8 @@ def test_huge_shard_count_is_refused_at_once(store, tmp_path, capsys, cmd):
         layout__n_shards=10**8, counts__shards=10**8,
         counts__samples=10**8 * 64, counts__paths=10**8 * 4,
     )  # fmt: skip
-    rc, dt, peak = _run_bounded([cmd, big])
-    assert rc == 2 and dt < 1.0 and peak < 200, (rc, dt, peak)
+    rc, peak = _run_bounded([cmd, big])
+    assert rc == 2 and peak < 200, (rc, peak)
     _one_line_error(capsys, "the array on disk has 128")
     bad_counts = _tamper(store, tmp_path, "counts.zarr", counts__samples=10**15)
     assert main([cmd, bad_counts]) == 2

@@ -211,11 +211,12 @@ def test_every_numeric_setting_is_bounded(override, field, message):
 
 
 def test_huge_paths_fail_at_once():
-    import time
+    import tracemalloc
 
     from autopath_data.pipeline.plan import MAX_PATHS, check_paths
 
-    t0 = time.perf_counter()
+    # refused from the numbers alone: nothing is enumerated (traced memory stays small)
+    tracemalloc.start()
     with pytest.raises(ConfigError) as e:
         RunPlan(n_paths=10**15, paths_per_shard=1000, poses_per_path=2)
     assert e.value.field == "paths" and "[1, 1_000_000_000]" in str(e.value)
@@ -225,9 +226,11 @@ def test_huge_paths_fail_at_once():
         RunPlan(n_paths=10, paths_per_shard=1000, poses_per_path=10**9)
     with pytest.raises(ConfigError, match="pairs per shard"):
         RunPlan(n_paths=10**6, paths_per_shard=10**6, poses_per_path=2)
-    assert time.perf_counter() - t0 < 1.0
     plan = RunPlan(n_paths=MAX_PATHS, paths_per_shard=1000, poses_per_path=2)
     assert plan.n_shards == 10**6  # the largest run still plans without enumerating
+    peak_mb = tracemalloc.get_traced_memory()[1] / 1e6
+    tracemalloc.stop()
+    assert peak_mb < 20, peak_mb
 
 
 def test_binary_recipe_file_is_a_one_line_error_naming_it(tmp_path):
