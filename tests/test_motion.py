@@ -221,6 +221,22 @@ def test_the_planner_keeps_clear_of_a_crossing_pedestrian(ckpt):
     assert gap_off.min() < 0.0  # contact within the horizon
 
 
+def test_a_retimed_plan_keeps_clear_of_a_crossing_pedestrian(ckpt):
+    """``retime`` (default motion settings): the chosen trajectory, driven faster along its own
+    path, is checked against the predicted pedestrian again and keeps the margin from its true
+    future positions over the 1 s horizon; on average over the horizon it is farther along
+    than the plan it came from."""
+    plain, fast = (PlannerConfig.from_dict({"retime": r}) for r in (False, True))
+    res0, now, v = _crossing(Planner.from_checkpoint(ckpt, plain))
+    res1, _, _ = _crossing(Planner.from_checkpoint(ckpt, fast))
+    assert res1.retimed and not res0.retimed and res1.chosen == res0.chosen
+    truth = Movers(now[None], v[None], np.array([0.3]))
+    gap = predicted_gap(res1.positions[:, None], res1.times, truth, 0.2, 1.0)
+    assert gap[1:].min() > fast.motion.margin - 0.05  # the estimate's error
+    ahead = [np.cumsum(np.hypot(*np.diff(r.positions, axis=0).T)).mean() for r in (res0, res1)]
+    assert ahead[1] > ahead[0] + 1e-3, ahead  # farther on average over the 4 s
+
+
 def _oncoming(pl: Planner):
     """Four scans (10 Hz) of a 0.3 m pedestrian walking straight at the robot (from (2.6, 0) at
     -1 m/s), the robot at the origin facing +x at 0.4 m/s, goal 3 m ahead: the last plan and

@@ -29,7 +29,13 @@ from autopath_data.planner.priest import (
     blind_sector_points,
     initial_conditions,
 )
-from autopath_data.planner.select import back_off, braking, plan_deviation, retrace_length
+from autopath_data.planner.select import (
+    back_off,
+    braking,
+    plan_deviation,
+    retime_along,
+    retrace_length,
+)
 from autopath_data.worlds.world import World
 
 BOUNDS = (-6.0, -6.0, 6.0, 6.0)
@@ -362,6 +368,67 @@ def test_seeds_timed_at_the_nominal_speed_give_trajectories_near_it():
     v_nom, horizon = PlannerConfig().platform.v_nominal, PlannerConfig().horizon
     assert run["nominal"] >= 0.9 * v_nom * horizon
     assert run["horizon"] < 0.8 * v_nom * horizon
+
+
+def test_retime_along_a_line_and_an_arc_by_hand():
+    """A straight plan at 0.2 m/s, 0.8 m long, retimed from 0.2 m/s towards 0.45 m/s at
+    a_max = 1: s(t) = 0.2 t + t^2 / 2 up to 0.45 m/s at 0.25 s, then 0.45 t - 0.03125, braking
+    at 1 m/s^2 to stand at 0.8 m. On a 0.2 m arc with a_max = 0.5 the steady speed is
+    sqrt(a_max R) = 0.316 m/s, and the points stay on the arc."""
+    t = np.linspace(0.0, 4.0, 50)
+    p, v = retime_along(np.stack([0.2 * t, 0 * t], 1), t, 0.2, 0.45, 1.0)
+    t_brake = (0.8 - 0.45**2 / 2 + 0.03125) / 0.45  # where the braking starts
+    tb = np.minimum(t - t_brake, 0.45)
+    s = np.where(
+        t < 0.25,
+        0.2 * t + t**2 / 2,
+        np.where(t < t_brake, 0.45 * t - 0.03125, 0.45 * t_brake - 0.03125 + 0.45 * tb - tb**2 / 2),
+    )
+    assert np.abs(p[:, 0] - s).max() < 3e-3 and np.abs(p[:, 1]).max() == 0.0
+    ds = np.where(t < 0.25, 0.2 + t, np.where(t < t_brake, 0.45, 0.45 - tb))
+    assert np.abs(np.hypot(*v.T) - ds).max() < 0.01
+    R, a_max = 0.2, 0.5
+    th = np.linspace(0.0, 1.5 * np.pi, 50)
+    arc = np.stack([R * np.sin(th), R * (1 - np.cos(th))], 1)
+    p, v = retime_along(arc, t, 0.0, 0.45, a_max)
+    assert np.abs(np.hypot(p[:, 0], p[:, 1] - R) - R).max() < 1e-3
+    speed = np.hypot(*v.T)
+    assert speed.max() == pytest.approx(math.sqrt(a_max * R), rel=0.05)
+    acc = np.gradient(v, t, axis=0)
+    assert np.hypot(*acc.T).max() <= a_max * 1.1
+    assert retime_along(np.zeros((50, 2)), t, 0.0, 0.45, 1.0) is None
+
+
+def test_retiming_drives_a_slow_plan_at_the_nominal_speed_and_keeps_it_feasible():
+    """The paper's seed timing gives Bern-Samp slow trajectories in a corridor; with
+    ``retime`` the chosen one is driven along the same path as fast as v_nominal and a_max
+    allow (its wiggles slow it): farther in the first second, on the same polyline, within
+    the limits, clear of the walls. The refinement itself is unchanged."""
+    world = World(BOUNDS, boxes=[[1.0, 0.6, 8.0, 0.1, 0.0], [1.0, -0.6, 8.0, 0.1, 0.0]])
+    pose = np.array([-2.0, 0.0, 0.0])
+    ranges = _scan(world, pose)
+    res = {}
+    for retime in (False, True):
+        cfg = PlannerConfig.from_dict(
+            {"method": "bern-samp", "seed_timing": "horizon", "retime": retime}
+        )
+        res[retime] = Planner(None, cfg).plan(ranges, RobotState(*pose, v=0.3), np.array([1.0, 0]))
+    a, b = res[False], res[True]
+    assert a.feasible and b.feasible and not a.retimed and b.retimed
+    assert np.array_equal(a.refined, b.refined) and a.chosen == b.chosen
+    first = a.times <= 1.0 + 1e-9
+    run = [np.hypot(*np.diff(r.positions[first], axis=0).T).sum() for r in (a, b)]
+    assert run[1] > run[0] + 0.05, run
+    # the same path: every retimed point on the chosen trajectory's polyline
+    q, d = a.positions[:-1], np.diff(a.positions, axis=0)
+    u = np.clip((((b.positions[:, None] - q[None]) * d[None]).sum(2)) / (d**2).sum(1), 0, 1)
+    off = np.hypot(*(b.positions[:, None] - q[None] - u[..., None] * d[None]).transpose(2, 0, 1))
+    assert off.min(1).max() < 1e-6
+    plat = cfg.platform
+    assert world.signed_distance(b.positions).min() > plat.footprint_radius
+    assert np.hypot(*b.velocities.T).max() <= plat.v_max + cfg.optimizer.speed_tol
+    acc = np.gradient(b.velocities, b.times, axis=0)
+    assert np.hypot(*acc.T).max() <= plat.a_max + cfg.optimizer.accel_tol
 
 
 def test_mean_method_follows_the_prior_mean_at_the_nominal_speed(ckpt):

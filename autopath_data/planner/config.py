@@ -197,29 +197,29 @@ class PlannerConfig:
     """The whole planner (paper Sec. III-E, simulation settings by default).
 
     ``method``: ``"autopath"`` (K goals, prior samples, refinement), ``"bern-samp"`` (no prior:
-    Bernstein perturbations, same refinement), ``"ng-only"`` (K = 1: all samples for the
-    nominal goal), ``"mean"`` (the prior's mean path for the nominal goal, no sampling, no
-    optimiser; executed at ``v_nominal``). ``goals``: K provisional goals on the circle of
-    radius rho; ``candidates``: the batch (110); ``horizon`` (s) and ``points``: the
-    trajectory's time grid; ``seed_timing``: how a decoded path becomes a seed trajectory,
-    ``"horizon"`` (the paper's t_i = T s_i / S: the whole path over the horizon) or
-    ``"nominal"`` (default: its first ``min(S, v_nominal T)`` m over the horizon, so no seed is
-    faster than ``v_nominal``; a 3.6 m path over 4 s asks 0.9 m/s of a 0.5 m/s robot, and the
-    projection then returns trajectories far shorter than the speed limit allows,
-    docs/planner.md); ``order``: the Bernstein order (10); ``path_points``: points per
-    decoded path. ``on_infeasible``: what ``plan`` returns when no refined trajectory is
-    feasible: ``"stop"`` (brake at a_max along the current velocity), ``"least_violating"``
-    (the candidate with the smallest residual) or ``"keep_last"`` (the previous plan, shifted
-    in time, if it is still feasible against the new scan; else stop); ``feasible`` is False
-    in every case. The ``"mean"`` method always returns the mean path (the paper's ablation
-    executes it without optimisation); its ``feasible`` says whether it clears the inflated
-    scan points and the seen space. ``profile`` names the platform (:data:`PROFILES`) whose
-    constraint set ``platform`` is when not given (``from_dict`` merges a partial
-    ``[platform]`` table onto the profile's values). ``motion``: moving obstacles tracked
-    over the scans and predicted at constant velocity (:mod:`.motion`). ``canonical``: the
-    dataset's canonical
-    parameters (window, codec, LiDAR, action manifold, rho range). ``seed``: the root of every
-    draw (cycle c draws from
+    Bernstein perturbations, same refinement), ``"ng-only"`` (K = 1: all samples for the nominal
+    goal), ``"mean"`` (the prior's mean path for the nominal goal, no sampling, no optimiser;
+    executed at ``v_nominal``). ``goals``: K provisional goals on the circle of radius rho;
+    ``candidates``: the batch (110); ``horizon`` (s) and ``points``: the trajectory's time grid;
+    ``seed_timing``: how a decoded path becomes a seed trajectory, ``"horizon"`` (the paper's t_i =
+    T s_i / S: the whole path over the horizon) or ``"nominal"`` (default: its first ``min(S,
+    v_nominal T)`` m over the horizon, so no seed is faster than ``v_nominal``; a 3.6 m path over 4
+    s asks 0.9 m/s of a 0.5 m/s robot, and the projection then returns trajectories far shorter than
+    the speed limit allows, docs/planner.md); ``retime``: the chosen trajectory is driven along its
+    own path at ``v_nominal`` (its own speed where faster; :func:`~.select.retime_along`) when that
+    gets farther and passes the same static, visibility and mover checks (the projection returns
+    trajectories slower than their seeds); ``order``: the Bernstein order (10); ``path_points``:
+    points per decoded path. ``on_infeasible``: what ``plan`` returns when no refined trajectory is
+    feasible: ``"stop"`` (brake at a_max along the current velocity), ``"least_violating"`` (the
+    candidate with the smallest residual) or ``"keep_last"`` (the previous plan, shifted in time, if
+    it is still feasible against the new scan; else stop); ``feasible`` is False in every case. The
+    ``"mean"`` method always returns the mean path (the paper's ablation executes it without
+    optimisation); its ``feasible`` says whether it clears the inflated scan points and the seen
+    space. ``profile`` names the platform (:data:`PROFILES`) whose constraint set ``platform`` is
+    when not given (``from_dict`` merges a partial ``[platform]`` table onto the profile's values).
+    ``motion``: moving obstacles tracked over the scans and predicted at constant velocity
+    (:mod:`.motion`). ``canonical``: the dataset's canonical parameters (window, codec, LiDAR,
+    action manifold, rho range). ``seed``: the root of every draw (cycle c draws from
     ``default_rng([seed, c])`` unless ``plan(seed=...)``).
     """
 
@@ -237,6 +237,7 @@ class PlannerConfig:
         "stop", choices=("stop", "least_violating", "keep_last")
     )
     seed_timing: Literal["nominal", "horizon"] = setting("nominal", choices=("nominal", "horizon"))
+    retime: bool = False
     seed: int = setting(0, ge=0, le=2**63 - 1)
     # None until __post_init__ fills in the profile's (typed as the dataclass so that a bad
     # [platform] value's error names its own field, platform.v_max, ...)

@@ -77,6 +77,7 @@ from autopath_data.planner.select import (
     obstacle_tolerance,
     plan_deviation,
     point_clearance,
+    retime_along,
     retrace_length,
     start_depth,
     trajectory_costs,
@@ -130,7 +131,8 @@ class PlanResult:
     ``fallback`` ``"evade"``: only predicted movers blocked every trajectory, and the one that
     stays farthest from them was taken (braking when that stays farther); ``"back_off"``:
     backing straight off along the robot's own trail stays farther still
-    (``motion.back_off``; the velocities then point backwards).
+    (``motion.back_off``; the velocities then point backwards). ``retimed``: the chosen
+    trajectory was driven again along its own path at the nominal speed (``retime``).
     """
 
     times: np.ndarray
@@ -156,6 +158,7 @@ class PlanResult:
     scan: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     sdf: np.ndarray | None = None
     movers: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    retimed: bool = False
 
     def summary(self) -> dict:
         """Plain numbers for JSON output."""
@@ -163,6 +166,7 @@ class PlanResult:
             "method": self.method,
             "feasible": bool(self.feasible),
             "fallback": self.fallback,
+            "retimed": bool(self.retimed),
             "n_feasible": int(self.n_feasible),
             "candidates": int(len(self.refined)),
             "chosen": int(self.chosen),
@@ -413,6 +417,7 @@ class Planner:
         reach = max(plat.inflation) + cfg.cost.safe_distance
         motion = cfg.motion
         gap = None  # [T', C] predicted gaps to the movers (None: no mover this cycle)
+        retimed = False
         static_ok = None
 
         def gap_of(p: np.ndarray, v: np.ndarray, horizon: float = motion.horizon) -> np.ndarray:
@@ -470,6 +475,12 @@ class Planner:
                 pos = refined[chosen]
                 vel = proj.vel[:, chosen]
                 cost_val = float(costs[chosen])
+                if cfg.retime:
+                    g0 = None if gap is None else gap[:, chosen]
+                    timed = self._retime_chosen(pos, vel, state, unthinned(), vis, tol, g0, gap_of)
+                    if timed is not None:
+                        pos, vel = timed
+                        retimed = True
             else:
                 chosen, cost_val = -1, float("nan")
         # ---- fallback
@@ -566,7 +577,45 @@ class Planner:
             movers=Movers(
                 _to_world(movers.centres, state), rotate(movers.velocities, state.yaw), movers.radii
             ).table(),
+            retimed=retimed,
         )
+
+    def _retime_chosen(self, pos, vel, state, full, vis, tol, gap0, gap_of):
+        """The chosen trajectory ``pos`` / ``vel`` [T, 2] (robot frame) driven along its own
+        path at ``v_nominal`` (or its own speed where faster) as ``retime_along`` times it, when
+        that is farther along on average and passes every check the chosen one passed: every
+        scan point (the same tolerance, escaping included), the seen space, and the movers
+        (their margin, and no nearer than the chosen one came or ``motion.safe_distance``
+        where it kept farther). None otherwise."""
+        cfg = self.config
+        plat, opt, motion = cfg.platform, cfg.optimizer, cfg.motion
+        times = self.basis.times
+        want = np.clip(np.hypot(vel[:, 0], vel[:, 1]), plat.v_nominal, plat.v_max)
+        timed = retime_along(pos, times, float(state.v), want, plat.a_max)
+        if timed is None:
+            return None
+        p, v = timed
+
+        def covered(q):
+            return np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(q, axis=0).T))])
+
+        if covered(p).mean() <= covered(pos).mean() + 1e-3:
+            return None
+        m, _ = point_clearance(p[1:, None], full, max(plat.inflation), False)
+        if np.any(m < 1.0 - tol / min(plat.inflation)):
+            return None
+        if tol > opt.obstacle_tol and not _escapes(p[:, None], times, full, plat, opt)[0]:
+            return None
+        if unseen_points(p[:, None], vis).any():
+            return None
+        if gap0 is not None:
+            g = gap_of(p[:, None], v[:, None])
+            margin = motion.margin + motion.margin_growth * times[1 : len(g)]
+            if not dynamic_ok(g, margin)[0]:
+                return None
+            if g[1:, 0].min() < min(float(gap0[1:].min()), motion.safe_distance) - 1e-9:
+                return None
+        return p, v
 
 
 def _from_world(p: np.ndarray, state: RobotState) -> np.ndarray:

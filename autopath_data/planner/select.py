@@ -23,6 +23,10 @@ The chosen trajectory is the feasible one of least J. When none is feasible ``pl
 ``"least_violating"`` the candidate of least residual, or ``"keep_last"`` the previous plan
 shifted to now if it is still feasible against the new scan (else braking).
 
+With ``PlannerConfig.retime`` the chosen trajectory is driven again along its own path as fast
+as ``v_nominal`` and ``a_max`` allow (:func:`retime_along`) and replaces the chosen one when it
+passes the same checks (``Planner``).
+
 The **consistency** term (:func:`plan_deviation`) ties a cycle to the last one: q is the
 previous cycle's chosen trajectory (when it was a plan, not a braking fallback) read at the
 same absolute times, held at its end beyond it. Without it the choice may flip from one side
@@ -35,6 +39,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 
 from autopath_data.planner.config import CostConfig, OptimizerConfig, PlatformConfig
@@ -214,3 +219,69 @@ def retrace_length(trail: np.ndarray, limit: float, tol: float, step: float = 0.
     if not len(bad):
         return float(min(s[-1], limit))
     return float(s[bad[0] - 1]) if bad[0] > 0 else 0.0
+
+
+def retime_along(
+    pos: np.ndarray,
+    times: np.ndarray,
+    v0: float,
+    v_target: np.ndarray | float,
+    a_max: float,
+    ds: float = 0.005,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(positions [T, 2], velocities [T, 2]) of driving along the geometry of the trajectory
+    ``pos`` [T, 2] (robot frame, from its first point) as fast as ``v_target`` m/s allows (a
+    number, or one per point of ``pos``: the speed wanted where the trajectory is then),
+    starting at ``v0`` m/s, with the total acceleration (along the path and ``v^2 kappa``
+    across it) at most ``a_max`` m/s^2, and standing still at the path's end; sampled at
+    ``times`` [T] (s from now). The path is cut every ``ds`` m and the speed profile is the
+    classic forward / backward pass over it. None when the path is shorter than ``ds``."""
+    p = np.asarray(pos, dtype=np.float64).reshape(-1, 2)
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    s_pts = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(s_pts[-1])
+    if length < ds or len(p) < 3:
+        return None
+    keep = np.concatenate([[True], seg > 1e-9])  # repeated points have no direction
+    s_pts, p = s_pts[keep], p[keep]
+    want = np.broadcast_to(np.asarray(v_target, dtype=np.float64), (len(pos),))[keep]
+    n = max(int(math.ceil(length / ds)), 2)
+    s = np.linspace(0.0, length, n + 1)
+    h = length / n
+    q = np.stack([np.interp(s, s_pts, p[:, 0]), np.interp(s, s_pts, p[:, 1])], -1)
+    d = np.gradient(q, h, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    # curvature over +-2 cm, so the polyline's kinks between samples do not read as turns
+    w = max(int(round(0.02 / h)), 1)
+    idx = np.arange(n + 1)
+    lo, hi = np.maximum(idx - w, 0), np.minimum(idx + w, n)
+    kappa = np.abs(heading[hi] - heading[lo]) / np.maximum(s[hi] - s[lo], 1e-12)
+    vlim = np.minimum(np.interp(s, s_pts, want), np.sqrt(a_max / np.maximum(kappa, 1e-12)))
+    v = _speed_profile(vlim, kappa, h, max(float(v0), 0.0), float(a_max))
+    dt = 2.0 * h / np.maximum(v[:-1] + v[1:], 1e-9)
+    t_s = np.concatenate([[0.0], np.cumsum(dt)])
+    at = np.interp(t - t[0], t_s, s)  # beyond the end: standing at it
+    out = np.stack([np.interp(at, s_pts, p[:, 0]), np.interp(at, s_pts, p[:, 1])], -1)
+    u = d / np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    speed = np.interp(at, s, v)
+    vel = speed[:, None] * np.stack([np.interp(at, s, u[:, 0]), np.interp(at, s, u[:, 1])], -1)
+    return out, vel
+
+
+@nb.njit(cache=True)
+def _speed_profile(vlim, kappa, h, v0, a_max):
+    """Speeds at the points of a path cut every ``h`` m: at most ``vlim``, 0 at the end, ``v0``
+    at the start, with the acceleration along the path what ``a_max`` leaves beside the
+    ``v^2 kappa`` across it (backward pass: able to slow down; forward: to speed up)."""
+    n = len(vlim) - 1
+    v = vlim.copy()
+    v[n] = 0.0
+    for k in range(n - 1, -1, -1):
+        a = math.sqrt(max(a_max * a_max - (v[k + 1] * v[k + 1] * kappa[k + 1]) ** 2, 0.0))
+        v[k] = min(v[k], math.sqrt(v[k + 1] * v[k + 1] + 2.0 * a * h))
+    v[0] = v0  # the robot's speed now, whatever the path allows
+    for k in range(n):
+        a = math.sqrt(max(a_max * a_max - (v[k] * v[k] * kappa[k]) ** 2, 0.0))
+        v[k + 1] = min(v[k + 1], math.sqrt(v[k] * v[k] + 2.0 * a * h))
+    return v
