@@ -429,11 +429,7 @@ class Planner:
 
         if cfg.method == "mean":
             pos, vel = _retime(samples[0], lengths[0], times, plat.v_nominal)
-            m, _ = point_clearance(pos[:, None], obstacles, reach)
-            ok = bool(np.all(m[1:] >= 1.0 - tol / min(plat.inflation)))
-            if ok and tol > opt.obstacle_tol:
-                ok = bool(_escapes(pos[:, None], times, unthinned(), plat, opt)[0])
-            ok = ok and not unseen_points(pos[:, None], vis).any()
+            ok = _statically_ok(pos, times, obstacles, unthinned, vis, tol, plat, opt)
             refined = pos[None]
             fmask = np.array([ok])
             origin = np.zeros(1, np.int64)
@@ -601,12 +597,7 @@ class Planner:
 
         if covered(p).mean() <= covered(pos).mean() + 1e-3:
             return None
-        m, _ = point_clearance(p[1:, None], full, max(plat.inflation), False)
-        if np.any(m < 1.0 - tol / min(plat.inflation)):
-            return None
-        if tol > opt.obstacle_tol and not _escapes(p[:, None], times, full, plat, opt)[0]:
-            return None
-        if unseen_points(p[:, None], vis).any():
+        if not _statically_ok(p, times, full, lambda: full, vis, tol, plat, opt):
             return None
         if gap0 is not None:
             g = gap_of(p[:, None], v[:, None])
@@ -636,6 +627,19 @@ def _retime(path: np.ndarray, length: float, times: np.ndarray, speed: float):
     u = np.stack([np.interp(s, s_pts, unit[:, 0]), np.interp(s, s_pts, unit[:, 1])], -1)
     moving = (speed * times < length)[:, None]
     return pos, np.where(moving, speed * u, 0.0)
+
+
+def _statically_ok(pos, times, obstacles, unthinned, vis, tol, plat, opt) -> bool:
+    """Whether one trajectory ``pos`` [T, 2] (robot frame) keeps every point after the first
+    within ``tol`` of the inflated scan points of ``obstacles``, escapes in time when ``tol``
+    is the start's own depth (against ``unthinned()``, every scan point), and stays where the
+    scan sees."""
+    m, _ = point_clearance(pos[1:, None], obstacles, max(plat.inflation), False)
+    if np.any(m < 1.0 - tol / min(plat.inflation)):
+        return False
+    if tol > opt.obstacle_tol and not _escapes(pos[:, None], times, unthinned(), plat, opt)[0]:
+        return False
+    return not unseen_points(pos[:, None], vis).any()
 
 
 def _escapes(pos: np.ndarray, times: np.ndarray, full, plat, opt) -> np.ndarray:
