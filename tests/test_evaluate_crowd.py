@@ -21,6 +21,7 @@ from autopath_data.evaluate.crowd import (  # noqa: E402
     _make_simulator_class,
     load_pysocialforce,
     obstacle_lines,
+    outline_points,
 )
 from autopath_data.evaluate.suites import build_world  # noqa: E402
 from autopath_data.worlds.world import World  # noqa: E402
@@ -98,6 +99,20 @@ def test_robot_scaled_social_force_is_pedsims_robot_term():
     f1, f5 = _social(psf, three, 1.0).get_force(), _social(psf, three, 5.0).get_force()
     assert np.abs(f1[:2]).max() > 0.05  # the two pedestrians push each other as before (the
     np.testing.assert_allclose(f5[:2], f1[:2], rtol=1e-12)  # robot, 141 m / 5 away: nil)
+
+
+def test_outline_points_are_the_librarys_obstacle_points():
+    """The static map the planner's social prediction gets: exactly the points pysocialforce
+    samples from the same lines (short edges give none, in both)."""
+    psf = load_pysocialforce()
+    world = build_world(load_suite_config("crowd55"), 3)
+    cfg = "agent_radius = 0.3\nstep_width = 0.1\n[scene]\nenable_group = false\n"
+    st = np.array([[1.0, 1.0, 0.0, 0.0, 2.0, 2.0]])
+    ref = psf.Simulator(st, obstacles=obstacle_lines(world), config_file=io.StringIO(cfg))
+    lib = np.concatenate([np.asarray(o, float).reshape(-1, 2) for o in ref.get_obstacles()])
+    ours = outline_points(world)
+    assert len(ours) > 500
+    np.testing.assert_array_equal(ours, lib)
 
 
 def test_an_obstacle_edge_shorter_than_the_point_spacing_is_skipped():

@@ -64,6 +64,23 @@ def test_straight_empty_corridor_is_a_success(method, ckpt):
         assert 3.5 / 0.5 <= t <= 3.5 / 0.5 + 3.0  # ~v_max after the acceleration
 
 
+def test_the_planner_gets_the_worlds_map_for_a_social_prediction(ckpt):
+    """``planner.motion.prediction = "social_force"``: each episode hands the planner the
+    world's obstacle outlines as its static map; the default prediction gets none."""
+    if "autopath" not in available_methods():
+        pytest.skip("autopath_data.planner is not importable")
+    from autopath_data.evaluate.crowd import outline_points
+
+    world = _corridor()
+    social = ["planner.motion.prediction=social_force"]
+    for over, expect in ((social, outline_points(world)), ([], np.zeros((0, 2)))):
+        cfg = load_suite_config("static-dense", method="autopath", overrides=[*QUICK, *over])
+        policy = make_policy(cfg, ckpt)
+        policy.reset(world, 0)
+        np.testing.assert_array_equal(policy.planner.static_map, expect)
+    assert len(outline_points(world)) > 100
+
+
 @pytest.mark.parametrize("method", ["dwa", "oracle"])
 def test_unreachable_goal_is_a_timeout(method):
     ring = [[8.0, 1.4, 1.0, 0.1, 0.0], [8.0, 2.6, 1.0, 0.1, 0.0],

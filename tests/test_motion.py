@@ -5,6 +5,8 @@ are the scene's own."""
 
 from __future__ import annotations
 
+import importlib.util
+import io
 import math
 
 import numpy as np
@@ -19,11 +21,15 @@ from autopath_data.planner.motion import (
     MotionConfig,
     MotionTracker,
     Movers,
+    SocialPrediction,
     blobs,
     dynamic_cost,
     dynamic_ok,
     fit_circles,
+    obstacle_force,
     predicted_gap,
+    social_force,
+    social_rollout,
 )
 from autopath_data.worlds.world import World
 
@@ -188,6 +194,102 @@ def test_motion_config_errors_name_the_field():
         PlannerConfig.from_dict({"motion": {"coast": -1}})
     with pytest.raises(ConfigError, match="motion.colour"):
         PlannerConfig.from_dict({"motion": {"colour": 1}})
+    with pytest.raises(ConfigError, match="motion.prediction"):
+        PlannerConfig.from_dict({"motion": {"prediction": "social"}})
+    with pytest.raises(ConfigError, match="motion.social.gamma"):
+        PlannerConfig.from_dict({"motion": {"social": {"gamma": 0.0}}})
+    with pytest.raises(ConfigError, match="motion.social.tau"):
+        PlannerConfig.from_dict({"motion": {"social": {"tau": 0.5}}})
+
+
+# ---------------------------------------------------------------- social-force prediction
+needs_psf = pytest.mark.skipif(
+    importlib.util.find_spec("pysocialforce") is None, reason="pysocialforce is not installed"
+)
+
+
+def _library_sim(pos, vel, goal, obstacles=None, v0=1.0):
+    """pysocialforce's own simulator (groups off, 10 Hz, 0.3 m agents, desired speed v0)."""
+    from autopath_data.evaluate.crowd import load_pysocialforce  # its side effects undone
+
+    psf = load_pysocialforce()
+    conf = io.StringIO("step_width = 0.1\nagent_radius = 0.3\n[scene]\nenable_group = false\n")
+    sim = psf.Simulator(np.concatenate([pos, vel, goal], 1), obstacles=obstacles,
+                        config_file=conf)  # fmt: skip
+    sim.peds.initial_speeds = np.full(len(pos), v0) / sim.peds.max_speed_multiplier
+    sim.peds.max_speeds = np.full(len(pos), v0)
+    return sim
+
+
+@needs_psf
+def test_social_and_obstacle_forces_equal_pysocialforces():
+    """The prediction's forces are the library's: its SocialForce on 12 random agents, its
+    ObstacleForce (threshold 3 m past the 0.3 m disc) from two walls."""
+    rng = np.random.default_rng(0)
+    pos, vel = rng.uniform(-2, 2, (12, 2)), rng.normal(0, 1, (12, 2))
+    sim = _library_sim(pos, vel, pos + 5 * vel, obstacles=[(-2, 2, 0.5, 0.5), (1, 1, -2, 2)])
+    social, obstacle = sim.forces[1], sim.forces[2]
+    assert type(social).__name__ == "SocialForce" and type(obstacle).__name__ == "ObstacleForce"
+    ours = social_force(pos, vel, pos, vel, SocialPrediction(), np.eye(12, dtype=bool))
+    assert np.allclose(ours, social.get_force(), atol=1e-12, rtol=0)
+    pts = np.vstack(sim.get_obstacles())
+    reach = obstacle.config("threshold", 0.2) + 0.3
+    ours = obstacle_force(pos, np.full(12, 0.3), pts, SocialPrediction(obstacle_reach=reach))
+    assert np.abs(obstacle.get_force()).max() > 1.0  # some agents are near a wall
+    assert np.allclose(ours, obstacle.get_force(), atol=1e-12, rtol=0)
+
+
+def test_a_lone_mover_is_predicted_at_constant_velocity_and_interpolated():
+    """Nothing near it: the social prediction is constant velocity (the force it feels now
+    and later is zero); ``Movers.at`` interpolates between the grid's rows and continues at
+    the last row's velocity past them (hand-computed)."""
+    mv = Movers(np.array([[1.0, 2.0]]), np.array([[0.5, -1.0]]), np.array([0.3]))
+    far = np.array([[40.0, 40.0]])
+    sp = SocialPrediction(robot=False)
+    out = social_rollout(mv, far, np.zeros(2), 1.0, sp)
+    assert out.future.shape == (11, 1, 2) and out.step == 0.1
+    t = np.array([0.0, 0.25, 1.0, 1.5])
+    assert np.allclose(out.at(t), mv.at(t), atol=1e-12)
+    grid = Movers(mv.centres, mv.velocities, mv.radii, future=np.array([[[0.0, 0.0]],
+                  [[1.0, 0.0]], [[1.0, 2.0]]]), step=0.5)  # fmt: skip
+    assert np.allclose(grid.at(np.array([0.25, 0.5, 0.75, 1.5]))[:, 0],
+                       [[0.5, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 4.0]])  # fmt: skip
+
+
+@needs_psf
+def test_social_prediction_follows_the_library_where_constant_velocity_does_not():
+    """Against pysocialforce's own continuation over 1 s, from states its simulation reached:
+    a pedestrian nearing a wall on its way to a goal beyond it turns along the wall (constant
+    velocity walks 0.6 m into it); two pedestrians meeting head-on sidestep each other."""
+    pos, vel = np.array([[-3.0, 0.0]]), np.array([[1.0, 0.0]])
+    sim = _library_sim(pos, vel, np.array([[6.0, 1.0]]), obstacles=[(2.0, 2.0, -0.3, 3.0)])
+    hist = [pos]
+    while hist[-1][0, 0] < 0.6:  # walk until 1.4 m from the wall
+        sim.step_once()
+        hist.append(sim.peds.state[:, :2].copy())
+    p, v = hist[-1], (hist[-1] - hist[-2]) / 0.1
+    for _ in range(10):
+        sim.step_once()
+    truth = sim.peds.state[:, :2]
+    pts = np.vstack(sim.get_obstacles())
+    pred = social_rollout(Movers(p, v, np.array([0.3])), pts, np.zeros(2), 1.0,
+                          SocialPrediction(robot=False)).future[-1]  # fmt: skip
+    assert np.hypot(*(pred - truth).T).max() < 0.1
+    assert np.hypot(*(p + v - truth).T).min() > 0.5
+    pos, vel = np.array([[0.0, 0.0], [8.0, 0.0]]), np.array([[1.0, 0.0], [-1.0, 0.0]])
+    sim = _library_sim(pos, vel, pos + np.array([[30.0, 0.0], [-30.0, 0.0]]))
+    hist = [pos]
+    while np.hypot(*(hist[-1][1] - hist[-1][0])) > 3.0:
+        sim.step_once()
+        hist.append(sim.peds.state[:, :2].copy())
+    p, v = hist[-1], (hist[-1] - hist[-2]) / 0.1
+    for _ in range(10):
+        sim.step_once()
+    truth = sim.peds.state[:, :2]
+    pred = social_rollout(Movers(p, v, np.full(2, 0.3)), np.zeros((0, 2)), np.zeros(2), 1.0,
+                          SocialPrediction(robot=False)).future[-1]  # fmt: skip
+    err_sf, err_cv = np.hypot(*(pred - truth).T), np.hypot(*(p + v - truth).T)
+    assert (err_sf < 0.5 * err_cv).all(), (err_sf, err_cv)
 
 
 def _crossing(pl: Planner, disc_v=(0.0, 1.0)):
@@ -235,6 +337,65 @@ def test_a_retimed_plan_keeps_clear_of_a_crossing_pedestrian(ckpt):
     assert gap[1:].min() > fast.motion.margin - 0.05  # the estimate's error
     ahead = [np.cumsum(np.hypot(*np.diff(r.positions, axis=0).T)).mean() for r in (res0, res1)]
     assert ahead[1] > ahead[0] + 1e-3, ahead  # farther on average over the 4 s
+
+
+def test_the_planner_keeps_clear_of_a_crossing_pedestrian_predicted_socially(ckpt, monkeypatch):
+    """``prediction = "social_force"``: the planner predicts its movers with the social force
+    model over the 2 s horizon (a spy on the real function), and the chosen trajectory keeps
+    its margin from the pedestrian's true future positions."""
+    import autopath_data.planner.planner as planner_module
+
+    futures = []
+
+    def spy(*args):
+        out = social_rollout(*args)
+        futures.append(out.future.shape)
+        return out
+
+    monkeypatch.setattr(planner_module, "social_rollout", spy)
+    cfg = PlannerConfig.from_dict({"motion": {"horizon": 2.0, "margin": 0.1,
+                                              "prediction": "social_force"}})  # fmt: skip
+    res, now, v = _crossing(Planner.from_checkpoint(ckpt, cfg))
+    assert res.movers.shape == (1, 5) and res.feasible
+    assert futures and futures[-1] == (21, 1, 2)
+    truth = Movers(now[None], v[None], np.array([0.3]))
+    gap = predicted_gap(res.positions[:, None], res.times, truth, 0.2, cfg.motion.horizon)
+    assert gap.min() > cfg.motion.margin - 0.05  # the estimate's error
+
+
+@needs_psf
+def test_with_a_static_map_the_planner_predicts_a_pedestrian_stopping_at_a_wall(ckpt, monkeypatch):
+    """A pedestrian walking at the wall 3 m ahead (from (1.6, 1) at 1 m/s along x): with the
+    wall in the planner's static map the social prediction has it stop short of the wall;
+    without a map it walks on as at constant velocity, its disc into the wall."""
+    import autopath_data.planner.planner as planner_module
+    from autopath_data.evaluate.crowd import outline_points
+
+    futures = []
+
+    def spy(*args):
+        out = social_rollout(*args)
+        futures.append(out.future)
+        return out
+
+    monkeypatch.setattr(planner_module, "social_rollout", spy)
+    cfg = PlannerConfig.from_dict({"motion": {"prediction": "social_force"}})
+    start, v = np.array([1.6, 1.0]), np.array([1.0, 0.0])
+    ends = []
+    for wall_map in (outline_points(WALL), None):
+        pl = Planner.from_checkpoint(ckpt, cfg)
+        pl.set_static_map(wall_map)
+        futures.clear()
+        for k in range(4):
+            t = 0.1 * k
+            _, ranges = _points(WALL, (0.0, 0.0, 0.0), [[*(start + v * t), 0.3]])
+            pl.plan(ranges, RobotState(0.0, 0.0, 0.0, v=0.0), np.array([2.0, -1.0]), t=t)
+        ends.append(futures[-1][-1, 0])
+    with_map, without = ends
+    assert with_map[0] + 0.3 < 2.95 - 0.1, with_map  # the wall's face is at x = 2.95
+    assert without[0] + 0.3 > 2.95, without
+    with pytest.raises(ConfigError, match="static_map"):
+        pl.set_static_map(np.array([[0.0, np.nan]]))
 
 
 def _oncoming(pl: Planner):

@@ -120,6 +120,18 @@ def obstacle_lines(world: World) -> list[tuple[float, float, float, float]]:
     return [(float(a), float(c), float(b), float(d)) for a, b, c, d in s]
 
 
+def outline_points(world: World, resolution: float = 10.0) -> np.ndarray:
+    """Points [K, 2] along the world's obstacle outlines (the lines of :func:`obstacle_lines`),
+    sampled as pysocialforce samples its obstacle lines (``int(length x resolution)`` evenly
+    spaced points per line, both ends included): the crowd's own obstacle points, and the
+    static map the planner's social-force prediction takes its obstacle force from."""
+    out = [np.zeros((0, 2))]
+    for x0, x1, y0, y1 in obstacle_lines(world):
+        n = int(np.linalg.norm((x0 - x1, y0 - y1)) * resolution)
+        out.append(np.column_stack([np.linspace(x0, x1, n), np.linspace(y0, y1, n)]))
+    return np.concatenate(out)
+
+
 def _make_simulator_class(psf: Any, robot_scale: float = 1.0) -> type:
     class FastObstacleForce(psf.forces.ObstacleForce):
         """pysocialforce's ObstacleForce without its per-pedestrian Python loop (same formula:

@@ -28,6 +28,7 @@ from scipy.spatial import cKDTree
 
 from autopath_data.errors import AutoPathError, ConfigError
 from autopath_data.evaluate.config import EvalSuiteConfig, RobotConfig
+from autopath_data.evaluate.crowd import outline_points
 from autopath_data.evaluate.robot import (
     PurePursuit,
     PursuitRollout,
@@ -329,6 +330,8 @@ class PlannerPolicy:
         reset = getattr(self.planner, "reset", None)
         if callable(reset):  # the planner's draws: from the episode's seed, cycle by cycle
             reset(seed=int(seed) % (2**63 - 1))
+        if self.planner.config.motion.prediction == "social_force":
+            self.planner.set_static_map(outline_points(world))  # the map the route is planned on
 
     def act(self, obs: Observation) -> Command:
         st = obs.state

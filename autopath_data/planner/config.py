@@ -217,10 +217,10 @@ class PlannerConfig:
     optimisation); its ``feasible`` says whether it clears the inflated scan points and the seen
     space. ``profile`` names the platform (:data:`PROFILES`) whose constraint set ``platform`` is
     when not given (``from_dict`` merges a partial ``[platform]`` table onto the profile's values).
-    ``motion``: moving obstacles tracked over the scans and predicted at constant velocity
-    (:mod:`.motion`). ``canonical``: the dataset's canonical parameters (window, codec, LiDAR,
-    action manifold, rho range). ``seed``: the root of every draw (cycle c draws from
-    ``default_rng([seed, c])`` unless ``plan(seed=...)``).
+    ``motion``: moving obstacles tracked over the scans and predicted at constant velocity or by
+    the social force model (:mod:`.motion`). ``canonical``: the dataset's canonical parameters
+    (window, codec, LiDAR, action manifold, rho range). ``seed``: the root of every draw (cycle c
+    draws from ``default_rng([seed, c])`` unless ``plan(seed=...)``).
     """
 
     method: Literal["autopath", "bern-samp", "ng-only", "mean"] = setting(

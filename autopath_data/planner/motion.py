@@ -43,6 +43,14 @@ clear of where a pedestrian is now as well as of where it will be; without, its 
 disc alone stands for it (crowd55, 800 paired episodes: SR 0.834 without against 0.810 with,
 p = 0.19, not established; kept on because a spurious mover would take real wall points out
 of the static checks, docs/evaluation.md).
+
+With ``prediction = "social_force"`` the movers are predicted by the social force model
+instead (:func:`social_rollout`, settings :class:`SocialPrediction`): what a mover feels now
+from the other movers, the robot and the static map's obstacles (pysocialforce's
+Moussaid-Helbing social force and its obstacle force) is taken as balanced by its unseen
+wish to go where it goes, and what is predicted is how those forces *change* over the
+horizon: a mover in a steady flow keeps its velocity, one that nears the robot, a wall or
+another mover turns and slows.
 """
 
 from __future__ import annotations
@@ -54,6 +62,41 @@ from typing import Literal
 import numpy as np
 
 from autopath_data.config import check_settings, setting
+
+
+@dataclass(frozen=True)
+class SocialPrediction:
+    """The social force model of ``MotionConfig.prediction = "social_force"`` (m, s, m/s;
+    :func:`social_rollout`). ``factor``, ``lambda_importance``, ``gamma``, ``n``, ``n_prime``:
+    the Moussaid-Helbing social force among the movers, and from the robot (one more agent at
+    its velocity now) when ``robot``; ``obstacle_factor`` x the sum of exp(-d /
+    ``obstacle_sigma``) over the static scan points within ``obstacle_reach`` m of a mover's disc
+    (d from the disc's edge): the obstacle force, a sum over points, so their density matters:
+    the planner takes them from its static map (:meth:`~.planner.Planner.set_static_map`,
+    outlines sampled every 0.1 m as pysocialforce samples its obstacle lines), not from the
+    scan, which hides the wall behind each pedestrian (docs/planner.md). The defaults are
+    pysocialforce's (1.1.x), which are also PEDSIM's (docs/evaluation.md), so against the
+    evaluation's crowd the model is the simulator's own, its pedestrians' goals and desired
+    speeds unknown. A mover's speed
+    is capped at ``speed_multiplier`` x its speed now (at least ``min_speed``; pysocialforce's
+    cap on a pedestrian's speed is 1.3 x its preferred one). Integrated every ``step`` s."""
+
+    step: float = setting(0.1, gt=0, le=1, unit="s")
+    factor: float = setting(5.1, ge=0, le=1000)
+    lambda_importance: float = setting(2.0, ge=0, le=100)
+    gamma: float = setting(0.35, gt=0, le=100)
+    n: float = setting(2.0, ge=0, le=100)
+    n_prime: float = setting(3.0, ge=0, le=100)
+    obstacle_factor: float = setting(10.0, ge=0, le=1000)
+    obstacle_sigma: float = setting(0.2, gt=0, le=10, unit="m")
+    obstacle_reach: float = setting(1.5, ge=0, le=20, unit="m")
+    robot: bool = True
+    relaxation_time: float = setting(0.5, ge=0, le=100, unit="s")
+    speed_multiplier: float = setting(1.3, ge=1, le=10)
+    min_speed: float = setting(0.3, ge=0, le=10, unit="m/s")
+
+    def __post_init__(self) -> None:
+        check_settings(self)
 
 
 @dataclass(frozen=True)
@@ -71,6 +114,8 @@ class MotionConfig:
     ``cost_horizon`` (s): how far ahead that cost looks (0: ``horizon``, the feasibility
     test's); a longer one lets the robot give way early to what it need not yet avoid.
     ``cost_reduce``: ``"mean"`` over the predicted points, or ``"max"`` (the closest pass).
+    ``prediction``: how movers are predicted, ``"constant_velocity"`` (default) or
+    ``"social_force"`` (the model in ``social``, :func:`social_rollout`).
     ``back_off`` (m/s, 0 = off): when movers leave no feasible trajectory, the planner may also
     back straight off at up to this speed, as far as its own positions of the last
     ``back_off_memory`` s stay within ``back_off_tolerance`` m of the line behind it (ground
@@ -102,6 +147,10 @@ class MotionConfig:
     cost_horizon: float = setting(0.0, ge=0, le=60, unit="s")
     cost_reduce: Literal["mean", "max"] = setting("mean", choices=("mean", "max"))
     keep_hits: bool = True
+    prediction: Literal["constant_velocity", "social_force"] = setting(
+        "constant_velocity", choices=("constant_velocity", "social_force")
+    )
+    social: SocialPrediction = field(default_factory=lambda: SocialPrediction())
     back_off: float = setting(0.0, ge=0, le=10, unit="m/s")
     back_off_memory: float = setting(3.0, gt=0, le=600, unit="s")
     back_off_tolerance: float = setting(0.02, ge=0, le=1, unit="m")
@@ -116,15 +165,32 @@ class MotionConfig:
 class Movers:
     """Moving bodies of one cycle: ``centres`` / ``velocities`` [M, 2] (m, m/s) and ``radii``
     [M] (m), in the frame they were asked for; ``beams`` [B] bool: the scan's beams that hit
-    them (empty when not from a scan)."""
+    them (empty when not from a scan). ``future`` [S + 1, M, 2]: predicted centres every
+    ``step`` s from now (row 0 = now; None: constant velocity)."""
 
     centres: np.ndarray
     velocities: np.ndarray
     radii: np.ndarray
     beams: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    future: np.ndarray | None = None
+    step: float = 0.0
 
     def __len__(self) -> int:
         return len(self.radii)
+
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """Predicted centres [T, M, 2] at ``times`` [T] (s from now, >= 0): constant velocity,
+        or ``future`` interpolated linearly (past its end: at its last segment's velocity)."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        if self.future is None:
+            return self.centres[None] + t[:, None, None] * self.velocities[None]
+        f = self.future
+        if len(f) < 2:
+            return np.broadcast_to(f[:1], (len(t), *f.shape[1:])).copy()
+        x = t / self.step
+        i = np.clip(np.floor(x).astype(np.int64), 0, len(f) - 2)
+        w = (x - i)[:, None, None]
+        return f[i] + w * (f[i + 1] - f[i])
 
     def table(self) -> np.ndarray:
         """[M, 5]: x, y, vx, vy, radius."""
@@ -308,14 +374,15 @@ def _to_robot(v: np.ndarray, c: float, s: float) -> np.ndarray:
 def predicted_gap(pos: np.ndarray, times: np.ndarray, movers: Movers, radius: float,
                   horizon: float) -> np.ndarray:  # fmt: skip
     """Gap [T', C] (m) between a footprint disc of ``radius`` on trajectories ``pos`` [T, C, 2]
-    and the nearest mover disc predicted at constant velocity, at the times ``times`` [T]
-    (s from now) up to ``horizon`` (T' of them; inf without movers). Same frame for both."""
+    and the nearest mover disc as ``movers`` predicts it (:meth:`Movers.at`), at the times
+    ``times`` [T] (s from now) up to ``horizon`` (T' of them; inf without movers). Same frame
+    for both."""
     k = int(np.searchsorted(times, horizon, side="right"))
     p = pos[:k]
     if not len(movers) or k == 0:
         return np.full(p.shape[:2], np.inf)
     t = np.asarray(times[:k], dtype=np.float64)
-    at = movers.centres[None] + t[:, None, None] * movers.velocities[None]  # [T', M, 2]
+    at = movers.at(t)  # [T', M, 2]
     d = np.hypot(p[:, :, None, 0] - at[:, None, :, 0], p[:, :, None, 1] - at[:, None, :, 1])
     return (d - movers.radii[None, None]).min(2) - radius
 
@@ -338,3 +405,100 @@ def dynamic_cost(gap: np.ndarray, safe: float, reduce: str = "mean") -> np.ndarr
         return np.zeros(gap.shape[1])
     penalty = np.maximum(0.0, 1.0 - gap[1:] / safe)
     return penalty.max(0) if reduce == "max" else penalty.mean(0)
+
+
+def social_force(pos: np.ndarray, vel: np.ndarray, other_pos: np.ndarray,
+                 other_vel: np.ndarray, config: SocialPrediction,
+                 skip: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """[M, 2] (m/s^2): the Moussaid-Helbing social force (pysocialforce's ``SocialForce``) on
+    the agents at ``pos`` / ``vel`` [M, 2] from the agents at ``other_pos`` / ``other_vel``
+    [K, 2]; ``skip`` [M, K] bool leaves pairs out (an agent and itself). Agents are points; the
+    angle theta is the library's, not wrapped to (-pi, pi]."""
+    m, k = len(pos), len(other_pos)
+    if m == 0 or k == 0:
+        return np.zeros((m, 2))
+    diff = pos[:, None] - other_pos[None]  # [M, K, 2] self - other (the library's each_diff)
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = np.where(dist[..., None] > 0, diff / dist[..., None], 0.0)
+        inter = config.lambda_importance * (other_vel[None] - vel[:, None]) + e
+        length = np.hypot(inter[..., 0], inter[..., 1])
+        t = np.where(length[..., None] > 0, inter / length[..., None], 0.0)
+        theta = np.arctan2(t[..., 1], t[..., 0]) - np.arctan2(e[..., 1], e[..., 0])
+        b = config.gamma * length
+        amount_v = np.exp(-dist / b - np.square(config.n_prime * b * theta))
+        amount_a = -np.sign(theta) * np.exp(-dist / b - np.square(config.n * b * theta))
+    normal = np.stack([-t[..., 1], t[..., 0]], -1)
+    f = amount_v[..., None] * t + amount_a[..., None] * normal
+    f = np.where(np.isfinite(f), f, 0.0)
+    if skip is not None:
+        f = np.where(skip[..., None], 0.0, f)
+    return f.sum(1) * config.factor
+
+
+def obstacle_force(pos: np.ndarray, radii: np.ndarray, points: np.ndarray,
+                   config: SocialPrediction) -> np.ndarray:  # fmt: skip
+    """[M, 2] (m/s^2): pysocialforce's obstacle force on discs at ``pos`` [M, 2] of ``radii``
+    [M] from the points ``points`` [K, 2]: ``obstacle_factor`` x the sum over points within
+    ``obstacle_reach`` m of the disc's edge of exp(-d / ``obstacle_sigma``) along the unit
+    vector away from the point."""
+    if len(pos) == 0 or len(points) == 0 or config.obstacle_factor == 0:
+        return np.zeros((len(pos), 2))
+    diff = pos[:, None] - points[None]
+    dist = np.hypot(diff[..., 0], diff[..., 1])
+    d = dist - radii[:, None]
+    w = np.where((d < config.obstacle_reach) & (dist > 0), np.exp(-d / config.obstacle_sigma), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(dist[..., None] > 0, diff / dist[..., None], 0.0)
+    return (u * w[..., None]).sum(1) * config.obstacle_factor
+
+
+def social_rollout(movers: Movers, points: np.ndarray, robot_velocity: np.ndarray,
+                   horizon: float, config: SocialPrediction) -> Movers:  # fmt: skip
+    """``movers`` with ``future`` predicted by the social force model up to ``horizon`` s (in
+    the movers' frame, the robot at the origin now, moving at ``robot_velocity`` [2] m/s;
+    ``points`` [K, 2]: the static obstacles' outline points, NaN-free). Each ``step`` s a
+    mover's velocity changes by step x (F(then) - F(now) + (v(now) - v) / relaxation_time), F
+    the social force from the other movers and the robot plus the obstacle force: the force it
+    feels now is taken as balanced by its wish to go where it goes, and its desired force
+    (pysocialforce's, relaxing to that wish) brings it back to its velocity now when nothing
+    changes. Speeds are capped at ``speed_multiplier`` x its speed now (at least
+    ``min_speed``)."""
+    m = len(movers)
+    if m == 0:
+        return movers
+    steps = max(1, math.ceil(horizon / config.step - 1e-9))
+    p = np.array(movers.centres, dtype=np.float64).reshape(m, 2)
+    v = np.array(movers.velocities, dtype=np.float64).reshape(m, 2)
+    radii = np.asarray(movers.radii, dtype=np.float64).reshape(m)
+    cap = config.speed_multiplier * np.maximum(np.hypot(v[:, 0], v[:, 1]), config.min_speed)
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(pts):  # only points a mover can come near within the horizon
+        reach = config.obstacle_reach + radii.max() + cap.max() * steps * config.step
+        d = np.hypot(pts[:, None, 0] - p[None, :, 0], pts[:, None, 1] - p[None, :, 1])
+        pts = pts[(d < reach).any(1)]
+    rv = np.asarray(robot_velocity, dtype=np.float64).reshape(1, 2)
+    skip = np.eye(m, m + 1, dtype=bool)
+
+    def force(p: np.ndarray, v: np.ndarray, t: float) -> np.ndarray:
+        if config.robot:
+            op, ov = np.concatenate([p, rv * t]), np.concatenate([v, rv])
+            f = social_force(p, v, op, ov, config, skip)
+        else:
+            f = social_force(p, v, p, v, config, skip[:, :m])
+        return f + obstacle_force(p, radii, pts, config)
+
+    f0 = force(p, v, 0.0)
+    v_now = v.copy()
+    relax = 1.0 / config.relaxation_time if config.relaxation_time > 0 else 0.0
+    out = np.empty((steps + 1, m, 2))
+    out[0] = p
+    for i in range(1, steps + 1):
+        f = force(p, v, (i - 1) * config.step) - f0 + relax * (v_now - v)
+        v = v + config.step * f
+        speed = np.hypot(v[:, 0], v[:, 1])
+        v = v * np.minimum(1.0, cap / np.maximum(speed, 1e-12))[:, None]
+        p = p + config.step * v
+        out[i] = p
+    return Movers(movers.centres, movers.velocities, movers.radii, movers.beams, out,
+                  config.step)  # fmt: skip

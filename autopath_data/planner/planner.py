@@ -53,6 +53,7 @@ from autopath_data.planner.motion import (
     dynamic_cost,
     dynamic_ok,
     predicted_gap,
+    social_rollout,
 )
 from autopath_data.planner.priest import (
     ObstacleSet,
@@ -242,6 +243,7 @@ class Planner:
         self._trail: list[tuple[float, float, float]] = []  # (stamp, x, y): back_off's ground
         self.motion = MotionTracker(cfg.motion)
         self.executor = executor
+        self.static_map = np.zeros((0, 2))  # world frame outline points (set_static_map)
 
     @classmethod
     def from_checkpoint(cls, path, config: PlannerConfig | None = None, device="cpu",
@@ -260,6 +262,19 @@ class Planner:
             raise DatasetError(f"{path}: checkpoint does not hold a path prior ({msg})") from None
         use_prev = bool((ck.get("config") or {}).get("use_prev_action", False))
         return cls(model, config, device, use_prev_action=use_prev, executor=executor)
+
+    def set_static_map(self, points: np.ndarray | None) -> None:
+        """The static obstacles' outline points [K, 2] (world frame, m; about 0.1 m apart, as
+        :func:`autopath_data.evaluate.crowd.outline_points` samples a World): the map the global
+        route is planned on. Only ``motion.prediction = "social_force"`` uses it, for the
+        movers' obstacle force (a scan hides the wall behind each pedestrian, and with the
+        scan's points that prediction is worse than constant velocity, docs/planner.md). None
+        or empty: no obstacle force. Kept over :meth:`reset`."""
+        p = np.zeros((0, 2)) if points is None else np.asarray(points, dtype=np.float64)
+        p = p.reshape(-1, 2)
+        if not np.isfinite(p).all():
+            raise ConfigError("static_map", "points must be finite")
+        self.static_map = p
 
     def reset(self, seed: int | None = None) -> None:
         """Start a new episode: forget the cycle counter and the last plan; ``seed`` (if given)
@@ -326,6 +341,11 @@ class Planner:
         if cfg.motion.enabled:
             t_m = time.perf_counter()
             movers = self.motion.update(pts, (state.x, state.y, state.yaw), stamp)
+            if cfg.motion.prediction == "social_force" and len(movers):
+                walls = _from_world(self.static_map, state)  # the map's, not the scan's
+                look = max(cfg.motion.horizon, cfg.motion.cost_horizon)
+                movers = social_rollout(movers, walls, np.array([float(state.v), 0.0]), look,
+                                        cfg.motion.social)  # fmt: skip
             timings["motion"] = 1e3 * (time.perf_counter() - t_m)
         c, s = math.cos(state.yaw), math.sin(state.yaw)
         rel = g - np.array([state.x, state.y])
