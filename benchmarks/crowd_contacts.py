@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from autopath_data.evaluate.records import load_arrays
+from autopath_data.evaluate.records import load_arrays, load_run
 
 
 def contact(run: Path, index: int) -> dict[str, float]:
@@ -53,11 +53,10 @@ def picture(run: Path, index: int, out: Path, seconds: float) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    from autopath_data.evaluate.config import config_from_dict
     from autopath_data.evaluate.suites import build_world
     from autopath_data.worlds.render import draw_obstacles
 
-    cfg = config_from_dict(json.loads((run / "run.json").read_text())["config"])
+    cfg, _ = load_run(run)
     a = load_arrays(run, index)
     t, pose, ped = a["t"], a["pose"], a["ped_xy"]
     c = contact(run, index)

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from autopath_data.evaluate.config import config_from_dict
 from autopath_data.evaluate.episode import run_episode
 from autopath_data.evaluate.methods import PlannerPolicy, make_policy
+from autopath_data.evaluate.records import load_run
 from autopath_data.evaluate.runner import one_torch_thread
 from autopath_data.evaluate.suites import build_world
 
@@ -32,9 +32,8 @@ def main() -> None:
     ap.add_argument("episodes", help="comma-separated episode indices")
     ap.add_argument("--cycles", type=int, default=15, help="cycles to print before the end")
     args = ap.parse_args()
-    doc = json.loads((args.run / "run.json").read_text())
-    cfg = config_from_dict(doc["config"])
-    policy = make_policy(cfg, doc.get("ckpt"))
+    cfg, ckpt = load_run(args.run)
+    policy = make_policy(cfg, ckpt)
     if not isinstance(policy, PlannerPolicy):
         raise SystemExit(f"{args.run}: method {cfg.method!r} is not a planner method")
     log: list[dict] = []

@@ -15,13 +15,11 @@ what holding one plan and executing it as a unicycle does. Split by the robot's 
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from autopath_data.evaluate.config import config_from_dict
-from autopath_data.evaluate.records import load_arrays
+from autopath_data.evaluate.records import load_arrays, load_run
 from autopath_data.evaluate.robot import PursuitRollout
 from autopath_data.geometry import to_frame
 from autopath_data.planner import PlannerConfig
@@ -38,7 +36,7 @@ def main() -> None:
     ap.add_argument("--slow", type=float, default=0.1, help="Speed split (m/s).")
     args = ap.parse_args()
     run = Path(args.run)
-    cfg = config_from_dict(json.loads((run / "run.json").read_text())["config"])
+    cfg, _ = load_run(run)
     pcfg = PlannerConfig.from_dict({**cfg.planner, "method": cfg.planner_method})
     points = pcfg.points
     times = BernsteinBasis(pcfg.order, pcfg.points, pcfg.horizon).times

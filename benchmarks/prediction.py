@@ -20,24 +20,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from autopath_data.config import parse_value
-from autopath_data.evaluate.config import config_from_dict
 from autopath_data.evaluate.crowd import outline_points
 from autopath_data.evaluate.episode import run_episode
 from autopath_data.evaluate.methods import PlannerPolicy, make_policy
+from autopath_data.evaluate.records import load_run
 from autopath_data.evaluate.runner import one_torch_thread
 from autopath_data.evaluate.suites import build_world
 from autopath_data.planner.motion import Movers, SocialPrediction, social_rollout
-
-
-def _rotate(v: np.ndarray, yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.column_stack([c * v[:, 0] - s * v[:, 1], s * v[:, 0] + c * v[:, 1]])
+from autopath_data.planner.sampling import rotate
 
 
 def predict(mv: Movers, points: np.ndarray, robot_velocity: np.ndarray,
@@ -66,9 +61,8 @@ def main() -> None:
     ap.add_argument("--variant", action="append", default=[], metavar="NAME:K=V,K=V",
                     help="also a social model with these SocialPrediction settings")  # fmt: skip
     args = ap.parse_args()
-    doc = json.loads((args.run / "run.json").read_text())
-    cfg = config_from_dict(doc["config"])
-    policy = make_policy(cfg, doc.get("ckpt"))
+    cfg, ckpt = load_run(args.run)
+    policy = make_policy(cfg, ckpt)
     if not isinstance(policy, PlannerPolicy):
         raise SystemExit(f"{args.run}: method {cfg.method!r} is not a planner method")
     planner = policy.planner
@@ -116,14 +110,14 @@ def main() -> None:
             # tracked: the planner's own movers
             mv: Movers = row["movers"]
             if len(mv):
-                cw = p + _rotate(mv.centres, yaw)
+                cw = p + rotate(mv.centres, yaw)
                 d = np.hypot(
                     cw[:, None, 0] - ped[k][None, :, 0], cw[:, None, 1] - ped[k][None, :, 1]
                 )
                 j = d.argmin(1)
                 ok = (d[np.arange(len(cw)), j] < 0.3) & near[j]
                 if ok.any():
-                    walls = _rotate(outline - p, -yaw)  # the planner's map, robot frame
+                    walls = rotate(outline - p, -yaw)  # the planner's map, robot frame
                     rv = np.array([row["v"], 0.0])
                     truth = ped[k + h, j[ok]]
                     jk = j[ok]  # the same pedestrians at constant true velocity
@@ -134,7 +128,7 @@ def main() -> None:
                     for name in names:
                         at = predict(mv, walls, rv, models.get(name), args.horizon)
                         err[f"tracked {name}"].append(
-                            np.hypot(*(p + _rotate(at[ok], yaw) - truth).T)
+                            np.hypot(*(p + rotate(at[ok], yaw) - truth).T)
                         )
             # true states (world frame, the robot's position as the origin)
             sel = np.hypot(*(ped[k] - p).T) < 5.0

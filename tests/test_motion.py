@@ -221,6 +221,19 @@ def _library_sim(pos, vel, goal, obstacles=None, v0=1.0):
     return sim
 
 
+def _library_continuation(sim, walking):
+    """Step ``sim`` while ``walking(positions)``; then (positions, velocities from the last
+    step) there and the library's own positions 1 s (10 steps) later."""
+    hist = [sim.peds.state[:, :2].copy()]
+    while walking(hist[-1]):
+        sim.step_once()
+        hist.append(sim.peds.state[:, :2].copy())
+    p, v = hist[-1], (hist[-1] - hist[-2]) / 0.1
+    for _ in range(10):
+        sim.step_once()
+    return p, v, sim.peds.state[:, :2]
+
+
 @needs_psf
 def test_social_and_obstacle_forces_equal_pysocialforces():
     """The prediction's forces are the library's: its SocialForce on 12 random agents, its
@@ -263,14 +276,7 @@ def test_social_prediction_follows_the_library_where_constant_velocity_does_not(
     velocity walks 0.6 m into it); two pedestrians meeting head-on sidestep each other."""
     pos, vel = np.array([[-3.0, 0.0]]), np.array([[1.0, 0.0]])
     sim = _library_sim(pos, vel, np.array([[6.0, 1.0]]), obstacles=[(2.0, 2.0, -0.3, 3.0)])
-    hist = [pos]
-    while hist[-1][0, 0] < 0.6:  # walk until 1.4 m from the wall
-        sim.step_once()
-        hist.append(sim.peds.state[:, :2].copy())
-    p, v = hist[-1], (hist[-1] - hist[-2]) / 0.1
-    for _ in range(10):
-        sim.step_once()
-    truth = sim.peds.state[:, :2]
+    p, v, truth = _library_continuation(sim, lambda q: q[0, 0] < 0.6)  # 1.4 m from the wall
     pts = np.vstack(sim.get_obstacles())
     pred = social_rollout(Movers(p, v, np.array([0.3])), pts, np.zeros(2), 1.0,
                           SocialPrediction(robot=False)).future[-1]  # fmt: skip
@@ -278,14 +284,7 @@ def test_social_prediction_follows_the_library_where_constant_velocity_does_not(
     assert np.hypot(*(p + v - truth).T).min() > 0.5
     pos, vel = np.array([[0.0, 0.0], [8.0, 0.0]]), np.array([[1.0, 0.0], [-1.0, 0.0]])
     sim = _library_sim(pos, vel, pos + np.array([[30.0, 0.0], [-30.0, 0.0]]))
-    hist = [pos]
-    while np.hypot(*(hist[-1][1] - hist[-1][0])) > 3.0:
-        sim.step_once()
-        hist.append(sim.peds.state[:, :2].copy())
-    p, v = hist[-1], (hist[-1] - hist[-2]) / 0.1
-    for _ in range(10):
-        sim.step_once()
-    truth = sim.peds.state[:, :2]
+    p, v, truth = _library_continuation(sim, lambda q: np.hypot(*(q[1] - q[0])) > 3.0)
     pred = social_rollout(Movers(p, v, np.full(2, 0.3)), np.zeros((0, 2)), np.zeros(2), 1.0,
                           SocialPrediction(robot=False)).future[-1]  # fmt: skip
     err_sf, err_cv = np.hypot(*(pred - truth).T), np.hypot(*(p + v - truth).T)
@@ -339,37 +338,11 @@ def test_a_retimed_plan_keeps_clear_of_a_crossing_pedestrian(ckpt):
     assert ahead[1] > ahead[0] + 1e-3, ahead  # farther on average over the 4 s
 
 
-def test_the_planner_keeps_clear_of_a_crossing_pedestrian_predicted_socially(ckpt, monkeypatch):
-    """``prediction = "social_force"``: the planner predicts its movers with the social force
-    model over the 2 s horizon (a spy on the real function), and the chosen trajectory keeps
-    its margin from the pedestrian's true future positions."""
+@pytest.fixture
+def rollouts(monkeypatch):
+    """The predicted futures [S + 1, M, 2] of every ``social_rollout`` the planner makes (a
+    spy on the real function)."""
     import autopath_data.planner.planner as planner_module
-
-    futures = []
-
-    def spy(*args):
-        out = social_rollout(*args)
-        futures.append(out.future.shape)
-        return out
-
-    monkeypatch.setattr(planner_module, "social_rollout", spy)
-    cfg = PlannerConfig.from_dict({"motion": {"horizon": 2.0, "margin": 0.1,
-                                              "prediction": "social_force"}})  # fmt: skip
-    res, now, v = _crossing(Planner.from_checkpoint(ckpt, cfg))
-    assert res.movers.shape == (1, 5) and res.feasible
-    assert futures and futures[-1] == (21, 1, 2)
-    truth = Movers(now[None], v[None], np.array([0.3]))
-    gap = predicted_gap(res.positions[:, None], res.times, truth, 0.2, cfg.motion.horizon)
-    assert gap.min() > cfg.motion.margin - 0.05  # the estimate's error
-
-
-@needs_psf
-def test_with_a_static_map_the_planner_predicts_a_pedestrian_stopping_at_a_wall(ckpt, monkeypatch):
-    """A pedestrian walking at the wall 3 m ahead (from (1.6, 1) at 1 m/s along x): with the
-    wall in the planner's static map the social prediction has it stop short of the wall;
-    without a map it walks on as at constant velocity, its disc into the wall."""
-    import autopath_data.planner.planner as planner_module
-    from autopath_data.evaluate.crowd import outline_points
 
     futures = []
 
@@ -379,18 +352,42 @@ def test_with_a_static_map_the_planner_predicts_a_pedestrian_stopping_at_a_wall(
         return out
 
     monkeypatch.setattr(planner_module, "social_rollout", spy)
+    return futures
+
+
+def test_the_planner_keeps_clear_of_a_crossing_pedestrian_predicted_socially(ckpt, rollouts):
+    """``prediction = "social_force"``: the planner predicts its movers with the social force
+    model over the 2 s horizon (a spy on the real function), and the chosen trajectory keeps
+    its margin from the pedestrian's true future positions."""
+    cfg = PlannerConfig.from_dict({"motion": {"horizon": 2.0, "margin": 0.1,
+                                              "prediction": "social_force"}})  # fmt: skip
+    res, now, v = _crossing(Planner.from_checkpoint(ckpt, cfg))
+    assert res.movers.shape == (1, 5) and res.feasible
+    assert rollouts and rollouts[-1].shape == (21, 1, 2)
+    truth = Movers(now[None], v[None], np.array([0.3]))
+    gap = predicted_gap(res.positions[:, None], res.times, truth, 0.2, cfg.motion.horizon)
+    assert gap.min() > cfg.motion.margin - 0.05  # the estimate's error
+
+
+@needs_psf
+def test_with_a_static_map_the_planner_predicts_a_pedestrian_stopping_at_a_wall(ckpt, rollouts):
+    """A pedestrian walking at the wall 3 m ahead (from (1.6, 1) at 1 m/s along x): with the
+    wall in the planner's static map the social prediction has it stop short of the wall;
+    without a map it walks on as at constant velocity, its disc into the wall."""
+    from autopath_data.evaluate.crowd import outline_points
+
     cfg = PlannerConfig.from_dict({"motion": {"prediction": "social_force"}})
     start, v = np.array([1.6, 1.0]), np.array([1.0, 0.0])
     ends = []
     for wall_map in (outline_points(WALL), None):
         pl = Planner.from_checkpoint(ckpt, cfg)
         pl.set_static_map(wall_map)
-        futures.clear()
+        rollouts.clear()
         for k in range(4):
             t = 0.1 * k
             _, ranges = _points(WALL, (0.0, 0.0, 0.0), [[*(start + v * t), 0.3]])
             pl.plan(ranges, RobotState(0.0, 0.0, 0.0, v=0.0), np.array([2.0, -1.0]), t=t)
-        ends.append(futures[-1][-1, 0])
+        ends.append(rollouts[-1][-1, 0])
     with_map, without = ends
     assert with_map[0] + 0.3 < 2.95 - 0.1, with_map  # the wall's face is at x = 2.95
     assert without[0] + 0.3 > 2.95, without

@@ -167,13 +167,12 @@ def export_from_run(run: str | Path, index: int, path: str | Path) -> Path:
     import json
 
     from autopath_data.errors import AutoPathError
-    from autopath_data.evaluate.config import config_from_dict
-    from autopath_data.evaluate.records import MARKER, episode_name, load_arrays
+    from autopath_data.evaluate.records import episode_name, load_arrays, load_run
     from autopath_data.evaluate.suites import build_world
 
     run = Path(run)
     try:
-        cfg = config_from_dict(json.loads((run / MARKER).read_text())["config"])
+        cfg, _ = load_run(run)
         doc = json.loads((run / "episodes" / f"{episode_name(index)}.json").read_text())
     except FileNotFoundError as e:
         raise AutoPathError(f"{run}: no episode {index} in this run ({e.filename})") from None

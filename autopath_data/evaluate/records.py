@@ -10,9 +10,17 @@ from typing import Any
 
 import numpy as np
 
+from autopath_data.evaluate.config import EvalSuiteConfig, config_from_dict
 from autopath_data.evaluate.episode import EpisodeResult
 
 MARKER = "run.json"  # a run directory's marker: config, digest, checkpoint
+
+
+def load_run(out: Path) -> tuple[EvalSuiteConfig, str | None]:
+    """A run directory's resolved config and checkpoint (its ``run.json``): an episode is a
+    function of them, so ``run_episode`` with a policy made from them repeats it."""
+    doc = json.loads((Path(out) / MARKER).read_text())
+    return config_from_dict(doc["config"]), doc.get("ckpt")
 
 
 def episode_name(index: int) -> str:

@@ -75,11 +75,10 @@ class SocialPrediction:
     the planner takes them from its static map (:meth:`~.planner.Planner.set_static_map`,
     outlines sampled every 0.1 m as pysocialforce samples its obstacle lines), not from the
     scan, which hides the wall behind each pedestrian (docs/planner.md). The defaults are
-    pysocialforce's (1.1.x), which are also PEDSIM's (docs/evaluation.md), so against the
-    evaluation's crowd the model is the simulator's own, its pedestrians' goals and desired
-    speeds unknown. A mover's speed
-    is capped at ``speed_multiplier`` x its speed now (at least ``min_speed``; pysocialforce's
-    cap on a pedestrian's speed is 1.3 x its preferred one). Integrated every ``step`` s."""
+    pysocialforce's (1.1.x), so against the evaluation's crowd the model is the simulator's
+    own, its pedestrians' goals and desired speeds unknown. A mover's speed is capped at
+    ``speed_multiplier`` x its speed now (at least ``min_speed``; pysocialforce's cap on a
+    pedestrian's speed is 1.3 x its preferred one). Integrated every ``step`` s."""
 
     step: float = setting(0.1, gt=0, le=1, unit="s")
     factor: float = setting(5.1, ge=0, le=1000)
