@@ -3,8 +3,10 @@
 For every episode that ended in a pedestrian collision: the robot's commanded speed at the
 contact, the robot's and the pedestrian's velocity along their line of centres (who closed
 the gap), the pedestrian's bearing from the robot's heading (front < 45 deg, side 45-135,
-behind > 135: outside the 270 deg LiDAR) and how many of the last ten cycles had no
-feasible trajectory. Prints the counts over all runs given.
+behind > 135: outside the 270 deg LiDAR), how many of the last ten cycles had no
+feasible trajectory, and who closed the gap over the last second (the robot's and the
+pedestrian's displacements along the line of centres one second before the contact). Prints
+the counts over all runs given.
 
     .venv/bin/python benchmarks/crowd_contacts.py runs/c55-ap-s0 runs/c55-ap-s1 ...
     .venv/bin/python benchmarks/crowd_contacts.py runs/c55-ap-s0 --picture 44 --out c.png
@@ -25,10 +27,11 @@ import numpy as np
 from autopath_data.evaluate.records import load_arrays, load_run
 
 
-def contact(run: Path, index: int) -> dict[str, float]:
-    """The contact of one episode (robot at its last pose, the nearest pedestrian)."""
-    a = load_arrays(run, index)
-    pose, cmd, ped, feas = a["pose"], a["cmd"], a["ped_xy"], a["feasible"]
+def contact(run: Path, index: int, arrays: dict | None = None) -> dict[str, float]:
+    """The contact of one episode (robot at its last pose, the nearest pedestrian);
+    ``arrays``: the episode's arrays when already loaded."""
+    a = load_arrays(run, index) if arrays is None else arrays
+    pose, cmd, ped, feas = a["pose"], a["cmd"], a["ped_xy"].astype(np.float64), a["feasible"]
     p = pose[-1, :2]
     d = np.hypot(*(ped[-1] - p).T)
     j = int(np.argmin(d))
@@ -36,12 +39,17 @@ def contact(run: Path, index: int) -> dict[str, float]:
     heading = np.array([np.cos(pose[-1, 2]), np.sin(pose[-1, 2])])
     ped_v = (ped[-1, j] - ped[-2, j]) / float(a["t"][-1] - a["t"][-2])
     bearing = np.degrees(np.arctan2(u[1], u[0]) - pose[-1, 2])
+    k = int(np.searchsorted(a["t"], a["t"][-1] - 1.0 - 1e-9))  # one second before
+    u0 = ped[k, j] - pose[k, :2]
+    u0 /= np.hypot(*u0)
     return {
         "v": float(cmd[-1, 0]),
         "robot_closing": float(cmd[-1, 0] * heading @ u),
         "ped_closing": float(-ped_v @ u),
         "bearing": float(abs((bearing + 180.0) % 360.0 - 180.0)),
         "infeasible_last10": int((~feas[-10:]).sum()),
+        "robot_closed_1s": float((pose[-1, :2] - pose[k, :2]) @ u0),
+        "ped_closed_1s": float(-(ped[-1, j] - ped[k, j]) @ u0),
     }
 
 
@@ -59,7 +67,7 @@ def picture(run: Path, index: int, out: Path, seconds: float) -> None:
     cfg, _ = load_run(run)
     a = load_arrays(run, index)
     t, pose, ped = a["t"], a["pose"], a["ped_xy"]
-    c = contact(run, index)
+    c = contact(run, index, a)
     p = pose[-1, :2]
     near = np.hypot(*(ped[-1] - p).T) < 3.0
     fig, ax = plt.subplots(figsize=(6, 6))
@@ -117,6 +125,11 @@ def main() -> None:
     print(f"bearing front / side / behind: {int((b < 45).sum())} / "
           f"{int(((b >= 45) & (b <= 135)).sum())} / {int((b > 135).sum())}")  # fmt: skip
     print(f"no feasible trajectory in >= 6 of the last 10 cycles: {int((inf >= 6).sum())}")
+    r1 = np.array([r["robot_closed_1s"] for r in rows])
+    p1 = np.array([r["ped_closed_1s"] for r in rows])
+    print(f"over the last second the gap closed by: robot median {np.median(r1):.2f} m, "
+          f"pedestrian median {np.median(p1):.2f} m; the robot closed more in "
+          f"{int((r1 > p1).sum())}")  # fmt: skip
 
 
 if __name__ == "__main__":
