@@ -1,8 +1,8 @@
 """How the pedestrian contacts of crowd runs came about, from the runs' saved episodes.
 
 For every episode that ended in a pedestrian collision: the robot's commanded speed at the
-contact, the robot's and the pedestrian's velocity along their line of centres (who closed
-the gap), the pedestrian's bearing from the robot's heading (front < 45 deg, side 45-135,
+contact, the robot's and the pedestrian's velocity along their line of centres at the
+contact, the pedestrian's bearing from the robot's heading (front < 45 deg, side 45-135,
 behind > 135: outside the 270 deg LiDAR), how many of the last ten cycles had no
 feasible trajectory, and who closed the gap over the last second (the robot's and the
 pedestrian's displacements along the line of centres one second before the contact). Prints
